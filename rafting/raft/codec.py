@@ -1,0 +1,156 @@
+"""Raft messages to msgpack bytes and back: the only module that knows the wire.
+
+A message travels as a msgpack array `[tag, field, field, ...]`, its fields
+in the dataclass's order.  Entries travel as `[index, term, kind, data]` and
+a configuration as `[voters, learners]` (sorted id lists).  Decoding checks
+every field's type and refuses anything else with `CodecError`: bytes from
+the network are untrusted, and a peer speaking nonsense must cost us a
+closed connection, never a crash.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+
+from rafting.raft.messages import (
+    AppendEntries,
+    AppendEntriesResponse,
+    ClusterConfig,
+    Entry,
+    EntryKind,
+    InstallSnapshot,
+    InstallSnapshotResponse,
+    Message,
+    RequestVote,
+    RequestVoteResponse,
+    TimeoutNow,
+)
+
+
+class CodecError(ValueError):
+    """The bytes are not a well-formed Raft message."""
+
+
+# The one table of wire tags.  Tags are never reused.
+_TAGS: dict[type, int] = {
+    RequestVote: 1,
+    RequestVoteResponse: 2,
+    AppendEntries: 3,
+    AppendEntriesResponse: 4,
+    InstallSnapshot: 5,
+    InstallSnapshotResponse: 6,
+    TimeoutNow: 7,
+}
+_CLASSES = {tag: cls for cls, tag in _TAGS.items()}
+_FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in _TAGS}
+_MAX_ID = 2**63 - 1
+
+
+def encode_entry(entry: Entry) -> list:
+    return [entry.index, entry.term, int(entry.kind), entry.data]
+
+
+def encode_config(config: ClusterConfig) -> list:
+    return [sorted(config.voters), sorted(config.learners)]
+
+
+def encode_config_bytes(config: ClusterConfig) -> bytes:
+    """A configuration as the data of a CONFIG log entry."""
+    return msgpack.packb(encode_config(config))
+
+
+def _pack_field(value):
+    if isinstance(value, ClusterConfig):
+        return encode_config(value)
+    if isinstance(value, tuple):
+        return [encode_entry(e) for e in value]
+    return value
+
+
+def encode(message: Message) -> bytes:
+    cls = type(message)
+    fields = [_pack_field(getattr(message, name)) for name in _FIELDS[cls]]
+    return msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
+
+
+# --- decoding -------------------------------------------------------------
+
+
+def _int(value, what: str) -> int:
+    if type(value) is not int or not 0 <= value <= _MAX_ID:
+        raise CodecError(f"{what}: expected a non-negative integer, got {value!r:.40}")
+    return value
+
+
+def _bool(value, what: str) -> bool:
+    if type(value) is not bool:
+        raise CodecError(f"{what}: expected a boolean, got {value!r:.40}")
+    return value
+
+
+def _bytes(value, what: str) -> bytes:
+    if type(value) is not bytes:
+        raise CodecError(f"{what}: expected bytes, got {type(value).__name__}")
+    return value
+
+
+def _list(value, what: str, length: int | None = None) -> list:
+    if type(value) is not list or (length is not None and len(value) != length):
+        raise CodecError(f"{what}: expected a list of {length} items" if length else f"{what}: expected a list")
+    return value
+
+
+def decode_entry(value) -> Entry:
+    index, term, kind, data = _list(value, "entry", 4)
+    try:
+        kind = EntryKind(_int(kind, "entry kind"))
+    except ValueError as exc:
+        raise CodecError(f"entry kind: unknown kind {kind!r}") from exc
+    return Entry(_int(index, "entry index"), _int(term, "entry term"), kind, _bytes(data, "entry data"))
+
+
+def decode_config(value) -> ClusterConfig:
+    voters, learners = _list(value, "config", 2)
+    return ClusterConfig(
+        frozenset(_int(v, "voter id") for v in _list(voters, "voters")),
+        frozenset(_int(v, "learner id") for v in _list(learners, "learners")),
+    )
+
+
+def decode_config_bytes(data: bytes) -> ClusterConfig:
+    try:
+        return decode_config(msgpack.unpackb(data))
+    except CodecError:
+        raise
+    except Exception as exc:
+        raise CodecError(f"not a configuration: {exc}") from None
+
+
+def _decode_field(name: str, value):
+    if name == "entries":
+        return tuple(decode_entry(e) for e in _list(value, "entries"))
+    if name == "config":
+        return decode_config(value)
+    if name == "data":
+        return _bytes(value, name)
+    if name in ("vote_granted", "success", "done", "pre_vote", "transfer"):
+        return _bool(value, name)
+    return _int(value, name)
+
+
+def decode(payload: bytes) -> Message:
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated classes
+        raise CodecError(f"not msgpack: {exc}") from None
+    if type(obj) is not list or not obj:
+        raise CodecError("a message is a non-empty msgpack array")
+    cls = _CLASSES.get(obj[0]) if type(obj[0]) is int else None
+    if cls is None:
+        raise CodecError(f"unknown message tag {obj[0]!r:.20}")
+    names = _FIELDS[cls]
+    if len(obj) != len(names) + 1:
+        raise CodecError(f"{cls.__name__}: expected {len(names)} fields, got {len(obj) - 1}")
+    return cls(*(_decode_field(n, v) for n, v in zip(names, obj[1:])))

@@ -1,0 +1,169 @@
+"""The vocabulary of the Raft core: log entries, durable state, and the RPCs.
+
+Every message is a small frozen dataclass named after the RPC of the Raft
+paper (Figure 2, §6 and §7 of Ongaro & Ousterhout, and the Pre-Vote /
+leadership-transfer extensions of Ongaro's thesis §3.10, §9.6), with the
+paper's field names.  The sender of a message is not a field: the transport
+knows who it talks to (from its handshake), and the core is told
+`step(sender, message)`.  How these classes travel as bytes is the business
+of `rafting.raft.codec` and of nothing else.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class EntryKind(enum.IntEnum):
+    """What a log entry carries.  The core reads NOOP and CONFIG entries; it
+    never looks inside NORMAL ones (the application's commands)."""
+
+    NORMAL = 0
+    NOOP = 1  # appended by every new leader at the start of its term (§5.4.2, §8)
+    CONFIG = 2  # a membership configuration (§6); takes effect when appended
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    index: int
+    term: int
+    kind: EntryKind = EntryKind.NORMAL
+    data: bytes = b""
+
+
+@dataclass(frozen=True, slots=True)
+class ClusterConfig:
+    """Who votes and who only listens.  Learners receive the log but count
+    towards no quorum and never campaign."""
+
+    voters: frozenset[int]
+    learners: frozenset[int] = frozenset()
+
+    @property
+    def members(self) -> frozenset[int]:
+        return self.voters | self.learners
+
+    def quorum(self) -> int:
+        return len(self.voters) // 2 + 1
+
+
+@dataclass(frozen=True, slots=True)
+class HardState:
+    """What a server must persist before it answers anyone (Figure 2:
+    "Persistent state on all servers: currentTerm, votedFor")."""
+
+    term: int = 0
+    voted_for: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SnapshotMeta:
+    """The last entry a snapshot replaces, and the configuration as of it (§7)."""
+
+    last_included_index: int = 0
+    last_included_term: int = 0
+    config: ClusterConfig = field(default_factory=lambda: ClusterConfig(frozenset()))
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    meta: SnapshotMeta
+    data: bytes = b""
+
+
+# --- RPCs -----------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RequestVote:
+    """Figure 2 RequestVote, plus two flags: `pre_vote` asks "would you vote
+    for me?" without anyone changing term (thesis §9.6), and `transfer` marks
+    an election started by TimeoutNow, which may interrupt a live leader's
+    lease (thesis §3.10)."""
+
+    term: int
+    candidate_id: int
+    last_log_index: int
+    last_log_term: int
+    pre_vote: bool = False
+    transfer: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class RequestVoteResponse:
+    term: int
+    vote_granted: bool
+    pre_vote: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class AppendEntries:
+    term: int
+    leader_id: int
+    prev_log_index: int
+    prev_log_term: int
+    entries: tuple[Entry, ...]
+    leader_commit: int
+
+
+@dataclass(frozen=True, slots=True)
+class AppendEntriesResponse:
+    """On success, `match_index` is the last index the follower now shares
+    with the leader; on failure it is the `prev_log_index` it could not
+    match (so the leader can tell a stale rejection).  On a conflict the follower names the term of its
+    conflicting entry and the first index it holds of that term, so the
+    leader skips a whole term per round trip (§5.3, "fast backtracking");
+    `conflict_term` is 0 when the follower's log is simply too short, and
+    `conflict_index` is then its last index + 1."""
+
+    term: int
+    success: bool
+    match_index: int = 0
+    conflict_term: int = 0
+    conflict_index: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class InstallSnapshot:
+    """§7: one chunk of a snapshot.  `offset` is where `data` goes; `done`
+    marks the last chunk."""
+
+    term: int
+    leader_id: int
+    last_included_index: int
+    last_included_term: int
+    config: ClusterConfig
+    offset: int
+    data: bytes
+    done: bool
+
+
+@dataclass(frozen=True, slots=True)
+class InstallSnapshotResponse:
+    """`next_offset` is the offset of the next chunk the follower expects;
+    after the last chunk it is the snapshot's size and `match_index` is the
+    snapshot's last included index."""
+
+    term: int
+    next_offset: int
+    match_index: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class TimeoutNow:
+    """Leadership transfer (thesis §3.10): "start an election now"."""
+
+    term: int
+    leader_id: int
+
+
+Message = (
+    RequestVote
+    | RequestVoteResponse
+    | AppendEntries
+    | AppendEntriesResponse
+    | InstallSnapshot
+    | InstallSnapshotResponse
+    | TimeoutNow
+)

@@ -1,0 +1,46 @@
+"""The Raft core's settings, in ticks: the core has no clock.
+
+The agent process turns milliseconds into ticks (one tick is
+`tick_ms`); the defaults give a 50 ms heartbeat and a 150-300 ms
+randomized election timeout at 10 ms a tick, the figures of the design.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RaftSettings:
+    heartbeat_ticks: int = 5
+    """A leader sends AppendEntries to every follower this often."""
+    election_ticks_min: int = 15
+    """Lower end of the randomized election timeout (§5.2); also the
+    Check-Quorum period and the lease within which a live leader's followers
+    ignore vote requests."""
+    election_ticks_max: int = 30
+    """Upper end (exclusive) of the randomized election timeout."""
+    max_entries_per_message: int = 512
+    """Batching: at most this many entries in one AppendEntries."""
+    max_bytes_per_message: int = 1 << 20
+    """Batching: at most about this many bytes of entry data in one
+    AppendEntries (one entry is always allowed)."""
+    max_inflight: int = 8
+    """AppendEntries in flight to one follower before the leader waits."""
+    snapshot_chunk_bytes: int = 64 << 10
+    """InstallSnapshot sends a snapshot in chunks of this size, one chunk a
+    round trip, so a large snapshot never holds up heartbeats."""
+    pre_vote: bool = True
+    """Thesis §9.6: ask for votes without changing term first."""
+    check_quorum: bool = True
+    """A leader that has not heard from a majority within the election
+    timeout steps down; followers in touch with a leader ignore votes."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.heartbeat_ticks < self.election_ticks_min < self.election_ticks_max:
+            raise ValueError(
+                "need 0 < heartbeat_ticks < election_ticks_min < election_ticks_max, got "
+                f"{self.heartbeat_ticks}, {self.election_ticks_min}, {self.election_ticks_max}"
+            )
+        if self.max_entries_per_message < 1 or self.max_inflight < 1 or self.snapshot_chunk_bytes < 1:
+            raise ValueError("max_entries_per_message, max_inflight and snapshot_chunk_bytes must be >= 1")

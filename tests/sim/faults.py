@@ -1,0 +1,238 @@
+"""Seeded fault schedules, in the supervisor's vocabulary.
+
+`run_seed(seed)` draws a cluster size and fault rates from the seed, runs a
+fault phase in which every tick may bring a `kill`, `restart`, `pause`,
+`resume`, `kill` of the leader, `partition` (symmetric, one-way, or the leader isolated), `heal`,
+lossy or slow links (`drop`, `delay`, duplicates), proposals, leadership
+transfers, snapshots and membership changes, then heals everything and
+demands liveness: a leader, and a fresh proposal applied on every member of
+the final configuration, within a bounded number of ticks.  Any violated
+property raises `Violation` naming the seed, which replays exactly.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+
+from rafting.raft import ConfigChangeRefused, NotLeader, RaftSettings, Role
+from tests.sim.checks import Violation
+from tests.sim.world import World
+
+MAX_NODES = 7
+
+
+@dataclass
+class SimOptions:
+    fault_ticks: int = 400
+    heal_ticks: int = 400
+    snapshots: bool = True
+    membership: bool = True
+    canaries: frozenset[str] = frozenset()
+    nodes: int | None = None  # None: drawn from the seed (1 to 7)
+
+
+@dataclass
+class SimResult:
+    seed: int
+    nodes: int
+    ticks: int
+    elections: int
+    committed: int
+    faults: dict[str, int] = field(default_factory=dict)
+
+
+def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
+    n = options.nodes or random.Random(f"nodes:{seed}").choice([1, 2, 3, 3, 3, 4, 5, 5, 5, 6, 7])
+    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries)
+    rng = world.rng
+    rates = {
+        "kill": rng.choice([0.0, 0.005, 0.01, 0.02]),
+        "kill_leader": rng.choice([0.0, 0.005, 0.01, 0.03]),
+        "restart": rng.choice([0.02, 0.05]),
+        "pause": rng.choice([0.0, 0.005, 0.01]),
+        "partition": rng.choice([0.0, 0.005, 0.01, 0.02]),
+        "propose": rng.choice([0.1, 0.3, 0.6]),
+        "transfer": rng.choice([0.0, 0.005, 0.01]),
+        "snapshot": rng.choice([0.0, 0.01, 0.03]) if options.snapshots else 0.0,
+        "member": rng.choice([0.0, 0.01, 0.03]) if options.membership else 0.0,
+        "crash_mid_persist": rng.choice([0.0, 0.001, 0.005]),
+    }
+    world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
+    world.duplicate = rng.choice([0.0, 0.05, 0.2])
+    world.max_delay = rng.choice([0, 1, 2, 4, 8])
+    counts: dict[str, int] = {}
+    proposals = 0
+
+    def did(what: str) -> None:
+        counts[what] = counts.get(what, 0) + 1
+
+    for _ in range(options.fault_ticks):
+        world.tick(rates["crash_mid_persist"])
+        ids = sorted(world.nodes)
+        live = [n.id for n in world.nodes.values() if n.alive]
+        dead = [i for i in ids if i not in live]
+        if live and rng.random() < rates["kill"]:
+            world.crash(rng.choice(live)); did("kill")
+        leaders = world.leaders()
+        if leaders and rng.random() < rates["kill_leader"]:
+            world.crash(rng.choice(leaders).id); did("kill")
+        if dead and rng.random() < rates["restart"]:
+            world.restart(rng.choice(dead)); did("restart")
+        if live and rng.random() < rates["pause"]:
+            victim = rng.choice(live)
+            if world.nodes[victim].paused:
+                world.resume(victim); did("resume")
+            else:
+                world.pause(victim); did("pause")
+        if rng.random() < rates["partition"]:
+            _partition(world, rng); did("partition")
+        if world.blocked and rng.random() < 0.02:
+            world.heal(); did("heal")
+        if rng.random() < rates["propose"]:
+            proposals += 1
+            _propose(world, rng, f"{seed}:{proposals}".encode())
+        if rng.random() < rates["transfer"]:
+            _transfer(world, rng); did("transfer")
+        if rng.random() < rates["snapshot"]:
+            _snapshot(world, rng); did("snapshot")
+        if rng.random() < rates["member"]:
+            did(_change_membership(world, rng))
+
+    # Heal everything, then demand progress.
+    world.heal()
+    world.drop = world.duplicate = 0.0
+    world.max_delay = min(world.max_delay, 2)
+    for node in list(world.nodes.values()):
+        if not node.alive:
+            world.restart(node.id)
+        elif node.paused:
+            world.resume(node.id)
+    marker = f"{seed}:healed".encode()
+    marker_index = None
+    for _ in range(options.heal_ticks):
+        world.tick()
+        if marker_index is not None and _applied_everywhere(world, marker_index, marker):
+            break
+        if not _leader_holds(world, marker_index, marker):
+            marker_index = _propose_marker(world, marker)  # none yet, or it was lost
+    else:
+        state = {i: (n.raft.role.value, n.raft.term, n.raft.commit_index, sorted(n.raft.config.voters))
+                 for i, n in world.nodes.items() if n.alive}
+        raise Violation(f"seed {seed}: liveness: no new entry applied on every member within "
+                        f"{options.heal_ticks} ticks of healing; nodes {state}")
+    return SimResult(seed, n, world.now, world.checker.elections, world.checker.max_commit, counts)
+
+
+def _settings(seed: int) -> RaftSettings:
+    # Small batches and chunks make the interesting interleavings common.
+    return RaftSettings(
+        heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20,
+        max_entries_per_message=1 + seed % 4, max_inflight=1 + seed % 3, snapshot_chunk_bytes=16,
+    )
+
+
+def _propose_marker(world: World, marker: bytes) -> int | None:
+    for leader in world.leaders():
+        try:
+            index = leader.raft.propose(marker)
+        except NotLeader:
+            continue
+        world.process(leader)
+        return index
+    return None
+
+
+def _leader_holds(world: World, index: int | None, marker: bytes) -> bool:
+    for leader in world.leaders():
+        log = leader.raft.log
+        if index is not None and log.snapshot_index < index <= log.last_index and log.entry(index).data == marker:
+            return True
+    return False
+
+
+def _applied_everywhere(world: World, index: int, marker: bytes) -> bool:
+    """Has every member of the leader's configuration applied the marker?"""
+    leaders = world.leaders()
+    if len(leaders) != 1 or world.checker.applied_at.get(index, (0, b""))[1] != marker:
+        return False
+    for node_id in leaders[0].raft.config.members:
+        node = world.nodes.get(node_id)
+        if node is None or not node.alive or node.sm.index < index:
+            return False
+    return True
+
+
+def _partition(world: World, rng) -> None:
+    ids = sorted(world.nodes)
+    kind = rng.choice(["split", "one-way", "isolate-leader"])
+    if kind == "split" and len(ids) > 1:
+        world.partition(set(rng.sample(ids, rng.randint(1, len(ids) - 1))))
+    elif kind == "one-way" and len(ids) > 1:
+        a, b = rng.sample(ids, 2)
+        world.cut_one_way(a, b)
+    else:
+        for leader in world.leaders():
+            world.partition({leader.id})
+
+
+def _propose(world: World, rng, data: bytes) -> None:
+    live = world.live()
+    if not live:
+        return
+    node = rng.choice(live)
+    try:
+        node.raft.propose(data)
+    except NotLeader as refused:
+        target = world.nodes.get(refused.leader_hint)
+        if target is not None and target.alive and not target.paused:
+            try:
+                target.raft.propose(data)
+            except NotLeader:
+                return
+            node = target
+        else:
+            return
+    world.process(node)
+
+
+def _transfer(world: World, rng) -> None:
+    for leader in world.leaders():
+        voters = sorted(leader.raft.config.voters - {leader.id})
+        if voters:
+            leader.raft.transfer_leadership(rng.choice(voters))
+            world.process(leader)
+
+
+def _snapshot(world: World, rng) -> None:
+    live = [n for n in world.live() if n.raft.applied_index > n.raft.log.snapshot_index]
+    if live:
+        node = rng.choice(live)
+        # The state machine can only describe itself as of what it applied.
+        node.raft.compact(node.sm.index, node.sm.snapshot_data(world.snapshot_filler))
+        world.process(node)
+
+
+def _change_membership(world: World, rng) -> str:
+    leaders = world.leaders()
+    if not leaders:
+        return "member-none"
+    leader = leaders[0]
+    config = leader.raft.config
+    absent = [i for i in range(1, MAX_NODES + 1) if i not in config.members]
+    choice = rng.choice(["add", "promote", "remove"])
+    try:
+        if choice == "add" and absent:
+            new = rng.choice(absent)
+            world.add_node(new)
+            leader.raft.add_learner(new)
+        elif choice == "promote" and config.learners:
+            leader.raft.promote(rng.choice(sorted(config.learners)))
+        elif choice == "remove" and len(config.members) > 1:
+            leader.raft.remove(rng.choice(sorted(config.members)))
+        else:
+            return "member-skip"
+    except (ConfigChangeRefused, NotLeader):
+        return "member-refused"
+    world.process(leader)
+    return f"member-{choice}"

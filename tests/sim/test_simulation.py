@@ -1,0 +1,43 @@
+"""The deterministic simulator over many seeds, and the canaries that prove its
+checks can fail.  `python scripts/simulate.py --seeds N` runs more seeds."""
+
+import pytest
+
+from rafting.raft.node import CANARIES
+from tests.sim.checks import Violation
+from tests.sim.faults import SimOptions, run_seed
+
+# 1,000 seeds in the default run, in chunks so a failure names its range.
+CHUNK = 100
+
+
+@pytest.mark.parametrize("start", range(0, 1000, CHUNK))
+def test_safety_and_liveness_hold_for_seeds(start):
+    elections = committed = 0
+    for seed in range(start, start + CHUNK):
+        result = run_seed(seed)  # raises Violation naming the seed
+        elections += result.elections
+        committed += result.committed
+    assert elections > 0 and committed > CHUNK  # the seeds did something
+
+
+@pytest.mark.parametrize("canary", sorted(CANARIES))
+def test_canary_is_caught_within_200_seeds(canary):
+    options = SimOptions(canaries=frozenset({canary}))
+    for seed in range(200):
+        try:
+            run_seed(seed, options)
+        except Violation as caught:
+            print(f"{canary}: caught after {seed + 1} seeds: {caught}")
+            return
+    pytest.fail(f"canary {canary} survived 200 seeds: the simulator's checks are blind to it")
+
+
+def test_a_seed_replays_exactly():
+    first, second = run_seed(12345), run_seed(12345)
+    assert first == second
+
+
+def test_the_same_seed_without_faults_elects_once():
+    result = run_seed(7, SimOptions(fault_ticks=0, nodes=5))
+    assert result.elections == 1
