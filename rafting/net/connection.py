@@ -1,0 +1,119 @@
+"""One TCP connection seen as a channel of frames, and how to open one.
+
+`Connection` wraps an asyncio stream pair with a `FrameDecoder`: frames that
+arrive together are queued, so bytes that follow the handshake in the same
+read are kept for whoever reads next.  The decoder starts with the small
+handshake limit; `authenticated()` raises it to the configured maximum, so an
+unauthenticated stranger can never make a node buffer more than ~1 KiB.
+
+`dial()` is the one way out of a node: TCP connect with a timeout,
+TCP_NODELAY (Raft's messages are small and latency-bound, Nagle would add
+up to 40 ms per round trip), and the client side of the handshake.  Both the
+transport's peer links and the admin client use it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+from collections import deque
+
+from rafting.net.config import NetConfig
+from rafting.net.errors import FrameError
+from rafting.net.framing import FrameDecoder, encode_frame
+from rafting.net.handshake import HANDSHAKE_MAX_FRAME_SIZE, client_handshake
+
+log = logging.getLogger(__name__)
+
+Address = tuple[str, int]
+
+
+def format_address(addr: object) -> str:
+    if isinstance(addr, tuple) and len(addr) >= 2:
+        host, port = addr[0], addr[1]
+        return f"[{host}]:{port}" if ":" in str(host) else f"{host}:{port}"
+    return str(addr)
+
+
+def set_nodelay(writer: asyncio.StreamWriter) -> None:
+    sock = writer.get_extra_info("socket")
+    if sock is None:
+        return
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    except (OSError, AttributeError):  # not TCP, or a loop's socket stand-in without it
+        pass
+
+
+class Connection:
+    __slots__ = ("reader", "writer", "decoder", "peer", "_frames", "_chunk", "_max_frame")
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                 config: NetConfig = NetConfig()):
+        self.reader = reader
+        self.writer = writer
+        self.decoder = FrameDecoder(min(HANDSHAKE_MAX_FRAME_SIZE, config.max_frame_size))
+        self.peer = format_address(writer.get_extra_info("peername"))
+        self._frames: deque[bytes] = deque()
+        self._chunk = config.read_chunk
+        self._max_frame = config.max_frame_size
+
+    def authenticated(self) -> None:
+        self.decoder.max_frame_size = self._max_frame
+
+    async def read_frame(self) -> bytes | None:
+        """The next frame; None at a clean end of stream.  Raises FrameError
+        for a bad or truncated frame, OSError for a broken connection."""
+        while not self._frames:
+            if self.decoder.failed is not None:
+                raise self.decoder.failed
+            data = await self.reader.read(self._chunk)
+            if not data:
+                if self.decoder.buffered:
+                    raise FrameError(
+                        f"connection closed in the middle of a frame "
+                        f"({self.decoder.buffered} bytes of it received)")
+                return None
+            self._frames.extend(self.decoder.feed(data))
+        return self._frames.popleft()
+
+    def write_frame(self, payload: bytes) -> None:
+        self.writer.write(encode_frame(payload, self._max_frame))
+
+    def write_raw(self, data: bytes) -> None:
+        self.writer.write(data)
+
+    async def drain(self) -> None:
+        await self.writer.drain()
+
+    def close(self) -> None:
+        """Hang up, flushing what is already written (e.g. a reject frame)."""
+        self.writer.close()
+
+    def abort(self) -> None:
+        """Hang up now, discarding anything unsent: used for connections that
+        are broken, hostile, or to a peer that is not reading."""
+        self.writer.transport.abort()
+
+
+async def dial(addr: Address, *, cluster_id: str, token: str | bytes, role: str,
+               node_id: int | None, expect_node: int | None = None,
+               config: NetConfig = NetConfig()) -> tuple[Connection, int]:
+    """Connect to `addr` and authenticate.  Returns the connection and the
+    server's node id.  Raises OSError / TimeoutError (unreachable),
+    HandshakeError (refused or failed the proof)."""
+    host, port = addr
+    async with asyncio.timeout(config.connect_timeout):
+        reader, writer = await asyncio.open_connection(host, port, limit=config.read_chunk)
+    conn = Connection(reader, writer, config)
+    try:
+        set_nodelay(writer)
+        async with asyncio.timeout(config.handshake_timeout):
+            server = await client_handshake(conn, cluster_id=cluster_id, token=token, role=role,
+                                            node_id=node_id, expect_node=expect_node)
+    except BaseException:
+        conn.abort()
+        raise
+    conn.authenticated()
+    return conn, server
