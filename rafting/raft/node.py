@@ -307,6 +307,15 @@ class RaftNode:
         self.log.compact(meta)
         self._out_snapshot, self._out_restore = self._snapshot, False
 
+    def snapshot_due(self) -> bool:
+        """Whether the settings' policy asks the application for a snapshot
+        (by applied entries since the last one, or by bytes of log held)."""
+        s = self.settings
+        return self.applied_index > self.log.snapshot_index and (
+            self.applied_index - self.log.snapshot_index >= s.snapshot_entries
+            or self.log.data_bytes >= s.snapshot_log_bytes
+        )
+
     def add_learner(self, node_id: int) -> int:
         config = self.config
         if node_id in config.members:
@@ -344,11 +353,18 @@ class RaftNode:
         else:
             self._send_append(target)
 
-    def campaign_now(self) -> None:
-        """The transport saw the leader's connection drop: do not wait out
-        the election timeout.  The first to notice starts a (pre-)election."""
-        if self.role is Role.FOLLOWER and self._may_campaign():
-            self._campaign(pre_vote=self.settings.pre_vote)
+    def leader_unreachable(self) -> None:
+        """The transport saw the leader's connection drop (its process died):
+        forget the leader -- so this node no longer refuses votes for it --
+        and campaign after a short random delay instead of a whole election
+        timeout.  The delay, up to two heartbeats, keeps the followers that
+        all noticed at once from splitting the vote."""
+        if self.role is not Role.FOLLOWER or self.leader_id is None:
+            return
+        self.leader_id = None
+        if self._may_campaign():
+            delay = self.rng.randrange(1, 2 * self.settings.heartbeat_ticks + 1)
+            self.election_elapsed = max(0, self._timeout - delay)
 
     # --- internals: terms and roles ----------------------------------------
 

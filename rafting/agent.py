@@ -1,0 +1,495 @@
+"""One agent process: a Raft core, its disk, its sockets and its formation.
+
+The loop is the core's contract (rafting/raft/node.py) and nothing more:
+messages, ticks and proposals go into the core; after each batch the agent
+drains the core's Ready -- persist (one fsync for the whole batch: group
+commit), send, apply, advance.  Messages that arrive in the same turn of the
+event loop are stepped together before the Ready is taken, so under load one
+fsync covers many of them.  No Raft decision is made here.
+
+The formation rides on top: committed entries go to the replicated `Swarm`,
+and the leader proposes the next frame once the last one is applied and dt
+has passed (leader control), or closes each frame at its deadline with the
+inputs the agents sent it (agent control).  Every node writes what it
+applies to `applied.csv` and `positions.csv`, and what it sees of roles,
+terms and silent peers to `events.csv`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import random
+import signal
+import statistics
+import time
+from collections import deque
+from pathlib import Path
+
+from rafting.formation import (
+    Swarm, add_agent_command, draw_position, formation_command, init_command, remove_agent_command,
+)
+from rafting.net import AdminClient, NetError, ProtocolError, Transport
+from rafting.raft import AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, EntryKind, NotLeader, RaftNode, Role
+from rafting.raft.codec import CodecError, decode, encode
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, EventLog
+from rafting.settings import Settings
+from rafting.storage import DiskStorage, StorageError
+
+log = logging.getLogger(__name__)
+
+
+class Agent:
+    def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
+                 peers: dict[int, tuple[str, int]] | None = None, join: bool = False,
+                 parent_pid: int | None = None) -> None:
+        self.id = node_id
+        self.settings = settings
+        self.dir = Path(data_dir)
+        self.token = token
+        self._peers = dict(peers or {})
+        self._join = join
+        self._parent_pid = parent_pid
+        self._stopping = asyncio.Event()
+        self.exit_code = 0
+        self._process_scheduled = False
+        self._last_heard: dict[int, float] = {}
+        self._silent: set[int] = set()
+        self._role = (None, None)
+        self._config = None
+        self._proposed_frame = -1
+        self._proposed_at = 0.0
+        self._frame_started = 0.0
+        self._init_proposed_term = -1
+        self._latencies: deque[float] = deque(maxlen=10000)
+        self._waiters: dict[int, asyncio.Future] = {}
+        self._leader_client: AdminClient | None = None
+        self._input_sent_frame = -1
+        self._t0 = time.monotonic()
+        self._first_append: float | None = None  # when we first accepted a leader's AppendEntries
+
+    # --- addresses ------------------------------------------------------------
+
+    def address_of(self, node_id: int) -> tuple[str, int]:
+        return self._peers.get(node_id) or self.settings.address(node_id)
+
+    @property
+    def address(self) -> str:
+        host, port = self.address_of(self.id)
+        return f"{host}:{port}"
+
+    # --- life -------------------------------------------------------------------
+
+    async def run(self) -> int:
+        try:
+            self._open()
+        except StorageError as exc:
+            log.error("cannot open storage: %s", exc)
+            return 2
+        try:
+            await self.transport.start()
+        except NetError as exc:
+            log.error("%s", exc)
+            self.storage.close()
+            return 3
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.stop)
+        log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, self.address,
+                 self.raft.term, self.raft.log.last_index, sorted(self.raft.config.voters))
+        self._event("start", f"pid {os.getpid()}")
+        tasks = [asyncio.create_task(self._ticker()), asyncio.create_task(self._frames())]
+        if self._parent_pid:
+            tasks.append(asyncio.create_task(self._watch_parent()))
+        self._process()
+        await self._stopping.wait()
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await self._shutdown()
+        return self.exit_code
+
+    def stop(self, code: int = 0) -> None:
+        if not self._stopping.is_set():
+            self.exit_code = code
+            self._stopping.set()
+
+    def _open(self) -> None:
+        s = self.settings
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.storage = DiskStorage.open(self.dir / "raft", fsync=s.cluster.fsync)
+        founders = frozenset(range(s.cluster.agents)) if not self._peers else frozenset(self._peers)
+        initial = ClusterConfig(frozenset()) if self._join else ClusterConfig(founders)
+        self.raft = RaftNode(
+            self.id, s.raft(), random.Random(int.from_bytes(os.urandom(8), "big")),
+            initial_config=initial, hard_state=self.storage.hard_state,
+            snapshot=self.storage.snapshot, entries=list(self.storage.entries),
+        )
+        snap = self.storage.snapshot
+        self.swarm = Swarm.restore(snap.data) if snap and snap.data else Swarm(s.formation)
+        self.applied_csv = CsvLog(self.dir / "applied.csv", APPLIED_FIELDS)
+        self.positions_csv = CsvLog(self.dir / "positions.csv", POSITION_FIELDS)
+        self.events = EventLog(self.dir / "events.csv")
+        self._applied_written = self.applied_csv.last_key() or 0
+        self._frame_written = self.positions_csv.last_key()
+        self.transport = Transport(
+            self.id, self.address_of(self.id), self._peer_addresses(), s.cluster.cluster_id, self.token,
+            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down,
+        )
+
+    async def _shutdown(self) -> None:
+        self._event("stop", f"exit code {self.exit_code}")
+        if self._leader_client is not None:
+            await self._leader_client.close()
+        await self.transport.close()
+        try:
+            self.storage.close()
+        except StorageError as exc:
+            log.error("closing storage: %s", exc)
+        for f in (self.applied_csv, self.positions_csv, self.events):
+            f.close()
+
+    async def _watch_parent(self) -> None:
+        """Die with the supervisor: nodes never outlive it as orphans."""
+        while True:
+            await asyncio.sleep(0.25)
+            if os.getppid() != self._parent_pid:
+                log.warning("supervisor %d is gone; stopping", self._parent_pid)
+                self.stop()
+                return
+
+    # --- the loop ---------------------------------------------------------------
+
+    def _on_message(self, sender: int, payload: bytes) -> None:
+        try:
+            message = decode(payload)
+        except CodecError as exc:
+            raise ProtocolError(f"bad Raft message: {exc}") from None
+        self._last_heard[sender] = time.monotonic()
+        self.raft.step(sender, message)
+        self._schedule()
+
+    def _on_peer_down(self, peer: int) -> None:
+        if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
+            log.info("lost the connection to leader %d; campaigning early", peer)
+            self.raft.leader_unreachable()
+            self._schedule()
+
+    def _schedule(self) -> None:
+        """Process once at the end of this turn of the loop: one Ready, one
+        fsync, for everything that arrived meanwhile."""
+        if not self._process_scheduled:
+            self._process_scheduled = True
+            asyncio.get_running_loop().call_soon(self._process)
+
+    async def _ticker(self) -> None:
+        tick = self.settings.timing.tick_ms / 1000
+        start, done = time.monotonic(), 0
+        while True:
+            due = int((time.monotonic() - start) / tick)
+            for _ in range(min(due - done, 10)):  # catch up after a pause, boundedly
+                self.raft.tick()
+            done = due
+            self._watch_followers()
+            self._process()
+            await asyncio.sleep(max(0.0, start + (done + 1) * tick - time.monotonic()))
+
+    def _process(self) -> None:
+        self._process_scheduled = False
+        raft = self.raft
+        try:
+            while raft.has_ready():
+                rd = raft.ready()
+                st = self.storage
+                if rd.snapshot is not None:
+                    st.save_snapshot(rd.snapshot)
+                if rd.truncate_from is not None:
+                    st.truncate_from(rd.truncate_from)
+                if rd.entries:
+                    st.append(rd.entries)
+                if rd.hard_state is not None:
+                    st.save_hard_state(rd.hard_state)
+                if rd.entries or rd.truncate_from is not None:
+                    st.sync()
+                for dst, message in rd.messages:
+                    self.transport.send(dst, encode(message))
+                    if self._first_append is None and type(message) is AppendEntriesResponse and message.success:
+                        self._first_append = time.monotonic()
+                        self._event("first-append", f"{(self._first_append - self._t0) * 1000:.1f} ms after start")
+                if rd.snapshot is not None and rd.restore:
+                    self.swarm = Swarm.restore(rd.snapshot.data)
+                    self._event("snapshot", f"installed from the leader at index {rd.snapshot.meta.last_included_index}")
+                self._apply(rd.committed)
+                raft.advance(rd)
+        except StorageError as exc:
+            log.critical("storage failed, stopping rather than carrying on: %s", exc)
+            self.stop(4)
+            return
+        self._observe()
+
+    def _apply(self, committed) -> None:
+        rows = []
+        for entry in committed:
+            outcome = None
+            if entry.kind is EntryKind.NORMAL:
+                before = self.swarm.frame
+                outcome = self.swarm.apply(entry.data)
+                if outcome.applied and (self.swarm.frame != before or outcome.kind == "init"):
+                    self._write_frame()
+            if entry.index > self._applied_written:
+                kind = outcome.kind if outcome is not None else entry.kind.name.lower()
+                rows.append((entry.index, entry.term, kind, self.swarm.digest()))
+                self._applied_written = entry.index
+            waiter = self._waiters.pop(entry.index, None)
+            if waiter is not None and not waiter.done():
+                waiter.set_result(entry.term)
+        if rows:
+            self.applied_csv.write_many(rows)
+        if committed and self.raft.snapshot_due():
+            index = self.raft.applied_index
+            self.raft.compact(index, self.swarm.snapshot())
+            self._event("snapshot", f"compacted the log up to index {index}")
+
+    def _write_frame(self) -> None:
+        frame = self.swarm.frame
+        if self._frame_written is not None and frame <= self._frame_written:
+            return  # written before a restart
+        self.positions_csv.write_many(self.swarm.rows())
+        self._frame_written = frame
+        if self._proposed_frame == frame and self.raft.role is Role.LEADER:
+            self._latencies.append(time.monotonic() - self._proposed_at)
+
+    # --- what the node sees -------------------------------------------------------
+
+    def _event(self, kind: str, detail: str = "", node: int | None = None) -> None:
+        node = self.id if node is None else node
+        host, port = self.address_of(node)
+        self.events.write(kind, self.swarm.frame, node, f"{host}:{port}", self.raft.term, detail)
+
+    def _observe(self) -> None:
+        raft = self.raft
+        role = (raft.role, raft.term)
+        if role != self._role:
+            old = self._role[0]
+            if raft.role is Role.CANDIDATE:
+                self._event("candidate")
+            elif raft.role is Role.LEADER:
+                self._event("leader")
+                self._silent.clear()
+                now = time.monotonic()
+                self._last_heard.update({p: now for p in raft.config.members})
+            elif old is Role.LEADER:
+                self._event("stepdown")
+            self._role = role
+        if raft.config != self._config:
+            if self._config is not None:
+                self._event("config", f"voters {sorted(raft.config.voters)} learners {sorted(raft.config.learners)}")
+            self._config = raft.config
+            self.transport.set_peers(self._peer_addresses())
+
+    def _peer_addresses(self) -> dict[int, tuple[str, int]]:
+        members = set(self.raft.config.members) if hasattr(self, "raft") else set()
+        members |= set(self._peers)
+        return {p: self.address_of(p) for p in members if p != self.id}
+
+    def _watch_followers(self) -> None:
+        """As leader, name a follower silent for an election timeout a
+        `failure`, and its return a `recovery` (the paper's Table III)."""
+        if self.raft.role is not Role.LEADER:
+            return
+        now = time.monotonic()
+        limit = self.settings.timing.election_min_ms / 1000
+        for peer in self.raft.config.members - {self.id}:
+            quiet = now - self._last_heard.get(peer, now) > limit
+            if quiet and peer not in self._silent:
+                self._silent.add(peer)
+                self._event("failure", "silent for an election timeout", node=peer)
+                if self.settings.cluster.leave_on_failure:
+                    self._leave_formation(peer)
+            elif not quiet and peer in self._silent:
+                self._silent.discard(peer)
+                self._event("recovery", "heard from again", node=peer)
+
+    def _leave_formation(self, peer: int) -> None:
+        formation = [a for a in self.swarm.formation if a != peer and a not in self._silent]
+        if peer in self.swarm.formation and formation:
+            self._propose_quietly(formation_command(formation))
+
+    # --- the formation -------------------------------------------------------------
+
+    async def _frames(self) -> None:
+        period = self.settings.formation.dt
+        while True:
+            await asyncio.sleep(period / 10)
+            try:
+                self._drive_frame(period)
+            except (NotLeader, ConfigChangeRefused):
+                pass
+            self._process()
+
+    def _drive_frame(self, period: float) -> None:
+        raft, swarm, now = self.raft, self.swarm, time.monotonic()
+        limit = self.settings.cluster.frames
+        if self.settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents:
+            self._send_own_input()
+        if raft.role is not Role.LEADER or raft.log.term_at(raft.commit_index) != raft.term:
+            return  # only a leader whose term has begun (its no-op committed) drives
+        if not swarm.initialized:
+            if self._init_proposed_term != raft.term:
+                agents = sorted(raft.config.voters)
+                self._init_proposed_term = raft.term
+                raft.propose(init_command(agents, settings=swarm.settings))
+            return
+        if limit and swarm.frame >= limit:
+            return
+        waiting = self._proposed_frame > swarm.frame and now - self._proposed_at < 1.0
+        if waiting or now - self._frame_started < period:
+            return
+        self._frame_started = now if now - self._frame_started > 2 * period else self._frame_started + period
+        command = swarm.next_step_command() if swarm.settings.control == "leader" else swarm.next_close_command()
+        raft.propose(command)
+        self._proposed_frame, self._proposed_at = swarm.frame + 1, now
+
+    def _send_own_input(self) -> None:
+        swarm = self.swarm
+        if self._input_sent_frame == swarm.frame + 1:
+            return
+        self._input_sent_frame = swarm.frame + 1
+        command = swarm.next_input_command(self.id)
+        if self.raft.role is Role.LEADER:
+            self.raft.propose(command)
+        elif self.raft.leader_id is not None:
+            asyncio.ensure_future(self._forward(command, self.raft.leader_id))
+
+    async def _forward(self, data: bytes, leader: int) -> None:
+        """Agent control: an agent's own input goes to the leader over the
+        admin protocol (a follower refuses proposals; see rafting/raft/node.py)."""
+        try:
+            if self._leader_client is None or self._leader_client.addr != self.address_of(leader):
+                if self._leader_client is not None:
+                    await self._leader_client.close()
+                self._leader_client = AdminClient(self.address_of(leader), self.settings.cluster.cluster_id, self.token)
+            await self._leader_client.request({"op": "propose", "data": data})
+        except Exception as exc:  # the leader may be gone; the next frame retries
+            log.debug("forwarding input to %d failed: %s", leader, exc)
+            self._input_sent_frame = -1
+
+    def _propose_quietly(self, data: bytes) -> int | None:
+        try:
+            index = self.raft.propose(data)
+        except NotLeader:
+            return None
+        self._schedule()
+        return index
+
+    # --- admin -------------------------------------------------------------------------
+
+    async def _on_admin(self, request: dict) -> dict:
+        op = request.get("op")
+        handler = getattr(self, f"_admin_{op}", None) if isinstance(op, str) else None
+        if handler is None:
+            return {"error": f"unknown op {op!r}"}
+        try:
+            result = handler(request)
+            if asyncio.iscoroutine(result):
+                result = await result
+        except NotLeader as exc:
+            return {"error": str(exc), "leader": exc.leader_hint}
+        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:
+            return {"error": f"{type(exc).__name__}: {exc}"}
+        self._schedule()
+        return result
+
+    def _admin_status(self, request: dict) -> dict:
+        raft, swarm = self.raft, self.swarm
+        status = raft.status()
+        status.update(
+            pid=os.getpid(), address=self.address, frame=swarm.frame, initialized=swarm.initialized,
+            formation=list(swarm.formation), agents=list(swarm.agents),
+            max_error=_max_error(swarm),
+            progress={str(p): pr.match for p, pr in raft.progress.items()},
+            silent=sorted(self._silent), latency_ms=self._latency_summary(),
+            snapshot_index=raft.log.snapshot_index,
+        )
+        return status
+
+    def _latency_summary(self) -> dict:
+        if not self._latencies:
+            return {}
+        ms = sorted(x * 1000 for x in self._latencies)
+        return {"count": len(ms), "p50": statistics.median(ms), "p99": ms[min(len(ms) - 1, int(len(ms) * 0.99))]}
+
+    def _admin_transfer(self, request: dict) -> dict:
+        target = request.get("target")
+        raft = self.raft
+        if raft.role is not Role.LEADER:
+            raise NotLeader(raft.leader_id)
+        if target is None:
+            candidates = [p for p in raft.config.voters if p != self.id]
+            if not candidates:
+                raise ValueError("no other voter to transfer to")
+            target = max(candidates, key=lambda p: raft.progress[p].match)
+        raft.transfer_leadership(int(target))
+        self._event("transfer", f"leadership to {target}")
+        return {"ok": True, "target": target}
+
+    def _admin_add_learner(self, request: dict) -> dict:
+        return {"index": self.raft.add_learner(int(request["id"]))}
+
+    def _admin_promote(self, request: dict) -> dict:
+        return {"index": self.raft.promote(int(request["id"]))}
+
+    def _admin_remove(self, request: dict) -> dict:
+        return {"index": self.raft.remove(int(request["id"]))}
+
+    def _admin_join_formation(self, request: dict) -> dict:
+        """Put an agent into the formation: a known one back in, a new one
+        added at a position drawn from the run's seed."""
+        agent = int(request["id"])
+        if agent in self.swarm.agents:
+            formation = sorted(set(self.swarm.formation) | {agent})
+            return {"index": self.raft.propose(formation_command(formation))}
+        position = draw_position(self.swarm.settings, agent)
+        return {"index": self.raft.propose(add_agent_command(agent, position))}
+
+    def _admin_leave_formation(self, request: dict) -> dict:
+        return {"index": self.raft.propose(remove_agent_command(int(request["id"])))}
+
+    def _admin_formation(self, request: dict) -> dict:
+        return {"index": self.raft.propose(formation_command([int(a) for a in request["agents"]]))}
+
+    def _admin_partition(self, request: dict) -> dict:
+        peers = [int(p) for p in request.get("peers", [])]
+        self.transport.block(peers)
+        self._event("partition", f"dropping traffic with {sorted(peers)}")
+        return {"ok": True}
+
+    def _admin_heal(self, request: dict) -> dict:
+        self.transport.heal()
+        self._event("heal")
+        return {"ok": True}
+
+    def _admin_shutdown(self, request: dict) -> dict:
+        asyncio.get_running_loop().call_later(0.05, self.stop)
+        return {"ok": True}
+
+    async def _admin_propose(self, request: dict) -> dict:
+        """Propose `data`; with `wait`, answer once it is applied here, with
+        the commit latency seen by this (leading) node."""
+        data = request["data"]
+        if not isinstance(data, bytes):
+            raise TypeError("data must be bytes")
+        began = time.perf_counter()
+        index = self.raft.propose(data)
+        self._process()
+        if not request.get("wait"):
+            return {"index": index}
+        waiter = self._waiters[index] = asyncio.get_running_loop().create_future()
+        term = await asyncio.wait_for(waiter, timeout=float(request.get("timeout", 5.0)))
+        return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}
+
+
+def _max_error(swarm: Swarm) -> float | None:
+    errors = [e for e in swarm.errors() if e == e]  # agents outside the formation have NaN
+    return float(max(errors)) if errors else None

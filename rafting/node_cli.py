@@ -1,0 +1,98 @@
+"""`rafting-node`: run one agent -- one process, one Raft node -- in the foreground.
+
+    rafting-node --id 0 --agents 5 --data-dir runs/manual/nodes/0 --token-file runs/manual/token
+
+Node i listens on host:base_port+i; the founding members are 0 .. agents-1
+(or those named by --peers).  A node started with --join begins outside the
+cluster and waits for the leader to add it.  Settings may come from a
+cluster.toml (--config) with options laid over it.  SIGTERM stops it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+from rafting.agent import Agent
+from rafting.settings import Settings, SettingsError, add_options, from_options
+
+
+def parse_peers(text: str) -> dict[int, tuple[str, int]]:
+    peers = {}
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        try:
+            node, addr = item.split("=", 1)
+            host, port = addr.rsplit(":", 1)
+            peers[int(node)] = (host, int(port))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"peer {item!r} is not ID=HOST:PORT") from None
+    return peers
+
+
+def read_token(args) -> str:
+    if args.token_file:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            raise SystemExit(f"rafting-node: cannot read token file: {exc}")
+    else:
+        token = os.environ.get("RAFTING_TOKEN", "")
+    if not token:
+        raise SystemExit("rafting-node: no cluster token: give --token-file or set RAFTING_TOKEN")
+    return token
+
+
+def load_settings(args) -> Settings:
+    base = Settings()
+    if args.config:
+        try:
+            with open(args.config, "rb") as f:
+                data = tomllib.load(f)
+            base = Settings.from_dict({k: v for k, v in data.items() if k in ("cluster", "timing", "formation")},
+                                      str(args.config))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise SystemExit(f"rafting-node: {args.config}: {exc}")
+    return from_options(args, base).validate()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="rafting-node", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    parser.add_argument("--id", type=int, required=True, help="this node's id (its agent's number)")
+    parser.add_argument("--data-dir", type=Path, required=True, help="where the node keeps its log and CSV files")
+    parser.add_argument("--token-file", help="file holding the cluster token (else $RAFTING_TOKEN)")
+    parser.add_argument("--peers", type=parse_peers, help="ID=HOST:PORT,... of the founding members "
+                        "(default: 0..agents-1 on host:base_port+i)")
+    parser.add_argument("--join", action="store_true", help="start outside the cluster, to be added by the leader")
+    parser.add_argument("--config", type=Path, help="a cluster.toml to take settings from")
+    parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
+    parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
+    add_options(parser, only={"cluster": {"agents", "host", "base_port", "cluster_id", "fsync", "frames",
+                                          "leave_on_failure", "snapshot_entries"},
+                              "timing": {"tick_ms", "heartbeat_ms", "election_min_ms", "election_max_ms"},
+                              "formation": {"law", "k", "dt", "radius", "center", "control", "seed", "graph", "spread"}})
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format=f"%(asctime)s node {args.id} %(levelname)s %(name)s: %(message)s")
+    try:
+        settings = load_settings(args)
+    except SettingsError as exc:
+        parser.error(str(exc))
+    token = read_token(args)
+    agent = Agent(args.id, settings, args.data_dir, token, peers=args.peers, join=args.join,
+                  parent_pid=args.exit_with_parent)
+    try:
+        import uvloop
+        runner = uvloop.run
+    except ImportError:  # pragma: no cover - uvloop is a dependency, but not on every platform
+        runner = asyncio.run
+    return runner(agent.run())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

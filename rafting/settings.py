@@ -1,0 +1,231 @@
+"""Every setting of a run, defined once.
+
+Three frozen dataclasses -- `ClusterSettings` (processes, ports, disks),
+`TimingSettings` (Raft's clocks, in milliseconds) and the formation's own
+`FormationSettings` -- make up `Settings`.  The same definitions feed the
+command-line options of `rafting-node` and `rafting-cluster` (their help is
+the field's docstring), the `[cluster]`, `[timing]` and `[formation]` tables
+of scenario files and of a run's `cluster.toml`, and the nodes themselves.
+Unknown keys and wrong types are refused with the key and the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import math
+import typing
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from rafting.formation import FormationSettings
+from rafting.raft import RaftSettings
+
+
+class SettingsError(ValueError):
+    """A setting with a wrong name, type or value."""
+
+
+@dataclass(frozen=True)
+class ClusterSettings:
+    agents: int = 5
+    """Number of agents (one Raft node process each) the cluster starts with."""
+    host: str = "127.0.0.1"
+    """Address the nodes listen on (loopback unless you mean it)."""
+    base_port: int = 4321
+    """Node i listens on base_port + i."""
+    cluster_id: str = "rafting"
+    """Name of the cluster, checked in every handshake."""
+    fsync: str = "always"
+    """"always": fsync before answering (group commit); "never": leave it to the OS."""
+    frames: int = 0
+    """Stop after this many frames (0: run until stopped)."""
+    leave_on_failure: bool = False
+    """When the leader finds an agent unresponsive, take it out of the formation."""
+    snapshot_entries: int = 2000
+    """Snapshot the state machine after this many applied entries."""
+
+    def validate(self) -> None:
+        if self.agents < 1:
+            raise SettingsError(f"agents must be at least 1, got {self.agents}")
+        if not 0 < self.base_port < 65536 or self.base_port + self.agents > 65536:
+            raise SettingsError(f"base_port {self.base_port} leaves no room for {self.agents} agents")
+        if self.fsync not in ("always", "never"):
+            raise SettingsError(f'fsync must be "always" or "never", got {self.fsync!r}')
+        if self.frames < 0 or self.snapshot_entries < 1:
+            raise SettingsError("frames must be >= 0 and snapshot_entries >= 1")
+
+
+@dataclass(frozen=True)
+class TimingSettings:
+    tick_ms: float = 10.0
+    """One tick of the Raft core, in milliseconds."""
+    heartbeat_ms: float = 50.0
+    """Leader heartbeat interval."""
+    election_min_ms: float = 150.0
+    """Lower end of the randomized election timeout."""
+    election_max_ms: float = 300.0
+    """Upper end of the randomized election timeout."""
+
+    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries) -> RaftSettings:
+        ticks = lambda ms: max(1, round(ms / self.tick_ms))  # noqa: E731
+        try:
+            return RaftSettings(
+                heartbeat_ticks=ticks(self.heartbeat_ms),
+                election_ticks_min=ticks(self.election_min_ms),
+                election_ticks_max=ticks(self.election_max_ms),
+                snapshot_entries=snapshot_entries,
+            )
+        except ValueError as exc:
+            raise SettingsError(f"timing: {exc}") from None
+
+    def validate(self) -> None:
+        if not self.tick_ms > 0:
+            raise SettingsError(f"tick_ms must be positive, got {self.tick_ms}")
+        self.raft()
+
+
+@dataclass(frozen=True)
+class Settings:
+    cluster: ClusterSettings = ClusterSettings()
+    timing: TimingSettings = TimingSettings()
+    formation: FormationSettings = FormationSettings()
+
+    def validate(self) -> "Settings":
+        self.cluster.validate()
+        self.timing.validate()
+        try:
+            self.formation.validate(self.cluster.agents)
+        except ValueError as exc:
+            raise SettingsError(f"formation: {exc}") from None
+        return self
+
+    def raft(self) -> RaftSettings:
+        return self.timing.raft(self.cluster.snapshot_entries)
+
+    def address(self, node_id: int) -> tuple[str, int]:
+        return self.cluster.host, self.cluster.base_port + node_id
+
+    # --- TOML ------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {f.name: _table(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "settings") -> "Settings":
+        parts = {}
+        for name, part in PARTS.items():
+            table = data.get(name, {})
+            if not isinstance(table, Mapping):
+                raise SettingsError(f"{where}: [{name}] must be a table")
+            parts[name] = build(part, table, f"{where} [{name}]")
+        unknown = set(data) - set(PARTS)
+        if unknown:
+            raise SettingsError(f"{where}: unknown table(s) {sorted(unknown)}")
+        return cls(**parts)
+
+
+PARTS = {"cluster": ClusterSettings, "timing": TimingSettings, "formation": FormationSettings}
+
+
+def _types(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _table(obj) -> dict[str, Any]:
+    out = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def coerce(value: Any, kind: Any, key: str) -> Any:
+    """Check (and gently convert) one value against its field's type."""
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+    elif kind is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif kind is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            return float(value)
+    elif kind is str:
+        if isinstance(value, str):
+            return value
+    elif typing.get_origin(kind) is tuple:
+        args = typing.get_args(kind)
+        if isinstance(value, (list, tuple)) and len(value) == len(args):
+            return tuple(coerce(v, a, key) for v, a in zip(value, args))
+    raise SettingsError(f"{key}: expected {getattr(kind, '__name__', kind)}, got {value!r}")
+
+
+def build(cls, table: Mapping[str, Any], where: str):
+    types = _types(cls)
+    unknown = set(table) - set(types)
+    if unknown:
+        raise SettingsError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(types)}")
+    values = {key: coerce(value, types[key], f"{where} {key}") for key, value in table.items()}
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+
+
+# --- command-line options ----------------------------------------------------------
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (its help text)."""
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    docs, body = {}, tree.body[0].body
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def add_options(parser: argparse.ArgumentParser, only: Mapping[str, set[str]] | None = None) -> None:
+    """Add `--field-name` options for the fields of every part of Settings
+    (or only those named in `only`, by part).  Unset options stay None."""
+    for name, cls in PARTS.items():
+        docs = field_docs(cls)
+        group = parser.add_argument_group(f"{name} settings")
+        for f in fields(cls):
+            if only is not None and f.name not in only.get(name, set()):
+                continue
+            flag = "--" + f.name.replace("_", "-")
+            kind = _types(cls)[f.name]
+            help_text = f"{docs.get(f.name, '')} (default: {_default(f)})"
+            if kind is bool:
+                group.add_argument(flag, dest=f"{name}.{f.name}", action=argparse.BooleanOptionalAction,
+                                   default=None, help=help_text)
+            elif typing.get_origin(kind) is tuple:
+                group.add_argument(flag, dest=f"{name}.{f.name}", type=float, nargs=len(typing.get_args(kind)),
+                                   default=None, help=help_text, metavar="V")
+            else:
+                group.add_argument(flag, dest=f"{name}.{f.name}", type=kind, default=None, help=help_text)
+
+
+def _default(f: dataclasses.Field) -> Any:
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+def from_options(args: argparse.Namespace, base: Settings = Settings()) -> Settings:
+    """`base` with every option the user gave laid over it."""
+    parts = {}
+    for name in PARTS:
+        current = getattr(base, name)
+        changes = {}
+        for f in fields(current):
+            value = getattr(args, f"{name}.{f.name}", None)
+            if value is not None:
+                changes[f.name] = tuple(value) if isinstance(value, list) else value
+        parts[name] = dataclasses.replace(current, **changes) if changes else current
+    return Settings(**parts)
