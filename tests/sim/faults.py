@@ -12,6 +12,7 @@ property raises `Violation` naming the seed, which replays exactly.
 
 from __future__ import annotations
 
+import heapq
 import random
 from dataclasses import dataclass, field
 
@@ -57,11 +58,19 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
         "snapshot": rng.choice([0.0, 0.01, 0.03]) if options.snapshots else 0.0,
         "member": rng.choice([0.0, 0.01, 0.03]) if options.membership else 0.0,
         "crash_mid_persist": rng.choice([0.0, 0.001, 0.005]),
+        # A chaos script's favourite: kill the leader right after it proposed,
+        # while its AppendEntries are still on the wire (Figure 8's recipe).
+        "kill_after_propose": rng.choice([0.0, 0.0, 0.02, 0.1]),
+        # Figure 8's other half: the leader's last words reach one follower only.
+        "partial_then_kill": rng.choice([0.0, 0.0, 0.0, 0.01, 0.03]),
+        # ... and a new leader that dies before its no-op is anywhere.
+        "kill_new_leader": rng.choice([0.0, 0.0, 0.0, 0.2, 0.5]),
     }
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
     world.max_delay = rng.choice([0, 1, 2, 4, 8])
     counts: dict[str, int] = {}
+    doomed: set[int] = set()  # terms whose leader had its chance
     proposals = 0
 
     def did(what: str) -> None:
@@ -76,7 +85,13 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
             world.crash(rng.choice(live)); did("kill")
         leaders = world.leaders()
         if leaders and rng.random() < rates["kill_leader"]:
-            world.crash(rng.choice(leaders).id); did("kill")
+            victim = rng.choice(leaders).id
+            world.crash(victim); did("kill")
+            # Its sockets close at once: the followers that see it may campaign early.
+            for node in world.live():
+                if node.raft.leader_id == victim and rng.random() < 0.8:
+                    node.raft.leader_unreachable()
+                    world.process(node)
         if dead and rng.random() < rates["restart"]:
             world.restart(rng.choice(dead)); did("restart")
         if live and rng.random() < rates["pause"]:
@@ -91,7 +106,17 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
             world.heal(); did("heal")
         if rng.random() < rates["propose"]:
             proposals += 1
-            _propose(world, rng, f"{seed}:{proposals}".encode())
+            proposer = _propose(world, rng, f"{seed}:{proposals}".encode())
+            if proposer is not None and rng.random() < rates["kill_after_propose"]:
+                world.crash(proposer.id); did("kill")
+        if rng.random() < rates["partial_then_kill"]:
+            _partial_then_kill(world, rng, f"{seed}:{proposals}:last".encode()); did("kill")
+        for leader in world.leaders():
+            term = leader.raft.term
+            if term not in doomed and rng.random() < rates["kill_new_leader"]:
+                _cut_off(world, rng, leader)
+                world.crash(leader.id); did("kill")
+            doomed.add(term)
         if rng.random() < rates["transfer"]:
             _transfer(world, rng); did("transfer")
         if rng.random() < rates["snapshot"]:
@@ -128,7 +153,7 @@ def _settings(seed: int) -> RaftSettings:
     # Small batches and chunks make the interesting interleavings common.
     return RaftSettings(
         heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20,
-        max_entries_per_message=1 + seed % 4, max_inflight=1 + seed % 3, snapshot_chunk_bytes=16,
+        max_entries_per_message=(1, 1, 2, 4)[seed % 4], max_inflight=1 + seed % 3, snapshot_chunk_bytes=16,
     )
 
 
@@ -176,10 +201,12 @@ def _partition(world: World, rng) -> None:
             world.partition({leader.id})
 
 
-def _propose(world: World, rng, data: bytes) -> None:
+def _propose(world: World, rng, data: bytes):
+    """Propose on a random node, or on the leader it names; returns the node
+    that took the proposal, if any."""
     live = world.live()
     if not live:
-        return
+        return None
     node = rng.choice(live)
     try:
         node.raft.propose(data)
@@ -189,11 +216,34 @@ def _propose(world: World, rng, data: bytes) -> None:
             try:
                 target.raft.propose(data)
             except NotLeader:
-                return
+                return None
             node = target
         else:
-            return
+            return None
     world.process(node)
+    return node
+
+
+def _partial_then_kill(world: World, rng, data: bytes) -> None:
+    """The leader proposes, its messages reach one follower only, and it dies."""
+    for leader in world.leaders():
+        try:
+            for n in range(rng.randint(1, 3)):
+                leader.raft.propose(data + bytes([n]))
+        except NotLeader:
+            return
+        world.process(leader)
+        _cut_off(world, rng, leader)
+        world.crash(leader.id)
+        return
+
+
+def _cut_off(world: World, rng, leader) -> None:
+    """Lose what `leader` has on the wire, but to one follower at most."""
+    others = sorted(leader.raft.config.members - {leader.id})
+    keep = rng.choice(others + [None])
+    world.queue = [m for m in world.queue if m[2] != leader.id or m[3] == keep]
+    heapq.heapify(world.queue)
 
 
 def _transfer(world: World, rng) -> None:
