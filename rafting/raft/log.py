@@ -22,6 +22,7 @@ class RaftLog:
         self.snapshot_index = snapshot.last_included_index
         self.snapshot_term = snapshot.last_included_term
         self.entries: list[Entry] = []
+        self.data_bytes = 0  # entry data held, for the snapshot policy
         # (index, config) for the snapshot's config and each config entry held.
         self._configs: list[tuple[int, ClusterConfig]] = [(self.snapshot_index, snapshot.config)]
         for entry in entries:
@@ -97,6 +98,7 @@ class RaftLog:
     def append(self, entry: Entry) -> None:
         assert entry.index == self.last_index + 1, (entry.index, self.last_index)
         self.entries.append(entry)
+        self.data_bytes += len(entry.data)
         if entry.kind is EntryKind.CONFIG:
             self._configs.append((entry.index, self._decode_config(entry.data)))
 
@@ -104,6 +106,8 @@ class RaftLog:
         """Drop every entry at `index` and after (§5.3: a conflicting entry
         and all that follow it)."""
         assert index > self.snapshot_index
+        cut = self.entries[index - self.snapshot_index - 1 :]
+        self.data_bytes -= sum(len(e.data) for e in cut)
         del self.entries[index - self.snapshot_index - 1 :]
         while len(self._configs) > 1 and self._configs[-1][0] >= index:
             self._configs.pop()
@@ -119,6 +123,7 @@ class RaftLog:
         self.snapshot_index = meta.last_included_index
         self.snapshot_term = meta.last_included_term
         self.entries = []
+        self.data_bytes = 0
         self._configs = [(self.snapshot_index, meta.config)]
         for entry in keep:
             self.append(entry)

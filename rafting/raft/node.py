@@ -16,9 +16,9 @@ is ticks, randomness an injected `random.Random`.
 
 Roles follow Figure 2 with Pre-Vote (a follower first asks whether it could
 win, so a node that rejoins after a partition does not bump everyone's term)
-and Check-Quorum (a leader that lost touch with a majority steps down within
-an election timeout; followers that hear from a leader ignore vote
-requests), both from Ongaro's thesis §9.6 and §6.2.
+and Check-Quorum (a leader that heard from no majority during a whole
+election timeout steps down at its end -- at most two timeouts after the
+cut; followers that hear from a leader ignore vote requests), both from Ongaro's thesis §9.6 and §6.2.
 
 Membership changes are single-server changes (thesis §4.1): add a learner,
 promote a learner to voter, remove a member.  A configuration takes effect
@@ -255,7 +255,7 @@ class RaftNode:
             last = self.log.last_index
             for peer, pr in self.progress.items():
                 if pr.mode is Mode.REPLICATE and pr.next > last and not pr.inflight:
-                    self._send_append(peer, heartbeat=True)
+                    self._tell_commit(peer, pr)
         hard_state = None
         if self._hs_dirty:
             vote = None if "vote_not_persisted" in self._bugs else self.voted_for
@@ -587,14 +587,13 @@ class RaftNode:
             return
         if heartbeat and pr.mode is Mode.REPLICATE and (pr.inflight or pr.next > last):
             # A bare heartbeat at what the follower surely has.
-            prev = max(pr.match, self.log.snapshot_index)
-            self._send(peer, AppendEntries(
-                self.term, self.id, prev, self.log.term_at(prev), (), min(self.commit_index, prev)))
+            self._tell_commit(peer, pr)
             return
         prev = pr.next - 1
         entries = self._batch(pr.next, last)
         self._send(peer, AppendEntries(
             self.term, self.id, prev, self.log.term_at(prev), tuple(entries), self.commit_index))
+        pr.commit_sent = max(pr.commit_sent, min(self.commit_index, prev + len(entries)))
         if pr.mode is Mode.PROBE:
             pr.paused = True
         elif entries:
@@ -602,6 +601,14 @@ class RaftNode:
             pr.inflight.append(entries[-1].index)
         if pr.mode is Mode.REPLICATE and pr.next <= last and len(pr.inflight) < self.settings.max_inflight:
             self._send_append(peer)
+
+    def _tell_commit(self, peer: int, pr: Progress) -> None:
+        """A bare heartbeat at what the follower surely has, carrying the
+        commit index as far as that goes."""
+        prev = max(pr.match, self.log.snapshot_index)
+        commit = min(self.commit_index, prev)
+        self._send(peer, AppendEntries(self.term, self.id, prev, self.log.term_at(prev), (), commit))
+        pr.commit_sent = max(pr.commit_sent, commit)
 
     def _batch(self, start: int, last: int) -> list[Entry]:
         s = self.settings
@@ -652,6 +659,8 @@ class RaftNode:
                 self._send(sender, TimeoutNow(self.term, self.id))
             if pr.next <= self.log.last_index:
                 self._send_append(sender)
+            elif pr.commit_sent < min(self.commit_index, pr.match):
+                self._tell_commit(sender, pr)  # it answered after the commit moved
             return
         if msg.match_index <= pr.match or pr.mode is Mode.SNAPSHOT:
             return  # stale: we already know it has more than that

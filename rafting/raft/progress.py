@@ -35,6 +35,7 @@ class Progress:
     progressed: bool = False  # match moved since the last heartbeat
     snapshot_index: int = 0  # SNAPSHOT: which snapshot we are sending
     snapshot_offset: int = 0  # SNAPSHOT: the next chunk's offset
+    commit_sent: int = 0  # the highest leader_commit we told it
 
     def probe(self, next_index: int) -> None:
         self.mode = Mode.PROBE

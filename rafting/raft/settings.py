@@ -30,6 +30,10 @@ class RaftSettings:
     snapshot_chunk_bytes: int = 64 << 10
     """InstallSnapshot sends a snapshot in chunks of this size, one chunk a
     round trip, so a large snapshot never holds up heartbeats."""
+    snapshot_entries: int = 8192
+    """Suggest a snapshot once this many entries were applied since the last."""
+    snapshot_log_bytes: int = 32 << 20
+    """... or once the log holds this many bytes of entry data."""
     pre_vote: bool = True
     """Thesis §9.6: ask for votes without changing term first."""
     check_quorum: bool = True

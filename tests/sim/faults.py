@@ -64,7 +64,7 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
         # Figure 8's other half: the leader's last words reach one follower only.
         "partial_then_kill": rng.choice([0.0, 0.0, 0.0, 0.01, 0.03]),
         # ... and a new leader that dies before its no-op is anywhere.
-        "kill_new_leader": rng.choice([0.0, 0.0, 0.0, 0.2, 0.5]),
+        "kill_new_leader": rng.choice([0.0, 0.0, 0.2, 0.5]),
     }
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
