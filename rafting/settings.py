@@ -113,6 +113,9 @@ class Settings:
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return {f.name: _table(getattr(self, f.name)) for f in fields(self)}
 
+    def to_toml(self) -> str:
+        return dump_toml(self.to_dict())
+
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "settings") -> "Settings":
         parts = {}
@@ -128,6 +131,29 @@ class Settings:
 
 
 PARTS = {"cluster": ClusterSettings, "timing": TimingSettings, "formation": FormationSettings}
+
+
+def dump_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
+    """TOML for tables of scalars and flat lists (all our settings need)."""
+    out = []
+    for name, table in tables.items():
+        out.append(f"[{name}]")
+        for key, value in table.items():
+            out.append(f"{key} = {_toml_value(value)}")
+        out.append("")
+    return "\n".join(out)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
 
 
 def _types(cls) -> dict[str, Any]:

@@ -1,0 +1,91 @@
+"""The fault vocabulary of the supervisor, shared by scenario files, the CLI
+verbs and `rafting-cluster chaos`.
+
+An `Action` names what to do (`kill`, `restart`, `pause`, `resume`, `join`,
+`leave`, `transfer`, `partition`, `heal`), to whom, and -- in a scenario -- at
+which frame.  A target is a node id or one of the words a schedule needs
+before it knows who will lead: "leader", "follower" (the lowest-numbered
+live follower), "next" (the node after the leader, round robin) and
+"last-killed".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "heal")
+TARGET_WORDS = ("leader", "follower", "next", "last-killed")
+SIGNALS = ("KILL", "TERM", "STOP", "CONT", "INT")
+NEEDS_TARGET = {"kill", "restart", "pause", "resume", "leave", "transfer"}
+
+
+class ActionError(ValueError):
+    """An action that cannot be understood or carried out."""
+
+
+@dataclass(frozen=True)
+class Action:
+    do: str
+    node: int | str | None = None
+    frame: int | None = None
+    signal: str = "KILL"
+    count: int = 1
+    group: tuple = field(default=())  # partition: the nodes cut off from the rest
+
+    def __post_init__(self) -> None:
+        if self.do not in VERBS:
+            raise ActionError(f"unknown action {self.do!r}; known: {', '.join(VERBS)}")
+        if self.do in NEEDS_TARGET and self.node is None:
+            raise ActionError(f"{self.do} needs a node")
+        if isinstance(self.node, str) and self.node not in TARGET_WORDS:
+            raise ActionError(f"node must be an id or one of {', '.join(TARGET_WORDS)}, got {self.node!r}")
+        if isinstance(self.node, bool) or (isinstance(self.node, int) and self.node < 0):
+            raise ActionError(f"node must be a non-negative id, got {self.node!r}")
+        if self.signal not in SIGNALS:
+            raise ActionError(f"signal must be one of {', '.join(SIGNALS)}, got {self.signal!r}")
+        if self.count < 1:
+            raise ActionError("count must be at least 1")
+        if self.do == "partition" and not self.group:
+            raise ActionError("partition needs a group of nodes to cut off")
+        if self.frame is not None and self.frame < 0:
+            raise ActionError("frame must be >= 0")
+
+    def describe(self) -> str:
+        who = f" {self.node}" if self.node is not None else ""
+        extra = f" [{', '.join(map(str, self.group))}]" if self.group else ""
+        when = f" at frame {self.frame}" if self.frame is not None else ""
+        return f"{self.do}{who}{extra}{when}"
+
+    def to_dict(self) -> dict:
+        d = {"do": self.do}
+        if self.node is not None:
+            d["node"] = self.node
+        if self.frame is not None:
+            d["frame"] = self.frame
+        if self.do == "kill" and self.signal != "KILL":
+            d["signal"] = self.signal
+        if self.count != 1:
+            d["count"] = self.count
+        if self.group:
+            d["group"] = list(self.group)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "action") -> "Action":
+        known = {"do", "node", "frame", "signal", "count", "group"}
+        unknown = set(data) - known
+        if unknown:
+            raise ActionError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(known)}")
+        if "do" not in data:
+            raise ActionError(f"{where}: missing key 'do'")
+        for key, kinds in (("frame", int), ("count", int), ("signal", str), ("do", str)):
+            if key in data and (not isinstance(data[key], kinds) or isinstance(data[key], bool)):
+                raise ActionError(f"{where}: {key} must be {kinds.__name__}, got {data[key]!r}")
+        group = data.get("group", ())
+        if not isinstance(group, (list, tuple)) or not all(isinstance(g, int) and not isinstance(g, bool) for g in group):
+            raise ActionError(f"{where}: group must be a list of node ids")
+        try:
+            return cls(do=data["do"], node=data.get("node"), frame=data.get("frame"),
+                       signal=data.get("signal", "KILL").upper(), count=data.get("count", 1), group=tuple(group))
+        except ActionError as exc:
+            raise ActionError(f"{where}: {exc}") from None

@@ -1,0 +1,68 @@
+"""Starting agent processes: the command line, the log file, the pid file.
+
+A node is started as `python -m rafting.node_cli` with the run's
+cluster.toml and token, its own data directory, and `--exit-with-parent`
+naming the process that started it -- so if that process dies, even by
+SIGKILL, its nodes notice within a quarter second and stop: no orphans.
+Each node runs in a session of its own, so a Ctrl-C in the supervisor's
+terminal reaches the supervisor alone, which then stops the nodes in order.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+
+from cluster.rundir import RunDir
+
+
+class LaunchError(Exception):
+    """A node cannot be started (a busy port, a missing directory...)."""
+
+
+def port_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def check_ports(host: str, ports: list[int]) -> None:
+    busy = [p for p in ports if not port_free(host, p)]
+    if busy:
+        raise LaunchError(f"port{'s' if len(busy) > 1 else ''} {', '.join(map(str, busy))} on {host} "
+                          f"{'are' if len(busy) > 1 else 'is'} busy; choose another --base-port")
+
+
+def free_base_port(host: str, count: int, start: int = 20000, stop: int = 60000) -> int:
+    """A base port with `count` free ports after it (for tests and benchmarks)."""
+    import random
+
+    rng = random.Random(os.getpid())
+    for _ in range(200):
+        base = rng.randrange(start, stop - count)
+        if all(port_free(host, base + i) for i in range(count)):
+            return base
+    raise LaunchError(f"no {count} free ports found on {host}")
+
+
+def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | None = None) -> list[str]:
+    cmd = [sys.executable, "-m", "rafting.node_cli", "--id", str(node_id),
+           "--data-dir", str(run.node_dir(node_id)), "--token-file", str(run.token_file),
+           "--config", str(run.config_file), "--exit-with-parent", str(parent or os.getpid())]
+    return cmd + (["--join"] if join else [])
+
+
+def start_node(run: RunDir, node_id: int, join: bool = False) -> subprocess.Popen:
+    node_dir = run.node_dir(node_id)
+    node_dir.mkdir(parents=True, exist_ok=True)
+    with open(node_dir / "node.log", "ab") as log:
+        proc = subprocess.Popen(node_command(run, node_id, join), stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    (node_dir / "pid").write_text(f"{proc.pid}\n")
+    return proc

@@ -1,0 +1,181 @@
+"""A run directory: where a cluster's files live, and how other shells find it.
+
+    runs/<timestamp>/            runs/latest -> the newest
+      cluster.toml               the resolved settings (and the scenario, if any)
+      token                      the cluster token (mode 0600)
+      supervisor.pid             while the supervisor runs
+      control.sock               the supervisor's control socket (UNIX, local only)
+      events.csv                 the supervisor's rows; merged with the nodes' at the end
+      positions.csv              the committed trajectory
+      nodes/<id>/                node.log, pid, raft/, applied.csv, positions.csv, events.csv
+      figures/                   the four panels
+      summary.json
+
+Every verb of `rafting-cluster` that acts on a running cluster opens the run
+directory first (`--run-dir`, default `runs/latest`) and fails with one
+clear line when it is missing.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import time
+import tomllib
+from pathlib import Path
+
+from rafting.settings import Settings, SettingsError
+
+DEFAULT_ROOT = Path("runs")
+
+
+class RunDirError(Exception):
+    """The run directory is missing, unreadable or already in use."""
+
+
+class RunDir:
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    # --- finding and making -------------------------------------------------------
+
+    @classmethod
+    def create(cls, path: Path | None = None, root: Path = DEFAULT_ROOT) -> "RunDir":
+        if path is None:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            path = root / stamp
+            n = 1
+            while path.exists():
+                n += 1
+                path = root / f"{stamp}-{n}"
+        path = Path(path)
+        if (path / "supervisor.pid").exists() and _alive(_read_int(path / "supervisor.pid")):
+            raise RunDirError(f"{path} is in use by a running supervisor (pid {_read_int(path / 'supervisor.pid')})")
+        if path.exists() and any((path / "nodes").glob("*/raft")):
+            raise RunDirError(f"{path} holds an earlier run; give a new --run-dir")
+        path.mkdir(parents=True, exist_ok=True)
+        run = cls(path)
+        latest = path.parent / "latest"
+        try:
+            if latest.is_symlink() or not latest.exists():
+                tmp = path.parent / f".latest-{os.getpid()}"
+                tmp.unlink(missing_ok=True)
+                tmp.symlink_to(path.name)
+                tmp.replace(latest)
+        except OSError:
+            pass  # `latest` is a convenience
+        return run
+
+    @classmethod
+    def open(cls, path: Path | None) -> "RunDir":
+        path = Path(path) if path is not None else DEFAULT_ROOT / "latest"
+        if not (path / "cluster.toml").is_file():
+            raise RunDirError(f"no run directory at {path} (no cluster.toml); start one with `rafting-cluster up`")
+        return cls(path.resolve())
+
+    # --- paths -----------------------------------------------------------------------
+
+    @property
+    def config_file(self) -> Path:
+        return self.path / "cluster.toml"
+
+    @property
+    def token_file(self) -> Path:
+        return self.path / "token"
+
+    @property
+    def control_socket(self) -> Path:
+        return self.path / "control.sock"
+
+    @property
+    def supervisor_pid_file(self) -> Path:
+        return self.path / "supervisor.pid"
+
+    @property
+    def events_file(self) -> Path:
+        return self.path / "events.csv"
+
+    @property
+    def positions_file(self) -> Path:
+        return self.path / "positions.csv"
+
+    @property
+    def summary_file(self) -> Path:
+        return self.path / "summary.json"
+
+    @property
+    def figures(self) -> Path:
+        return self.path / "figures"
+
+    def node_dir(self, node_id: int) -> Path:
+        return self.path / "nodes" / str(node_id)
+
+    def node_ids(self) -> list[int]:
+        nodes = self.path / "nodes"
+        if not nodes.is_dir():
+            return []
+        return sorted(int(p.name) for p in nodes.iterdir() if p.name.isdigit())
+
+    # --- contents -------------------------------------------------------------------
+
+    def write_token(self) -> str:
+        token = secrets.token_hex(16)
+        fd = os.open(self.token_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(token + "\n")
+        return token
+
+    def token(self) -> str:
+        try:
+            return self.token_file.read_text().strip()
+        except OSError as exc:
+            raise RunDirError(f"cannot read the cluster token: {exc}") from None
+
+    def settings(self) -> Settings:
+        try:
+            with open(self.config_file, "rb") as f:
+                data = tomllib.load(f)
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise RunDirError(f"{self.config_file}: {exc}") from None
+        try:
+            return Settings.from_dict({k: v for k, v in data.items() if k in ("cluster", "timing", "formation")},
+                                      str(self.config_file))
+        except SettingsError as exc:
+            raise RunDirError(str(exc)) from None
+
+    def pid(self, node_id: int) -> int | None:
+        return _read_int(self.node_dir(node_id) / "pid")
+
+    def supervisor_pid(self) -> int | None:
+        pid = _read_int(self.supervisor_pid_file)
+        return pid if pid and _alive(pid) else None
+
+
+def _read_int(path: Path) -> int | None:
+    try:
+        return int(path.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def _alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def alive(pid: int | None) -> bool:
+    """Is there a process with this pid (and not a zombie)?"""
+    if not _alive(pid):
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True

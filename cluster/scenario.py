@@ -1,0 +1,281 @@
+"""Scenario files: a cluster's settings, a schedule of faults, and what the run
+must show.
+
+    [scenario]
+    name = "F"
+    description = "..."
+    frames = 120                     # how long the run lasts
+
+    [cluster]                        # any setting of rafting/settings.py,
+    agents = 3                       # in its table
+    [formation]
+    control = "leader"
+
+    [[action]]                       # at a frame: kill, restart, pause, resume,
+    frame = 10                       # join, leave, transfer, partition, heal
+    do = "kill"
+    node = 1                         # an id, or leader / follower / next / last-killed
+
+    [expect]                         # checked after the run (see EXPECTATIONS)
+    polygon_order = 3
+    converged = true
+
+Unknown keys, wrong types and impossible schedules are refused with the
+file, the key and the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cluster.actions import Action, ActionError
+from cluster.rundir import RunDir
+from rafting.records import read_rows
+from rafting.settings import Settings, SettingsError
+
+EXPECTATIONS = {
+    "polygon_order": (int, "agents in the formation at the end, sitting on a regular polygon"),
+    "converged": (bool, "every agent in the formation within tolerance of its goal at the end"),
+    "tolerance": (float, "the distance counted as converged (default 0.02 x radius)"),
+    "max_elections": (int, "at most this many terms with a leader"),
+    "elections_only_after_faults": (bool, "every leader after the first follows a leader kill, pause, transfer or partition"),
+    "frozen_after_kill": (list, "these agents do not move from the frame they are killed"),
+    "errors_non_increasing": (bool, "no agent's error grows from one frame to the next while its goal stays put"),
+    "views_agree": (bool, "every node's own positions.csv equals the run's on the frames they share"),
+    "events": (list, "event types that must appear in events.csv"),
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be run, and why."""
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    frames: int
+    settings: Settings
+    actions: list[Action] = field(default_factory=list)
+    expect: dict = field(default_factory=dict)
+    path: Path | None = None
+
+
+def load(path: Path) -> Scenario:
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as exc:
+        raise ScenarioError(f"{path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse(data, str(path), path)
+
+
+def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
+    known = {"scenario", "cluster", "timing", "formation", "action", "expect"}
+    unknown = set(data) - known
+    if unknown:
+        raise ScenarioError(f"{where}: unknown table(s) {sorted(unknown)}; known: {sorted(known)}")
+    head = data.get("scenario", {})
+    head_keys = {"name": str, "description": str, "frames": int}
+    for key, value in head.items():
+        if key not in head_keys:
+            raise ScenarioError(f"{where}: [scenario] unknown key {key!r}; known: {sorted(head_keys)}")
+        if not isinstance(value, head_keys[key]) or isinstance(value, bool):
+            raise ScenarioError(f"{where}: [scenario] {key} must be {head_keys[key].__name__}, got {value!r}")
+    frames = head.get("frames", 0)
+    if frames < 1:
+        raise ScenarioError(f"{where}: [scenario] frames must be a positive number of frames")
+    try:
+        settings = Settings.from_dict({k: data[k] for k in ("cluster", "timing", "formation") if k in data}, where)
+        settings = dataclasses.replace(
+            settings, cluster=dataclasses.replace(settings.cluster, frames=frames)).validate()
+    except SettingsError as exc:
+        raise ScenarioError(str(exc)) from None
+    actions = []
+    raw = data.get("action", [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{where}: action must be an array of tables ([[action]])")
+    for n, item in enumerate(raw, 1):
+        try:
+            action = Action.from_dict(item, f"{where}: action {n}")
+        except ActionError as exc:
+            raise ScenarioError(str(exc)) from None
+        if action.frame is None:
+            raise ScenarioError(f"{where}: action {n} ({action.do}) needs a frame")
+        if action.frame >= frames:
+            raise ScenarioError(f"{where}: action {n} ({action.do}) at frame {action.frame} "
+                                f"is after the run's last frame {frames}")
+        actions.append(action)
+    _check_schedule(actions, settings.cluster.agents, where)
+    expect = data.get("expect", {})
+    for key, value in expect.items():
+        if key not in EXPECTATIONS:
+            raise ScenarioError(f"{where}: [expect] unknown key {key!r}; known: {sorted(EXPECTATIONS)}")
+        kind = EXPECTATIONS[key][0]
+        ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            ok = True
+        if not ok:
+            raise ScenarioError(f"{where}: [expect] {key} must be {kind.__name__}, got {value!r}")
+    return Scenario(head.get("name", path.stem if path else "scenario"), head.get("description", ""),
+                    frames, settings, actions, dict(expect), path)
+
+
+def _check_schedule(actions: list[Action], agents: int, where: str) -> None:
+    """Refuse what cannot happen: a restart of a node that is not down, an
+    action on a node that does not exist."""
+    known = set(range(agents))
+    down: set = set()
+    killed_any = False
+    for n, action in enumerate(sorted(actions, key=lambda a: a.frame), 1):
+        target = action.node
+        if action.do == "join":
+            for _ in range(action.count):
+                known.add(max(known) + 1)
+            continue
+        for g in action.group:
+            if g not in known:
+                raise ScenarioError(f"{where}: {action.describe()}: no node {g}")
+        if isinstance(target, int) and target not in known:
+            raise ScenarioError(f"{where}: {action.describe()}: no node {target} "
+                                f"(the cluster has {sorted(known)})")
+        if action.do == "kill" and action.signal in ("KILL", "TERM", "INT"):
+            killed_any = True
+            if isinstance(target, int):
+                down.add(target)
+        elif action.do == "restart":
+            if target == "last-killed" and not killed_any:
+                raise ScenarioError(f"{where}: {action.describe()}: nothing is killed before it")
+            if isinstance(target, int) and target not in down:
+                raise ScenarioError(f"{where}: {action.describe()}: node {target} is not down then")
+            down.discard(target)
+        elif isinstance(target, int) and target in down:
+            raise ScenarioError(f"{where}: {action.describe()}: node {target} is down then")
+
+
+# --- judging a finished run ---------------------------------------------------------------
+
+
+def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
+    """Each expectation of the scenario, checked against the run's files."""
+    rows = list(read_rows(run.positions_file)) if run.positions_file.exists() else []
+    events = list(read_rows(run.events_file)) if run.events_file.exists() else []
+    by_frame: dict[int, list[dict]] = defaultdict(list)
+    for r in rows:
+        by_frame[int(r["frame"])].append(r)
+    frames = sorted(by_frame)
+    results: list[tuple[bool, str]] = []
+    if not frames:
+        return [(False, "the run committed no frames")]
+    contiguous = frames == list(range(frames[0], frames[-1] + 1))
+    results.append((contiguous, f"frames {frames[0]}..{frames[-1]} are contiguous" if contiguous
+                    else "frames have gaps"))
+    last = by_frame[frames[-1]]
+    radius = scenario.settings.formation.radius
+    expect = scenario.expect
+    tol = float(expect.get("tolerance", 0.02 * radius))
+    in_formation = [r for r in last if _finite(r["goal_x"])]
+    final_error = max((float(r["error"]) for r in in_formation), default=math.inf)
+    if "converged" in expect:
+        ok = (final_error <= tol) == expect["converged"]
+        results.append((ok, f"converged={final_error <= tol} (largest final error {final_error:.4f}, tolerance {tol})"))
+    if "polygon_order" in expect:
+        order = len(in_formation)
+        ok = order == expect["polygon_order"] and _regular(in_formation, radius, tol)
+        results.append((ok, f"polygon of order {order} (expected {expect['polygon_order']}), regular within {tol}"))
+    leader_terms = {int(e["term"]) for e in events if e["type"] == "leader" and e["term"]}
+    if "max_elections" in expect:
+        ok = len(leader_terms) <= expect["max_elections"]
+        results.append((ok, f"{len(leader_terms)} terms had a leader (at most {expect['max_elections']})"))
+    if expect.get("elections_only_after_faults"):
+        allowed = 1 + _leader_losses(events)
+        ok = len(leader_terms) <= allowed
+        results.append((ok, f"{len(leader_terms)} elections for {allowed - 1} leader losses or hand-overs"))
+    for agent in expect.get("frozen_after_kill", []):
+        results.append(_frozen(agent, events, by_frame))
+    if expect.get("errors_non_increasing"):
+        results.append(_non_increasing(by_frame))
+    if expect.get("views_agree"):
+        results.append(_views_agree(run, by_frame))
+    for kind in expect.get("events", []):
+        results.append((any(e["type"] == kind for e in events), f"an event of type {kind!r} was recorded"))
+    return results
+
+
+def _finite(text: str) -> bool:
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
+
+
+def _regular(rows: list[dict], radius: float, tol: float) -> bool:
+    pts = [(float(r["x"]), float(r["y"])) for r in rows]
+    if len(pts) < 2:
+        return True
+    cx, cy = sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts)
+    radii = [math.dist(p, (cx, cy)) for p in pts]
+    angles = sorted(math.atan2(p[1] - cy, p[0] - cx) for p in pts)
+    gaps = [b - a for a, b in zip(angles, angles[1:])] + [angles[0] + 2 * math.pi - angles[-1]]
+    even = 2 * math.pi / len(pts)
+    return all(abs(r - radius) <= 2 * tol for r in radii) and all(abs(g - even) <= 4 * tol / radius for g in gaps)
+
+
+def _leader_losses(events: list[dict]) -> int:
+    """Faults and hand-overs that take away the leader of the moment."""
+    leader, losses = None, 0
+    for e in events:
+        if e["type"] == "leader":
+            leader = e["node"]
+        elif e["type"] == "simulate failure" and e["node"] == leader:
+            losses += 1
+        elif e["type"] in ("transfer", "partition", "leave"):
+            losses += 1
+    return losses
+
+
+def _frozen(agent: int, events: list[dict], by_frame: dict) -> tuple[bool, str]:
+    kills = [int(e["frame"]) for e in events if e["type"] == "simulate failure" and e["node"] == str(agent)]
+    if not kills:
+        return False, f"agent {agent} was never killed"
+    start = kills[0] + 1
+    seen = {(r["x"], r["y"]) for f, rows in by_frame.items() if f >= start for r in rows if r["agent"] == str(agent)}
+    return len(seen) <= 1, f"agent {agent} frozen from frame {start} ({len(seen)} distinct positions)"
+
+
+def _non_increasing(by_frame: dict) -> tuple[bool, str]:
+    worst = 0.0
+    prev: dict[str, tuple] = {}
+    for f in sorted(by_frame):
+        for r in by_frame[f]:
+            if not _finite(r["error"]):
+                continue
+            key, err, goal = r["agent"], float(r["error"]), (r["goal_x"], r["goal_y"])
+            if key in prev and prev[key][1] == goal:
+                worst = max(worst, err - prev[key][0])
+            prev[key] = (err, goal)
+    return worst <= 1e-12, f"errors never grow while goals stay put (largest growth {worst:.2e})"
+
+
+def _views_agree(run: RunDir, by_frame: dict) -> tuple[bool, str]:
+    mismatches = 0
+    for node_id in run.node_ids():
+        path = run.node_dir(node_id) / "positions.csv"
+        if not path.exists():
+            continue
+        theirs = defaultdict(set)
+        for r in read_rows(path):
+            theirs[int(r["frame"])].add((r["agent"], r["x"], r["y"]))
+        for frame, rows in theirs.items():
+            mine = {(r["agent"], r["x"], r["y"]) for r in by_frame.get(frame, [])}
+            if mine and mine != rows:
+                mismatches += 1
+    return mismatches == 0, f"every node's view equals the run's ({mismatches} frames differ)"

@@ -1,0 +1,397 @@
+"""The supervisor: starts the agent processes, watches them, and injects faults.
+
+It runs in the foreground of `rafting-cluster up` / `run` (or detached). One
+asyncio loop polls every node's status over the admin protocol, notices every
+process exit (its own kills and anybody's `kill -9`) and records it, carries
+out a scenario's schedule when the committed frame reaches each action's
+frame, and answers the other shells' verbs on a UNIX socket in the run
+directory (`control.sock`: one JSON request per line, one JSON answer).
+
+Faults are injected from outside, as a user would: signals to processes,
+and partitions through the nodes' admin port.  Joins and leaves are real
+Raft membership changes: a new process starts outside the cluster, the
+leader adds it as a learner, promotes it once it has caught up, and only then
+puts it into the formation.
+
+The nodes die with the supervisor: each watches that the supervisor is still
+its parent (`--exit-with-parent`) and stops within a quarter second when it
+is not, so a SIGKILLed supervisor leaves no orphans behind.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+from cluster.actions import Action, ActionError
+from cluster.launch import LaunchError, check_ports, start_node
+from cluster.rundir import RunDir, alive
+from rafting.net import AdminClient
+from rafting.records import EventLog
+from rafting.settings import Settings
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.02
+
+
+@dataclass
+class NodeProc:
+    id: int
+    proc: object = None  # subprocess.Popen
+    status: dict = field(default_factory=dict)
+    client: AdminClient | None = None
+    stopped: bool = False  # we stopped it on purpose (leave / down)
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+class Supervisor:
+    def __init__(self, run: RunDir, settings: Settings, schedule: list[Action] = (), *,
+                 frames: int = 0, duration: float = 0.0, live: bool = True) -> None:
+        self.run_dir = run
+        self.settings = settings
+        self.schedule = sorted(schedule, key=lambda a: a.frame or 0)
+        self.frames = frames or settings.cluster.frames
+        self.duration = duration
+        self.live = live
+        self.token = run.token()
+        self.nodes: dict[int, NodeProc] = {}
+        self.events = EventLog(run.events_file)
+        self.started = time.monotonic()
+        self.stop_requested = asyncio.Event()
+        self.leader: int | None = None
+        self.term = 0
+        self.frame = 0
+        self.max_error: float | None = None
+        self.last_killed: int | None = None
+        self.errors: list[str] = []
+        self._tasks: set[asyncio.Task] = set()
+        self._last_line = 0.0
+
+    # --- life ------------------------------------------------------------------------
+
+    async def run(self) -> int:
+        s = self.settings.cluster
+        check_ports(s.host, [s.base_port + i for i in range(s.agents)])
+        self.run_dir.supervisor_pid_file.write_text(f"{os.getpid()}\n")
+        server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, self.stop_requested.set)
+        try:
+            for node_id in range(s.agents):
+                self._start(node_id)
+            await self._main_loop()
+        finally:
+            server.close()
+            await self._stop_all()
+            self.run_dir.control_socket.unlink(missing_ok=True)
+            self.run_dir.supervisor_pid_file.unlink(missing_ok=True)
+            self.events.close()
+            if self.live and sys.stdout.isatty():
+                print()
+        return 0
+
+    async def _main_loop(self) -> None:
+        while not self.stop_requested.is_set():
+            await self._poll()
+            self._notice_exits()
+            self._run_schedule()
+            self._print_status()
+            if self.frames and self.frame >= self.frames:
+                for action in self.schedule:
+                    self.errors.append(f"{action.describe()}: the run ended at frame {self.frame} first")
+                break
+            if self.duration and time.monotonic() - self.started >= self.duration:
+                break
+            try:
+                await asyncio.wait_for(self.stop_requested.wait(), POLL_S)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _stop_all(self) -> None:
+        for task in list(self._tasks):
+            task.cancel()
+        for node in self.nodes.values():
+            if node.client is not None:
+                await node.client.close()
+            if node.running:
+                node.stopped = True
+                _signal(node.proc.pid, signal.SIGCONT)  # a paused node cannot stop
+                _signal(node.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        while any(n.running for n in self.nodes.values()) and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        for node in self.nodes.values():
+            if node.running:
+                log.warning("node %d did not stop on SIGTERM; killing it", node.id)
+                node.proc.kill()
+                node.proc.wait()
+        self._notice_exits()
+
+    # --- processes ---------------------------------------------------------------------
+
+    def _start(self, node_id: int, join: bool = False) -> NodeProc:
+        node = self.nodes.get(node_id) or NodeProc(node_id)
+        if node.running:
+            raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
+        check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
+        node.proc = start_node(self.run_dir, node_id, join=join)
+        node.status, node.stopped = {}, False
+        self.nodes[node_id] = node
+        return node
+
+    def _notice_exits(self) -> None:
+        for node in self.nodes.values():
+            proc = node.proc
+            if proc is not None and proc.poll() is not None and not getattr(proc, "noticed", False):
+                proc.noticed = True
+                code = proc.returncode
+                how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
+                how += " (stopped by the supervisor)" if node.stopped else ""
+                self._record("exit", node.id, how)
+                node.status = {}
+
+    # --- watching --------------------------------------------------------------------------
+
+    async def _poll(self) -> None:
+        polls = [self._status(node) for node in self.nodes.values() if node.running]
+        await asyncio.gather(*polls)
+        leaders = [n.status for n in self.nodes.values() if n.status.get("role") == "leader"]
+        if leaders:
+            best = max(leaders, key=lambda st: st["term"])
+            self.leader, self.term = best["id"], best["term"]
+            self.frame = max(self.frame, best.get("frame", 0))
+            self.max_error = best.get("max_error")
+        elif not any(n.status.get("leader") is not None for n in self.nodes.values()):
+            self.leader = None
+
+    async def _status(self, node: NodeProc) -> None:
+        try:
+            if node.client is None:
+                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token, timeout=0.5)
+            node.status = await node.client.request({"op": "status"})
+        except Exception:
+            node.status = {}
+            if node.client is not None:
+                client, node.client = node.client, None
+                await client.close()
+
+    def _addr(self, node_id: int) -> tuple[str, int]:
+        return self.settings.address(node_id)
+
+    def _print_status(self) -> None:
+        if not self.live:
+            return
+        now = time.monotonic()
+        tty = sys.stdout.isatty()
+        if now - self._last_line < (0.1 if tty else 2.0):
+            return
+        self._last_line = now
+        err = "-" if self.max_error is None else f"{self.max_error:.4f}"
+        up = sum(1 for n in self.nodes.values() if n.running)
+        line = (f"leader {self.leader if self.leader is not None else '-'}  term {self.term}  "
+                f"frame {self.frame}  max error {err}  nodes up {up}/{len(self.nodes)}")
+        print(f"\r{line:<78}" if tty else line, end="" if tty else "\n", flush=True)
+
+    def _record(self, kind: str, node: int | None, detail: str = "") -> None:
+        host, port = self._addr(node) if node is not None else ("", 0)
+        self.events.write(kind, self.frame, node, f"{host}:{port}" if node is not None else "", self.term, detail)
+        log.info("frame %d: %s %s %s", self.frame, kind, "" if node is None else node, detail)
+
+    # --- the schedule ----------------------------------------------------------------------
+
+    def _run_schedule(self) -> None:
+        while self.schedule and self.frame >= (self.schedule[0].frame or 0):
+            action = self.schedule.pop(0)
+            try:
+                self.perform(action)
+            except ActionError as exc:
+                self.errors.append(f"{action.describe()}: {exc}")
+                log.error("%s: %s", action.describe(), exc)
+
+    def resolve(self, target) -> int:
+        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped)
+        if isinstance(target, int):
+            if target not in self.nodes and target >= self.settings.cluster.agents:
+                raise ActionError(f"no node {target} in this cluster")
+            return target
+        if target == "last-killed":
+            if self.last_killed is None:
+                raise ActionError("no node has been killed yet")
+            return self.last_killed
+        if self.leader is None:
+            raise ActionError(f"no leader to resolve {target!r} against")
+        if target == "leader":
+            return self.leader
+        if target == "follower":
+            followers = [n for n in live if n != self.leader]
+            if not followers:
+                raise ActionError("no live follower")
+            return followers[0]
+        voters = sorted(self.nodes[self.leader].status.get("voters", live))
+        return voters[(voters.index(self.leader) + 1) % len(voters)]  # "next"
+
+    def perform(self, action: Action) -> str:
+        """Carry out one action now; returns what was done."""
+        do = action.do
+        if do == "join":
+            for _ in range(action.count):
+                new_id = max(self.nodes) + 1
+                self._start(new_id, join=True)
+                self._record("join", new_id, "process started outside the cluster")
+                self._spawn(self._join(new_id))
+            return f"joining {action.count} node(s)"
+        if do == "heal":
+            self._spawn(self._admin_all({"op": "heal"}))
+            self._record("heal", None)
+            return "healed"
+        if do == "partition":
+            group = set(action.group)
+            others = set(self.nodes) - group
+            for node_id in self.nodes:
+                peers = sorted(others if node_id in group else group)
+                self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
+            self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}")
+            return "partitioned"
+        node_id = self.resolve(action.node)
+        node = self.nodes.get(node_id)
+        if do == "restart":
+            if node is not None and node.running:
+                raise ActionError(f"node {node_id} is running; kill it first")
+            self._start(node_id)
+            self._record("simulate recovery", node_id, "restarted")
+            return f"restarted {node_id}"
+        if node is None or not node.running:
+            raise ActionError(f"node {node_id} is not running")
+        if do in ("kill", "pause"):
+            sig = signal.SIGSTOP if do == "pause" else getattr(signal, f"SIG{action.signal}")
+            if sig == signal.SIGCONT:
+                self._record("simulate recovery", node_id, "SIGCONT")
+            else:
+                self._record("simulate failure", node_id, signal.Signals(sig).name)
+            if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
+                self.last_killed = node_id
+            _signal(node.proc.pid, sig)
+            return f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})"
+        if do == "resume":
+            _signal(node.proc.pid, signal.SIGCONT)
+            self._record("simulate recovery", node_id, "SIGCONT")
+            return f"resumed {node_id}"
+        if do == "transfer":
+            if self.leader is None or self.leader == node_id:
+                raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
+            self._spawn(self._admin(self.leader, {"op": "transfer", "target": node_id}))
+            self._record("transfer", node_id, f"leadership from {self.leader}")
+            return f"transferring leadership to {node_id}"
+        if do == "leave":
+            self._record("leave", node_id, "leaving the formation and the cluster")
+            self._spawn(self._leave(node_id))
+            return f"node {node_id} leaving"
+        raise ActionError(f"cannot {do}")
+
+    def _spawn(self, coro) -> None:
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _admin(self, node_id: int, request: dict) -> dict:
+        client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)
+        try:
+            return await client.request(request)
+        except Exception as exc:
+            log.warning("node %d: %s failed: %s", node_id, request.get("op"), exc)
+            return {"error": str(exc)}
+        finally:
+            await client.close()
+
+    async def _admin_all(self, request: dict) -> None:
+        await asyncio.gather(*(self._admin(n.id, request) for n in self.nodes.values() if n.running))
+
+    async def _on_leader(self, request: dict, timeout: float = 10.0) -> dict:
+        """Send `request` to whoever leads, retrying through elections and
+        refusals (e.g. a membership change still in flight)."""
+        deadline = time.monotonic() + timeout
+        answer: dict = {"error": "no leader"}
+        while time.monotonic() < deadline:
+            if self.leader is not None:
+                answer = await self._admin(self.leader, request)
+                if "error" not in answer:
+                    return answer
+            await asyncio.sleep(0.05)
+        raise ActionError(f"{request['op']} failed: {answer.get('error')}")
+
+    async def _join(self, node_id: int) -> None:
+        try:
+            await self._on_leader({"op": "add_learner", "id": node_id})
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline:  # promote once it has caught up
+                leader = self.nodes.get(self.leader) if self.leader is not None else None
+                st = leader.status if leader else {}
+                if st.get("progress", {}).get(str(node_id), -1) >= st.get("commit", 1 << 62):
+                    break
+                await asyncio.sleep(0.02)
+            await self._on_leader({"op": "promote", "id": node_id})
+            await self._on_leader({"op": "join_formation", "id": node_id})
+            self._record("config", node_id, "joined as a voter and entered the formation")
+        except ActionError as exc:
+            self.errors.append(f"join {node_id}: {exc}")
+            log.error("join %d: %s", node_id, exc)
+
+    async def _leave(self, node_id: int) -> None:
+        try:
+            await self._on_leader({"op": "leave_formation", "id": node_id})
+            await self._on_leader({"op": "remove", "id": node_id})
+        except ActionError as exc:
+            self.errors.append(f"leave {node_id}: {exc}")
+        node = self.nodes[node_id]
+        await asyncio.sleep(0.5)  # let it learn that its removal is committed
+        if node.running:
+            node.stopped = True
+            _signal(node.proc.pid, signal.SIGTERM)
+
+    # --- the control socket ------------------------------------------------------------------
+
+    async def _serve_control(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while line := await reader.readline():
+                try:
+                    request = json.loads(line)
+                    answer = self._control(request)
+                except (ValueError, ActionError, LaunchError) as exc:
+                    answer = {"error": str(exc)}
+                writer.write(json.dumps(answer).encode() + b"\n")
+                await writer.drain()
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            writer.close()
+
+    def _control(self, request: dict) -> dict:
+        verb = request.get("verb")
+        if verb == "down":
+            self.stop_requested.set()
+            return {"ok": True, "done": "stopping"}
+        if verb == "info":
+            return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
+                    "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running}
+                              for n in self.nodes.values()}}
+        action = Action.from_dict({k: v for k, v in request.items() if k != "verb"} | {"do": verb}, "request")
+        return {"ok": True, "done": self.perform(action)}
+
+
+def _signal(pid: int, sig: int) -> None:
+    if alive(pid):
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass
