@@ -44,7 +44,9 @@ EXPECTATIONS = {
     "tolerance": (float, "the distance counted as converged (default 0.02 x radius)"),
     "max_elections": (int, "at most this many terms with a leader"),
     "elections_only_after_faults": (bool, "every leader after the first follows a leader kill, pause, transfer or partition"),
-    "frozen_after_kill": (list, "these agents do not move from the frame they are killed"),
+    "killed_agents_frozen": (bool, "an agent killed and not restarted stops moving within a few frames and stays put"),
+    "survivors_converged": (bool, "every agent not killed for good ends within tolerance of its goal"),
+    "goals_fixed": (bool, "no agent's goal ever changes"),
     "errors_non_increasing": (bool, "no agent's error grows from one frame to the next while its goal stays put"),
     "views_agree": (bool, "every node's own positions.csv equals the run's on the frames they share"),
     "events": (list, "event types that must appear in events.csv"),
@@ -199,8 +201,19 @@ def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
         allowed = 1 + _leader_losses(events)
         ok = len(leader_terms) <= allowed
         results.append((ok, f"{len(leader_terms)} elections for {allowed - 1} leader losses or hand-overs"))
-    for agent in expect.get("frozen_after_kill", []):
-        results.append(_frozen(agent, events, by_frame))
+    killed = _killed_for_good(events)
+    if expect.get("killed_agents_frozen"):
+        results += [_frozen(agent, frame, by_frame) for agent, frame in killed.items()] or [(False, "no agent was killed")]
+    if expect.get("survivors_converged"):
+        errors = [float(r["error"]) for r in last if r["agent"] not in killed and _finite(r["error"])]
+        worst = max(errors, default=math.inf)
+        results.append((worst <= tol, f"agents never killed end within {tol} of their goals (largest error {worst:.4f})"))
+    if expect.get("goals_fixed"):
+        goals = defaultdict(set)
+        for r in rows:
+            goals[r["agent"]].add((r["goal_x"], r["goal_y"]))
+        moved = sorted(a for a, g in goals.items() if len(g) > 1)
+        results.append((not moved, f"goals never change (agents whose goal moved: {moved or 'none'})"))
     if expect.get("errors_non_increasing"):
         results.append(_non_increasing(by_frame))
     if expect.get("views_agree"):
@@ -231,24 +244,43 @@ def _regular(rows: list[dict], radius: float, tol: float) -> bool:
 
 def _leader_losses(events: list[dict]) -> int:
     """Faults and hand-overs that take away the leader of the moment."""
-    leader, losses = None, 0
+    leader, losses, handovers = None, 0, set()
     for e in events:
         if e["type"] == "leader":
             leader = e["node"]
         elif e["type"] == "simulate failure" and e["node"] == leader:
             losses += 1
         elif e["type"] in ("transfer", "partition", "leave"):
-            losses += 1
-    return losses
+            handovers.add((e["type"], e["frame"]))  # the supervisor and the node both record it
+    return losses + len(handovers)
 
 
-def _frozen(agent: int, events: list[dict], by_frame: dict) -> tuple[bool, str]:
-    kills = [int(e["frame"]) for e in events if e["type"] == "simulate failure" and e["node"] == str(agent)]
-    if not kills:
-        return False, f"agent {agent} was never killed"
-    start = kills[0] + 1
-    seen = {(r["x"], r["y"]) for f, rows in by_frame.items() if f >= start for r in rows if r["agent"] == str(agent)}
-    return len(seen) <= 1, f"agent {agent} frozen from frame {start} ({len(seen)} distinct positions)"
+def _killed_for_good(events: list[dict]) -> dict[str, int]:
+    """Agents whose process was killed (or paused) and never brought back: agent -> frame."""
+    killed: dict[str, int] = {}
+    for e in events:
+        if e["type"] == "simulate failure":
+            killed.setdefault(e["node"], int(e["frame"]))
+        elif e["type"] == "simulate recovery":
+            killed.pop(e["node"], None)
+    return killed
+
+
+GRACE_FRAMES = 5  # inputs already in flight when the process died may still land
+
+
+def _frozen(agent: str, kill_frame: int, by_frame: dict) -> tuple[bool, str]:
+    track = [(f, (r["x"], r["y"])) for f in sorted(by_frame) if f >= kill_frame
+             for r in by_frame[f] if r["agent"] == agent]
+    if not track:
+        return False, f"agent {agent}: no positions after its kill at frame {kill_frame}"
+    still_from = track[-1][0]
+    for f, pos in reversed(track):
+        if pos != track[-1][1]:
+            break
+        still_from = f
+    ok = still_from - kill_frame <= GRACE_FRAMES
+    return ok, f"agent {agent} killed at frame {kill_frame} stands still from frame {still_from} to the end"
 
 
 def _non_increasing(by_frame: dict) -> tuple[bool, str]:

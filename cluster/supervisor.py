@@ -238,8 +238,8 @@ class Supervisor:
             if not followers:
                 raise ActionError("no live follower")
             return followers[0]
-        voters = sorted(self.nodes[self.leader].status.get("voters", live))
-        return voters[(voters.index(self.leader) + 1) % len(voters)]  # "next"
+        voters = sorted(set(self.nodes[self.leader].status.get("voters", live)) & set(live) | {self.leader})
+        return voters[(voters.index(self.leader) + 1) % len(voters)]  # "next" live voter, round robin
 
     def perform(self, action: Action) -> str:
         """Carry out one action now; returns what was done."""
@@ -332,6 +332,9 @@ class Supervisor:
 
     async def _join(self, node_id: int) -> None:
         try:
+            # The formation grows at once (the leader moves the new agent from
+            # this frame on); the Raft membership follows as it catches up.
+            await self._on_leader({"op": "join_formation", "id": node_id})
             await self._on_leader({"op": "add_learner", "id": node_id})
             deadline = time.monotonic() + 20.0
             while time.monotonic() < deadline:  # promote once it has caught up
@@ -341,8 +344,7 @@ class Supervisor:
                     break
                 await asyncio.sleep(0.02)
             await self._on_leader({"op": "promote", "id": node_id})
-            await self._on_leader({"op": "join_formation", "id": node_id})
-            self._record("config", node_id, "joined as a voter and entered the formation")
+            self._record("config", node_id, "promoted from learner to voter")
         except ActionError as exc:
             self.errors.append(f"join {node_id}: {exc}")
             log.error("join %d: %s", node_id, exc)

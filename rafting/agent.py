@@ -167,6 +167,10 @@ class Agent:
         except CodecError as exc:
             raise ProtocolError(f"bad Raft message: {exc}") from None
         self._last_heard[sender] = time.monotonic()
+        if sender not in self._reachable:
+            # A leader adding us knows us before we know it: answer it anyway.
+            self._reachable.add(sender)
+            self.transport.add_peer(sender, self.address_of(sender))
         self.raft.step(sender, message)
         self._schedule()
 
@@ -291,7 +295,10 @@ class Agent:
     def _peer_addresses(self) -> dict[int, tuple[str, int]]:
         members = set(self.raft.config.members) if hasattr(self, "raft") else set()
         members |= set(self._peers)
-        return {p: self.address_of(p) for p in members if p != self.id}
+        if hasattr(self, "raft") and self.raft.leader_id is not None:
+            members.add(self.raft.leader_id)
+        self._reachable = members - {self.id}
+        return {p: self.address_of(p) for p in self._reachable}
 
     def _watch_followers(self) -> None:
         """As leader, name a follower silent for an election timeout a
@@ -482,11 +489,18 @@ class Agent:
             raise TypeError("data must be bytes")
         began = time.perf_counter()
         index = self.raft.propose(data)
-        self._process()
+        # The waiter exists before the entry can be applied (a lone node
+        # commits it in the very next _process), and _schedule() rather than
+        # _process() lets proposals that arrive in one turn share one fsync.
         if not request.get("wait"):
+            self._schedule()
             return {"index": index}
         waiter = self._waiters[index] = asyncio.get_running_loop().create_future()
-        term = await asyncio.wait_for(waiter, timeout=float(request.get("timeout", 5.0)))
+        self._schedule()
+        try:
+            term = await asyncio.wait_for(waiter, timeout=float(request.get("timeout", 5.0)))
+        finally:
+            self._waiters.pop(index, None)
         return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}
 
 
