@@ -67,9 +67,7 @@ def _finish(run: RunDir, quiet: bool = False) -> dict:
     try:
         from cluster import report
 
-        report.merge_events(run)
-        report.committed_trajectory(run)
-        summary = report.summary(run)
+        summary = report.finish(run)
     except Exception as exc:  # a report must not hide the run's outcome
         log.error("writing the run's report failed: %s: %s", type(exc).__name__, exc)
     try:
@@ -317,9 +315,7 @@ def cmd_check(args) -> int:
 
     run = _finished_run(args.run)
     ok, lines = check.check(run)
-    for line in lines:
-        print(line)
-    print("verdict: " + ("consistent" if ok else "INCONSISTENT"))
+    print(check.format_verdict(ok, lines), end="")
     return 0 if ok else 1
 
 

@@ -43,7 +43,7 @@ def free_base_port(host: str, count: int, start: int = 20000, stop: int = 60000)
     """A base port with `count` free ports after it (for tests and benchmarks)."""
     import random
 
-    rng = random.Random(os.getpid())
+    rng = random.Random()  # seeded by the OS: parallel callers spread out
     for _ in range(200):
         base = rng.randrange(start, stop - count)
         if all(port_free(host, base + i) for i in range(count)):

@@ -121,6 +121,9 @@ class Supervisor:
     async def _stop_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
+        for node in self.nodes.values():  # the last word of each node (its commit latency, say)
+            if node.status:
+                (self.run_dir.node_dir(node.id) / "status.json").write_text(json.dumps(node.status, indent=1))
         for node in self.nodes.values():
             if node.client is not None:
                 await node.client.close()

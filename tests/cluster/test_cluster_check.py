@@ -1,0 +1,111 @@
+"""cluster/check.py: the verdict on a run, passing and with each kind of defect."""
+
+from __future__ import annotations
+
+import pytest
+
+from cluster import report
+from cluster.check import check, format_verdict
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
+from tests.cluster.synthetic import (
+    build_run, failover_events, write_applied, write_csv, write_events, write_positions,
+)
+
+
+@pytest.fixture
+def run(tmp_path):
+    run, _, _ = build_run(tmp_path / "run", agents=3, frames=80)
+    failover_events(run)
+    return run
+
+
+def rows_of(path, fields=POSITION_FIELDS):
+    return [[r[f] for f in fields] for r in read_rows(path)]
+
+
+def line(lines, words):
+    (found,) = [x for x in lines if words in x]
+    return found
+
+
+def test_a_clean_run_passes_every_check(run):
+    report.finish(run)
+    ok, lines = check(run, expected_order=3)
+    assert ok, "\n".join(lines)
+    assert len(lines) == 8 and all(x.startswith("[ok]") for x in lines)
+    assert "frames 0..80 contiguous in positions.csv (81 frames)" in lines[0]
+    assert "regular, order 3, expected 3" in line(lines, "final polygon")
+    assert format_verdict(ok, lines).endswith("PASS: the run is safe and consistent\n")
+
+
+def test_check_works_before_the_trajectory_is_written(run):
+    ok, lines = check(run)
+    assert ok and "the nodes' positions merged" in lines[0]
+
+
+def test_a_gap_in_the_frames_fails(run):
+    for node in run.node_ids():
+        rows = rows_of(run.node_dir(node) / "positions.csv")
+        write_positions(run, node, [r for r in rows if r[0] not in ("40", "41", "42")])
+    report.committed_trajectory(run)
+    ok, lines = check(run)
+    assert not ok
+    assert line(lines, "contiguous").startswith("[FAIL]") and "3 missing (40-42)" in line(lines, "contiguous")
+
+
+def test_an_agent_twice_in_a_frame_fails(run):
+    report.committed_trajectory(run)
+    rows = rows_of(run.positions_file)
+    rows.insert(10, rows[9])
+    write_csv(run.positions_file, POSITION_FIELDS, rows)
+    ok, lines = check(run)
+    assert not ok and "[FAIL] each agent once per frame" in line(lines, "once per frame")
+
+
+def test_a_node_that_disagrees_on_a_position_fails(run):
+    rows = rows_of(run.node_dir(2) / "positions.csv")
+    rows[50 * 3][3] = "0.25"  # node 2's y of agent 0 at frame 50
+    write_positions(run, 2, rows)
+    report.finish(run)
+    ok, lines = check(run)
+    assert not ok
+    assert line(lines, "node 2's").startswith("[FAIL]") and "1 frame(s) differ (50)" in line(lines, "node 2's")
+    assert line(lines, "node 1's").startswith("[ok]")
+    assert report.summary(run, write=False)["disagreements"] == 1
+
+
+def test_a_node_that_applied_something_else_at_an_index_fails(run):
+    rows = rows_of(run.node_dir(1) / "applied.csv", APPLIED_FIELDS)
+    rows[20][3] = "0123456789abcdef"
+    write_applied(run, 1, rows)
+    ok, lines = check(run)
+    assert not ok
+    assert "[FAIL] every node's applied.csv agrees" in line(lines, "applied.csv")
+    assert "index 21" in line(lines, "applied.csv")
+
+
+def test_two_leaders_in_one_term_fail(run):
+    write_events(run, 2, [(4.76, 35, "candidate", 2, 2), (4.77, 35, "leader", 2, 2)])
+    ok, lines = check(run)
+    assert not ok and "term 2 had leaders [1, 2]" in line(lines, "one leader per term")
+
+
+def test_an_unconverged_run_is_not_judged_on_its_polygon(tmp_path):
+    run, _, _ = build_run(tmp_path / "run", frames=5)
+    ok, lines = check(run)
+    assert ok and line(lines, "final polygon").startswith("[skip]")
+
+
+def test_the_wrong_polygon_order_fails(run):
+    ok, lines = check(run, expected_order=4)
+    assert not ok and "3 agents in the formation, expected 4" in line(lines, "final polygon")
+
+
+def test_a_converged_swarm_off_its_polygon_fails(run):
+    # Every node (so the run) ends with agent 0 shifted a little; goals and errors still claim convergence.
+    for node in run.node_ids():
+        rows = rows_of(run.node_dir(node) / "positions.csv")
+        rows[-3][2] = repr(float(rows[-3][2]) + 0.2)
+        write_positions(run, node, rows)
+    ok, lines = check(run)
+    assert not ok and "circumradius off" in line(lines, "final polygon")

@@ -1,0 +1,181 @@
+"""rafting-cluster end to end: real supervisor, real node processes, real faults
+injected from outside, as a user's chaos script would."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cluster.launch import free_base_port
+from cluster.rundir import alive
+from rafting.records import read_rows
+from tests.e2e.procs import wait_for
+
+HOST = "127.0.0.1"
+CLI = [sys.executable, "-m", "cluster.cli"]
+REPO = Path(__file__).resolve().parents[2]
+
+
+def cli(*args, check=True, timeout=60) -> subprocess.CompletedProcess:
+    done = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    if check and done.returncode != 0:
+        raise AssertionError(f"rafting-cluster {' '.join(map(str, args))} exited {done.returncode}:\n"
+                             f"{done.stdout}\n{done.stderr}")
+    return done
+
+
+def statuses(run: Path) -> list[dict]:
+    return json.loads(cli("status", "--json", "--run-dir", run).stdout)
+
+
+def leader_of(run: Path) -> dict | None:
+    leaders = [s for s in statuses(run) if s.get("role") == "leader"]
+    return max(leaders, key=lambda s: s["term"]) if leaders else None
+
+
+class Up:
+    """`rafting-cluster up --detach` in a temporary run directory, always
+    brought down again -- and every pid it started checked gone."""
+
+    def __init__(self, tmp_path: Path, agents: int, *extra) -> None:
+        self.run = tmp_path / "run"
+        self.base = free_base_port(HOST, agents + 4)
+        self.args = ["up", "--agents", agents, "--base-port", self.base, "--run-dir", self.run, "--detach", *extra]
+
+    def __enter__(self) -> "Up":
+        cli(*self.args)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pids = self.pids()
+        sup = _read_pid(self.run / "supervisor.pid")
+        cli("down", "--run-dir", self.run, check=False)
+        for pid in pids + [p for p in [sup] if p]:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        assert not [p for p in pids if alive(p)], "a node outlived `down`"
+
+    def pids(self) -> list[int]:
+        return [p for p in (_read_pid(d / "pid") for d in (self.run / "nodes").glob("*")) if p]
+
+    def frames_of(self, node_id: int) -> list[int]:
+        rows = read_rows(self.run / "nodes" / str(node_id) / "positions.csv")
+        return sorted({int(r["frame"]) for r in rows})
+
+
+def _read_pid(path: Path) -> int | None:
+    try:
+        return int(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _contiguous(frames: list[int]) -> bool:
+    return frames == list(range(frames[0], frames[-1] + 1))
+
+
+@pytest.mark.timeout(120)
+def test_up_converges_to_a_pentagon_and_writes_the_run_directory(tmp_path):
+    base = free_base_port(HOST, 5)
+    run = tmp_path / "run"
+    done = cli("up", "--agents", 5, "--frames", 60, "--base-port", base, "--run-dir", run, "--quiet", timeout=90)
+    assert "run directory" in done.stdout
+    for name in ("cluster.toml", "events.csv", "positions.csv", "summary.json", "token"):
+        assert (run / name).is_file(), name
+    assert len(list((run / "figures").glob("*.png"))) >= 4
+    for node in range(5):
+        for name in ("node.log", "pid", "applied.csv", "positions.csv", "events.csv"):
+            assert (run / "nodes" / str(node) / name).is_file()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["converged"] is True
+    last = [r for r in read_rows(run / "positions.csv") if r["frame"] == "60"]
+    assert len(last) == 5 and max(float(r["error"]) for r in last) < 0.02
+    assert cli("check", run).returncode == 0
+    assert not [p for p in (_read_pid(run / "nodes" / str(n) / "pid") for n in range(5)) if alive(p)]
+
+
+@pytest.mark.timeout(120)
+def test_kill_9_of_the_leader_from_outside_gives_a_new_leader_and_contiguous_frames(tmp_path):
+    with Up(tmp_path, 3) as up:
+        first = wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= 10 and l, "frame 10")
+        os.kill(first["pid"], signal.SIGKILL)  # not through the supervisor: as a user would
+        second = wait_for(lambda: (l := leader_of(up.run)) and l["id"] != first["id"] and l, "a new leader")
+        wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= second["frame"] + 10, "frames going on")
+        for node in {0, 1, 2} - {first["id"]}:
+            assert _contiguous(up.frames_of(node))
+        events = list(read_rows(up.run / "events.csv"))
+        assert any(e["type"] == "exit" and e["node"] == str(first["id"]) and "SIGKILL" in e["detail"] for e in events)
+
+        # The killed node, restarted, catches up from its data directory.
+        cli("restart", first["id"], "--run-dir", up.run)
+        def caught_up():
+            now = {s["id"]: s for s in statuses(up.run)}  # one snapshot of every node
+            leads = [s for s in now.values() if s.get("role") == "leader"]
+            return leads and (now[first["id"]].get("applied") or 0) >= leads[0]["commit"] - 2
+
+        wait_for(caught_up, "the restarted node to catch up", timeout=20)
+        applied = [int(r["index"]) for r in read_rows(up.run / "nodes" / str(first["id"]) / "applied.csv")]
+        assert applied == sorted(set(applied))  # no index written twice across the restart
+
+
+@pytest.mark.timeout(120)
+def test_a_join_grows_the_polygon(tmp_path):
+    with Up(tmp_path, 3) as up:
+        wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= 5, "frame 5")
+        cli("join", "--run-dir", up.run)
+        wait_for(lambda: (l := leader_of(up.run)) and 3 in l["voters"], "node 3 to become a voter", timeout=20)
+        wait_for(lambda: (l := leader_of(up.run)) and l["max_error"] is not None and l["max_error"] < 0.05
+                 and len([s for s in statuses(up.run) if s.get("frame")]) == 4, "a square", timeout=30)
+        status = leader_of(up.run)
+        assert sorted(status["voters"]) == [0, 1, 2, 3]
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_of_the_supervisor_leaves_no_node_behind(tmp_path):
+    with Up(tmp_path, 3) as up:
+        wait_for(lambda: leader_of(up.run), "a leader")
+        pids = up.pids()
+        os.kill(_read_pid(up.run / "supervisor.pid"), signal.SIGKILL)
+        wait_for(lambda: not [p for p in pids if alive(p)], "the nodes to notice and exit", timeout=5)
+
+
+def test_bad_command_lines_get_one_line_and_a_non_zero_exit(tmp_path):
+    cases = [
+        (["up", "--agents", "0", "--run-dir", tmp_path / "a"], "agents must be at least 1"),
+        (["status", "--run-dir", tmp_path / "missing"], "no run directory"),
+        (["run", tmp_path / "nope.toml"], "No such file"),
+    ]
+    for args, message in cases:
+        done = cli(*args, check=False)
+        assert done.returncode != 0 and message in done.stderr, (args, done.stderr)
+        assert len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "a").exists()  # nothing half-started
+
+
+def test_a_busy_port_is_refused_before_anything_starts(tmp_path):
+    base = free_base_port(HOST, 3)
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((HOST, base + 1))
+        s.listen()
+        done = cli("up", "--agents", 3, "--base-port", base, "--run-dir", tmp_path / "run", "--detach", check=False)
+    assert done.returncode != 0 and f"port {base + 1}" in done.stderr and "busy" in done.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.timeout(60)
+def test_unknown_node_and_second_up_on_a_run_in_use(tmp_path):
+    with Up(tmp_path, 3) as up:
+        done = cli("kill", "7", "--run-dir", up.run, check=False)
+        assert done.returncode != 0 and "no node 7" in done.stderr
+        again = cli("up", "--agents", 3, "--base-port", free_base_port(HOST, 3), "--run-dir", up.run,
+                    "--detach", check=False)
+        assert again.returncode != 0 and "in use" in again.stderr
