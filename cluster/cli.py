@@ -306,7 +306,7 @@ def cmd_events(args) -> int:
 
     run = _finished_run(args.run)
     report.merge_events(run)
-    print(report.events_table(run))
+    print(report.events_table(run, latex=args.latex, everything=args.all))
     return 0
 
 
@@ -407,7 +407,11 @@ def build_parser() -> argparse.ArgumentParser:
     for name, func, text in (("plot", cmd_plot, "(re)draw the figures of a run"),
                              ("events", cmd_events, "print a run's event table, like the paper's Table III"),
                              ("check", cmd_check, "verdict on the safety and consistency of a finished run")):
-        verb(name, func, text, run_dir=False).add_argument("run", type=Path, help="the run directory")
+        reader = verb(name, func, text, run_dir=False)
+        reader.add_argument("run", type=Path, help="the run directory")
+        if name == "events":
+            reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
+            reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
 
     chaos = verb("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running cluster")
     chaos.add_argument("--seed", type=int, required=True)

@@ -191,16 +191,21 @@ def leaders_by_term(events: Iterable[Event]) -> dict[int, list[int]]:
     return {t: sorted(out[t]) for t in sorted(out)}
 
 
-def events_table(run: RunDir, latex: bool = False) -> str:
+ROUTINE_TYPES = frozenset({"start", "stop", "first-append"})  # left out of the table unless asked for
+
+
+def events_table(run: RunDir, latex: bool = False, everything: bool = False) -> str:
     """The timeline printed like the paper's Table III: type, node, term, frame,
-    and the time since the first row (s).  Fault rows name the node by its
-    address, as the paper does."""
+    and the time since the first row (s).  Fault rows add the node's address,
+    as the paper names nodes by theirs."""
     events = collect_events(run)
     t0 = events[0].time_s if events else 0.0
     header = ("type", "node", "term", "frame", "time_s")
     rows = []
     for e in events:
-        who = e.address if e.type in FAULT_TYPES and e.address else _text(e.node)
+        if e.type in ROUTINE_TYPES and not everything:
+            continue
+        who = f"{_text(e.node)} ({e.address})" if e.type in FAULT_TYPES and e.address else _text(e.node)
         rows.append((e.type, who, _text(e.term), _text(e.frame), f"{e.time_s - t0:.3f}"))
     right = (False, False, True, True, True)
     if latex:

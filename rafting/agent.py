@@ -194,6 +194,10 @@ class Agent:
             due = int((time.monotonic() - start) / tick)
             for _ in range(min(due - done, 10)):  # catch up after a pause, boundedly
                 self.raft.tick()
+            if due - done > self.raft.settings.election_ticks_min:
+                # We were stopped (SIGSTOP) or starved: our silence, not theirs.
+                now = time.monotonic()
+                self._last_heard = {p: now for p in self._last_heard}
             done = due
             self._watch_followers()
             self._process()

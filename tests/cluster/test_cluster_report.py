@@ -178,11 +178,11 @@ def test_events_table_reads_like_table_iii(run):
     assert lines[1].split() == ["type", "node", "term", "frame", "time_s"]
     body = [line.split() for line in lines[3:-1]]
     assert ["leader", "0", "1", "0", "0.350"] in body
-    assert ["simulate", "failure", "127.0.0.1:4321", "1", "35", "4.500"] in body
-    assert ["failure", "127.0.0.1:4321", "2", "37", "4.950"] in body
+    assert ["simulate", "failure", "0", "(127.0.0.1:4321)", "1", "35", "4.500"] in body
+    assert ["failure", "0", "(127.0.0.1:4321)", "2", "37", "4.950"] in body
     assert sum(row[0] == "failure" for row in body) == 1
     latex = report.events_table(run, latex=True)
-    assert r"\toprule" in latex and r"simulate failure & 127.0.0.1:4321 & 1 & 35 & 4.500 \\" in latex
+    assert r"\toprule" in latex and r"simulate failure & 0 (127.0.0.1:4321) & 1 & 35 & 4.500 \\" in latex
 
 
 def test_events_table_of_a_run_still_going_leaves_the_files_alone(run):
