@@ -102,6 +102,15 @@ class _PeerLink:
             self.stats.dropped += 1
             return False
         q = self.queue
+        conn = self.conn
+        if not q and conn is not None:
+            # Fast path: nothing waiting and the socket keeps up -- write now
+            # instead of waking the pump a turn of the loop later.
+            transport = conn.writer.transport
+            if not transport.is_closing() and transport.get_write_buffer_size() + n <= cfg.batch_bytes:
+                conn.writer.write(HEADER.pack(n) + payload)
+                self.stats.sent += 1
+                return True
         while q and (len(q) >= cfg.queue_messages or self.queued_bytes + n > cfg.queue_bytes):
             self.queued_bytes -= len(q.popleft())
             self.stats.dropped += 1

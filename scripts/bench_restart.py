@@ -1,0 +1,194 @@
+#!/usr/bin/env python3
+"""Restart and failover times of a loopback cluster of real agent processes.
+
+    python scripts/bench_restart.py [--agents 5] [--repeat 10] [--poll-ms 2]
+
+restart    kill -9 a follower, start it again at once, and time
+           (a) from just before the Popen to the node's `first-append` event
+               (the first AppendEntries from the leader it accepted; wall
+               clock, events.csv) -- split into exec -> `start` event
+               (interpreter, imports, recovery, listen) and the rest;
+           (b) the node's own "ms after start" in that event's detail (from
+               its Agent being made, so without the interpreter's start-up).
+failover   kill -9 the leader and time until another node reports role
+           leader (polled, and the `leader` event's own time stamp) and until
+           the frame advances past the last frame at the kill (polled: the
+           next committed frame).  The killed node is restarted and caught up
+           before the next round.
+
+The formation runs at its default 10 Hz throughout.  At the end the run's
+events are checked for elections nobody caused: every `leader` term beyond
+the first should belong to an injected failover.  Every process is stopped.
+The design's targets (DESIGN.md): failover median <= 200 ms, p99 <= 400 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import re
+import shlex
+import signal
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from rafting.net.admin import AdminClient  # noqa: E402
+from rafting.net.errors import NetError  # noqa: E402
+from tests.e2e.procs import Cluster  # noqa: E402
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(len(ordered) * q))]
+
+
+def events(c: Cluster, node: int, kind: str, after: float) -> list[dict]:
+    return [r for r in c.rows(node, "events.csv") if r["type"] == kind and float(r["time_s"]) >= after]
+
+
+def caught_up(c: Cluster, leader: int) -> bool:
+    st = c.statuses()
+    return (len(st) == len(c.ids) and st.get(leader, {}).get("role") == "leader"
+            and all(s["applied"] >= st[leader]["commit"] - 2 and s["leader"] == leader for s in st.values()))
+
+
+def restart_round(c: Cluster, node: int) -> dict:
+    c.kill(node, signal.SIGKILL)
+    c.procs[node].wait(5)
+    c.start_node(node)
+    popen = c.popen_wall[node]
+    first = c.wait_until(lambda: events(c, node, "first-append", popen), f"node {node}'s first-append", 20)[0]
+    start = events(c, node, "start", popen)[0]
+    own = float(re.match(r"([\d.]+) ms after start", first["detail"])[1])
+    return {"to_first_append": (float(first["time_s"]) - popen) * 1000,
+            "to_start_event": (float(start["time_s"]) - popen) * 1000, "own": own}
+
+
+async def watch_failover(c: Cluster, survivors: list[int], old_term: int, frame: int, poll: float,
+                         timeout: float = 10.0) -> tuple[float | None, float | None]:
+    """Seconds from now until a survivor leads in a later term, and until
+    one has applied a frame after `frame`."""
+    clients = {i: AdminClient(c.address(i), c.settings.cluster.cluster_id, c.token, timeout=0.5) for i in survivors}
+
+    async def ask(i: int) -> dict | None:
+        try:
+            return await clients[i].request({"op": "status"})
+        except NetError:
+            return None
+
+    began = time.monotonic()
+    t_leader = t_frame = None
+    first = True
+    try:
+        while (t_leader is None or t_frame is None) and time.monotonic() - began < timeout:
+            answers = [s for s in await asyncio.gather(*(ask(i) for i in survivors)) if s]
+            now = time.monotonic() - began
+            if first:
+                # A frame the old leader committed in its last moments is not the next one.
+                frame = max([frame] + [s["frame"] for s in answers])
+                first = False
+            for s in answers:
+                if t_leader is None and s["role"] == "leader" and s["term"] > old_term:
+                    t_leader = now
+                if t_frame is None and s["frame"] > frame:
+                    t_frame = now
+            await asyncio.sleep(poll)
+    finally:
+        for client in clients.values():
+            await client.close()
+    return t_leader, t_frame
+
+
+def failover_round(c: Cluster, poll: float) -> dict:
+    leader = c.wait_leader(timeout=10)
+    c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
+    st = c.status(leader)
+    survivors = [i for i in c.ids if i != leader]
+    wall = time.time()
+    c.kill(leader, signal.SIGKILL)
+    t_leader, t_frame = asyncio.run(watch_failover(c, survivors, st["term"], st["frame"], poll))
+    c.procs[leader].wait(5)
+    elected = [float(r["time_s"]) for i in survivors for r in events(c, i, "leader", wall)]
+    out = {"killed": leader, "leader_polled": t_leader and t_leader * 1000, "frame": t_frame and t_frame * 1000,
+           "leader_event": (min(elected) - wall) * 1000 if elected else None}
+    c.start_node(leader)
+    new = c.wait_leader(survivors, timeout=10)
+    c.wait_until(lambda: caught_up(c, new), "the restarted node to catch up", 20)
+    return out
+
+
+def summary(name: str, values: list[float | None], unit: str = "ms") -> str:
+    got = [v for v in values if v is not None]
+    missing = len(values) - len(got)
+    if not got:
+        return f"{name:<44} no samples"
+    text = (f"{name:<44} median {statistics.median(got):8.1f}  p99 {percentile(got, 0.99):8.1f}  "
+            f"max {max(got):8.1f} {unit}  (n={len(got)})")
+    return text + (f"  {missing} timed out" if missing else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--agents", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=10, help="rounds of each measurement")
+    parser.add_argument("--poll-ms", type=float, default=2.0, help="pause between status polls in a failover")
+    parser.add_argument("--fsync", default="always", choices=["always", "never"])
+    parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
+    args = parser.parse_args(argv)
+    print("command: python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]))
+    print(f"{args.agents} nodes on 127.0.0.1, fsync {args.fsync}, default timing, {os.cpu_count()} cores")
+
+    keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-restart-")
+    with keep as tmp, Cluster(Path(tmp), args.agents, cluster={"fsync": args.fsync}) as c:
+        c.start()
+        began = time.time()
+        leader = c.wait_leader(timeout=20)
+        c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
+
+        restarts = []
+        for n in range(args.repeat):
+            followers = [i for i in c.ids if i != leader]
+            restarts.append(restart_round(c, followers[n % len(followers)]))
+            c.wait_until(lambda: caught_up(c, leader), "the restarted node to catch up", 20)
+        restart_terms = sorted({int(r["term"]) for i in c.ids for r in events(c, i, "leader", began)})
+
+        failovers = [failover_round(c, args.poll_ms / 1000) for _ in range(args.repeat)]
+
+        terms: dict[int, set[int]] = {}
+        candidates = 0
+        for i in c.ids:
+            for r in c.rows(i, "events.csv"):
+                if r["type"] == "leader":
+                    terms.setdefault(int(r["term"]), set()).add(int(r["node"]))
+                candidates += r["type"] == "candidate"
+        c.stop()
+
+    print()
+    print("follower kill -9 + restart")
+    print(summary("(a) Popen -> first-append event", [r["to_first_append"] for r in restarts]))
+    print(summary("    of which Popen -> start event", [r["to_start_event"] for r in restarts]))
+    print(summary("(b) node's own 'ms after start'", [r["own"] for r in restarts]))
+    print(f"    leader terms while restarting followers: {restart_terms} (one term: no election)")
+    print()
+    print("leader kill -9 (failover)")
+    print(summary("kill -> another node polled as leader", [f["leader_polled"] for f in failovers]))
+    print(summary("kill -> its `leader` event", [f["leader_event"] for f in failovers]))
+    print(summary("kill -> next committed frame (polled)", [f["frame"] for f in failovers]))
+    print(f"    leaders killed: {[f['killed'] for f in failovers]}")
+    extra = len(terms) - 1 - len(failovers)
+    print(f"    terms with a leader: {len(terms)} for {len(failovers)} failovers "
+          f"({'no' if extra <= 0 else extra} unprovoked election{'s' if extra != 1 else ''}); "
+          f"candidate events: {candidates}; two leaders in a term: "
+          f"{sorted(t for t, who in terms.items() if len(who) > 1) or 'never'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
