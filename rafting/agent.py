@@ -209,6 +209,8 @@ class Agent:
         try:
             while raft.has_ready():
                 rd = raft.ready()
+                for dst, message in rd.early_messages:  # replicate while we write
+                    self.transport.send(dst, encode(message))
                 st = self.storage
                 if rd.snapshot is not None:
                     st.save_snapshot(rd.snapshot)

@@ -2,10 +2,13 @@
 
 The caller feeds it `tick()`, `step(sender, message)`, `propose(data)` and
 the membership and snapshot calls, then takes a `Ready` and, in this order:
+  0. may send `early_messages` at once: a leader's AppendEntries promise
+     nothing about its own disk, so it replicates while it writes (thesis
+     §10.2.1) -- it counts itself towards a commit only once durable;
   1. persists `hard_state`, the `snapshot`, `truncate_from` and `entries`
      (one fsync covers them all);
   2. sends `messages` -- only now, since they promise what was persisted
-     (a granted vote, an acknowledged entry);
+     (a granted vote, an acknowledged entry, a candidate's own vote);
   3. restores its state machine from `snapshot` if `restore` is set, and
      applies `committed`.  Committed entries are always already durable
      here (index <= the stable index), so step 3 may run before or during
@@ -58,6 +61,11 @@ from rafting.raft.progress import Mode, Progress
 from rafting.raft.settings import RaftSettings
 
 
+# What a leader may send before it has persisted: none of these promises
+# anything about its own disk.
+_EARLY = frozenset({AppendEntries, InstallSnapshot, TimeoutNow})
+
+
 class Role(enum.Enum):
     FOLLOWER = "follower"
     PRE_CANDIDATE = "pre-candidate"
@@ -101,11 +109,12 @@ class Ready:
     entries: list[Entry] = field(default_factory=list)
     messages: list[tuple[int, Message]] = field(default_factory=list)
     committed: list[Entry] = field(default_factory=list)
+    early_messages: list[tuple[int, Message]] = field(default_factory=list)
 
     def __bool__(self) -> bool:
         return bool(
             self.hard_state or self.snapshot or self.truncate_from is not None
-            or self.entries or self.messages or self.committed
+            or self.entries or self.messages or self.committed or self.early_messages
         )
 
 
@@ -163,6 +172,7 @@ class RaftNode:
         self._out_snapshot: Snapshot | None = None
         self._out_restore = False
         self._out_messages: list[tuple[int, Message]] = []
+        self._out_early: list[tuple[int, Message]] = []
         self._broadcast_due = False
         self._commit_news = False
         if bootstrap:
@@ -239,7 +249,7 @@ class RaftNode:
     def has_ready(self) -> bool:
         return bool(
             self._hs_dirty or self._out_entries or self._out_truncate is not None
-            or self._out_snapshot or self._out_messages or self._broadcast_due or self._commit_news
+            or self._out_snapshot or self._out_messages or self._out_early or self._broadcast_due
             or self._next_committed_index() > self.applied_index
         )
 
@@ -248,14 +258,6 @@ class RaftNode:
             self._broadcast_due = False
             for peer in self.progress:
                 self._send_append(peer)
-        if self._commit_news:
-            # Tell followers with nothing else coming that the commit moved,
-            # so every node applies a frame as soon as the leader does.
-            self._commit_news = False
-            last = self.log.last_index
-            for peer, pr in self.progress.items():
-                if pr.mode is Mode.REPLICATE and pr.next > last and not pr.inflight:
-                    self._tell_commit(peer, pr)
         hard_state = None
         if self._hs_dirty:
             vote = None if "vote_not_persisted" in self._bugs else self.voted_for
@@ -267,13 +269,14 @@ class RaftNode:
             truncate_from=self._out_truncate,
             entries=self._out_entries,
             messages=self._out_messages,
+            early_messages=self._out_early,
         )
         upto = self._next_committed_index()
         if upto > self.applied_index:
             rd.committed = self.log.slice(self.applied_index + 1, upto + 1)
             self.applied_index = upto
         self._hs_dirty = False
-        self._out_entries, self._out_messages = [], []
+        self._out_entries, self._out_messages, self._out_early = [], [], []
         self._out_truncate, self._out_snapshot, self._out_restore = None, None, False
         return rd
 
@@ -472,6 +475,16 @@ class RaftNode:
     # --- internals: the leader ----------------------------------------------
 
     def _tick_leader(self) -> None:
+        if self._commit_news:
+            # Tell followers with nothing else coming that the commit moved,
+            # so they apply within a tick of the leader.  Waiting for the tick
+            # lets the next AppendEntries carry it instead, under load.
+            self._commit_news = False
+            last = self.log.last_index
+            for peer, pr in self.progress.items():
+                if (pr.mode is Mode.REPLICATE and pr.next > last and not pr.inflight
+                        and pr.commit_sent < min(self.commit_index, pr.match)):
+                    self._tell_commit(peer, pr)
         self.heartbeat_elapsed += 1
         self.election_elapsed += 1
         if self.transfer_target is not None:
@@ -569,7 +582,10 @@ class RaftNode:
         return min(self.commit_index, self.stable_index)
 
     def _send(self, peer: int, message: Message) -> None:
-        self._out_messages.append((peer, message))
+        if self.role is Role.LEADER and type(message) in _EARLY:
+            self._out_early.append((peer, message))
+        else:
+            self._out_messages.append((peer, message))
 
     def _send_append(self, peer: int, heartbeat: bool = False) -> None:
         pr = self.progress[peer]
@@ -660,7 +676,7 @@ class RaftNode:
             if pr.next <= self.log.last_index:
                 self._send_append(sender)
             elif pr.commit_sent < min(self.commit_index, pr.match):
-                self._tell_commit(sender, pr)  # it answered after the commit moved
+                self._commit_news = True  # it answered after the commit moved: tell it at the next tick
             return
         if msg.match_index <= pr.match or pr.mode is Mode.SNAPSHOT:
             return  # stale: we already know it has more than that

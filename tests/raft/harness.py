@@ -123,7 +123,7 @@ class Network:
 
     def process(self, node_id: int) -> Ready:
         """Take `node_id`'s Ready and handle it as node.py says: persist,
-        send, apply, advance."""
+        send (a leader's early messages too), apply, advance."""
         node, storage = self.nodes[node_id], self.storage[node_id]
         rd = node.ready()
         assert rd.snapshot is None, "snapshots (§7) are not modelled by this harness"
@@ -137,7 +137,7 @@ class Network:
         for entry in rd.entries:
             storage.entries[entry.index] = entry
         # 2. send -- a granted vote must already be durable
-        for dst, msg in rd.messages:
+        for dst, msg in rd.early_messages + rd.messages:
             if isinstance(msg, RequestVoteResponse) and msg.vote_granted and not msg.pre_vote:
                 assert storage.hard_state == HardState(msg.term, dst), (
                     f"node {node_id} grants {dst} a vote in term {msg.term} "

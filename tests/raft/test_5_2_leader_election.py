@@ -244,9 +244,11 @@ def test_leader_sends_heartbeats_every_heartbeat_ticks():
     net = Network()
     net.elect(1)
     hb = SETTINGS.heartbeat_ticks
+    net.tick(1)  # the first tick tells the followers that the no-op is committed
+    net.deliver_all()
     for period in range(4):
         before = len(net.sent_of(AppendEntries, src=1))
-        for _ in range(hb - 1):
+        for _ in range(hb - 1 - (period == 0)):
             net.tick(1)
             net.deliver_all()
         assert len(net.sent_of(AppendEntries, src=1)) == before, f"early heartbeat in period {period}"

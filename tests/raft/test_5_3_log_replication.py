@@ -151,15 +151,17 @@ def test_proposal_is_appended_replicated_and_applied_everywhere():
         assert net.applied[node_id][-1] == leader.log.entry(index), node_id
 
 
-def test_every_follower_learns_commit_without_waiting_for_heartbeat():
+def test_every_follower_learns_commit_within_one_tick_not_a_heartbeat():
     """node.py: "Tell followers with nothing else coming that the commit
-    moved, so every node applies a frame as soon as the leader does." """
+    moved, so they apply within a tick of the leader." """
     net = Network()
     leader = net.elect(1)
     index = leader.propose(b"frame")
     net.flush()
-    net.deliver_all()  # no ticks: no heartbeat
+    net.deliver_all()
     assert leader.commit_index == index
+    net.tick(1)  # one tick of the leader, far short of a heartbeat
+    net.deliver_all()
     assert {i: n.commit_index for i, n in net.nodes.items()} == {1: index, 2: index, 3: index}
 
 

@@ -10,7 +10,8 @@ the middle of persisting a Ready may lose an unsynced suffix.
 
 The driver follows the core's contract (rafting/raft/node.py): apply the
 committed entries (allowed before persisting, since they must already be
-durable -- and checked to be), persist, then send, then advance.
+durable -- and checked to be), send a leader's early messages, persist (a
+crash may strike here), then send the rest, then advance.
 """
 
 from __future__ import annotations
@@ -204,6 +205,9 @@ class World:
                 self.checker.applying(node, entry)
                 node.sm.apply(entry)
                 self.checker.applied(node, entry)
+            # 0. A leader replicates while it writes.
+            for dst, msg in rd.early_messages:
+                self.send(node.id, dst, msg)
             # 1. Persist.
             disk = node.disk
             if rd.snapshot is not None:
