@@ -93,6 +93,7 @@ class _PeerLink:
         self.stats = PeerStats()
         self.conn: Connection | None = None
         self._refusal: str | None = None
+        self._poked = asyncio.Event()
         self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
 
     def enqueue(self, payload: bytes) -> bool:
@@ -124,6 +125,17 @@ class _PeerLink:
         self.queue.clear()
         self.queued_bytes = 0
 
+    def poke(self) -> None:
+        """The peer just dialled us, so it is up: stop waiting out a backoff."""
+        self._poked.set()
+
+    async def _pause(self, seconds: float) -> None:
+        self._poked.clear()
+        try:
+            await asyncio.wait_for(self._poked.wait(), seconds)
+        except asyncio.TimeoutError:
+            pass
+
     def stop(self) -> asyncio.Task:
         self.task.cancel()
         if self.conn is not None:
@@ -147,7 +159,7 @@ class _PeerLink:
                 continue
             except (OSError, TimeoutError, NetError) as e:
                 log.debug("cannot connect to %s: %s", self.where, e or type(e).__name__)
-                await asyncio.sleep(backoff)
+                await self._pause(backoff)
                 backoff = min(backoff * 2, cfg.backoff_max)
                 continue
             if self._refusal is not None:
@@ -470,6 +482,9 @@ class Transport:
             log.debug("node %d reconnected from %s; dropping its older connection", sender, conn.peer)
             old.abort()
         self._incoming[sender] = conn
+        link = self._links.get(sender)
+        if link is not None and link.conn is None:
+            link.poke()  # it is back: dial it now rather than after the backoff
         on_message = self._on_message
         blocked = self._blocked
         counters = self.counters
