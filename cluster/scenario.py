@@ -100,7 +100,8 @@ def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
         settings = dataclasses.replace(
             settings, cluster=dataclasses.replace(settings.cluster, frames=frames)).validate()
     except SettingsError as exc:
-        raise ScenarioError(str(exc)) from None
+        text = str(exc)
+        raise ScenarioError(text if text.startswith(where) else f"{where}: {text}") from None
     actions = []
     raw = data.get("action", [])
     if not isinstance(raw, list):
