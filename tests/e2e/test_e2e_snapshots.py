@@ -1,0 +1,39 @@
+"""§7 over real processes: a node that was down while the leader compacted its
+log comes back through InstallSnapshot, and then agrees with everyone."""
+
+from __future__ import annotations
+
+import signal
+
+from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
+from tests.e2e.test_e2e_agent import FAST, frame_of
+
+
+def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
+    c = cluster(3, formation=FAST, cluster={"snapshot_entries": 15})
+    c.start()
+    leader = c.wait_leader()
+    follower = min(i for i in c.ids if i != leader)
+    c.wait_until(lambda: frame_of(c, leader) >= 5, "frame 5", timeout=20)
+    c.kill(follower, signal.SIGKILL)
+    c.wait_exit(follower)
+    down_at = c.status(leader)["applied"]
+    c.wait_until(lambda: c.status(leader)["snapshot_index"] > down_at + 5, "the leader to compact past it", 20)
+
+    c.start_node(follower)
+    target = c.status(leader)["applied"]
+    c.wait_until(lambda: c.status(follower)["applied"] >= target, f"the follower to reach {target}", 20)
+    events = c.rows(follower, "events.csv")
+    assert any(e["type"] == "snapshot" and "installed from the leader" in e["detail"] for e in events)
+    assert c.status(follower)["frame"] > 0
+    c.stop()
+    # The entries inside the snapshot it never applied one by one; every one it did apply is everyone's.
+    applied = {n: {r["index"]: (r["term"], r["kind"], r["digest"]) for r in c.rows(n, "applied.csv")} for n in c.ids}
+    skipped = set(applied[leader]) - set(applied[follower])
+    assert skipped, "the follower should have skipped the compacted entries"
+    for n in c.ids:
+        for index, row in applied[n].items():
+            assert applied[leader].get(index, row) == row, (n, index)
+    rows = {n: {(r["frame"], r["agent"]): (r["x"], r["y"]) for r in c.rows(n, "positions.csv")} for n in c.ids}
+    shared = rows[follower].keys() & rows[leader].keys()
+    assert len(shared) > 10 and all(rows[follower][k] == rows[leader][k] for k in shared)
