@@ -50,7 +50,7 @@ def test_random_bytes_give_only_codec_error(data):
 def test_a_mangled_message_gives_only_codec_error(message, data):
     obj = msgpack.unpackb(encode(message))
     pos = data.draw(st.integers(0, len(obj) - 1))
-    obj[pos] = data.draw(st.one_of(st.none(), st.text(max_size=3), st.integers(-5, 5), st.lists(st.integers(), max_size=2)))
+    obj[pos] = data.draw(st.one_of(st.none(), st.text(max_size=3), st.integers(-5, 5), st.lists(st.integers(-2**63, 2**64 - 1), max_size=2)))
     try:
         decode(msgpack.packb(obj))
     except CodecError:
