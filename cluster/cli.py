@@ -347,11 +347,9 @@ def cmd_chaos(args) -> int:
             else:
                 target = {"kill-leader": "leader", "kill-follower": "follower", "pause": "follower"}[what]
                 verb = "pause" if what == "pause" else "kill"
-                info = _control(run, {"verb": "info"})
-                node = info["leader"] if target == "leader" else None
-                done = _control(run, {"verb": verb, "node": target})["done"]
-                node = int(done.split(" to ")[1].split()[0]) if " to " in done else node
-                (paused if verb == "pause" else down).append(node)
+                reply = _control(run, {"verb": verb, "node": target})
+                done = reply["done"]
+                (paused if verb == "pause" else down).append(reply["node"])
             print(f"chaos: {done}", flush=True)
         except (CliError, ValueError, IndexError) as exc:
             print(f"chaos: {what} skipped: {exc}", flush=True)

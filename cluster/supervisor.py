@@ -76,6 +76,7 @@ class Supervisor:
         self.errors: list[str] = []
         self._tasks: set[asyncio.Task] = set()
         self._last_line = 0.0
+        self._round = 0
 
     # --- life ------------------------------------------------------------------------
 
@@ -167,7 +168,12 @@ class Supervisor:
     # --- watching --------------------------------------------------------------------------
 
     async def _poll(self) -> None:
-        polls = [self._status(node) for node in self.nodes.values() if node.running]
+        """The leader every round (it says which frame the swarm is at);
+        everyone every tenth, or whenever no leader is known."""
+        self._round += 1
+        everyone = self.leader is None or self._round % 10 == 0
+        polls = [self._status(node) for node in self.nodes.values()
+                 if node.running and (everyone or node.id == self.leader)]
         await asyncio.gather(*polls)
         leaders = [n.status for n in self.nodes.values() if n.status.get("role") == "leader"]
         if leaders:
@@ -175,8 +181,8 @@ class Supervisor:
             self.leader, self.term = best["id"], best["term"]
             self.frame = max(self.frame, best.get("frame", 0))
             self.max_error = best.get("max_error")
-        elif not any(n.status.get("leader") is not None for n in self.nodes.values()):
-            self.leader = None
+        else:
+            self.leader = None  # look at everyone next round
 
     async def _status(self, node: NodeProc) -> None:
         try:
@@ -244,8 +250,8 @@ class Supervisor:
         voters = sorted(set(self.nodes[self.leader].status.get("voters", live)) & set(live) | {self.leader})
         return voters[(voters.index(self.leader) + 1) % len(voters)]  # "next" live voter, round robin
 
-    def perform(self, action: Action) -> str:
-        """Carry out one action now; returns what was done."""
+    def perform(self, action: Action) -> dict:
+        """Carry out one action now; says what was done, and to whom."""
         do = action.do
         if do == "join":
             for _ in range(action.count):
@@ -253,11 +259,11 @@ class Supervisor:
                 self._start(new_id, join=True)
                 self._record("join", new_id, "process started outside the cluster")
                 self._spawn(self._join(new_id))
-            return f"joining {action.count} node(s)"
+            return {"done": f"joining {action.count} node(s)", "node": new_id}
         if do == "heal":
             self._spawn(self._admin_all({"op": "heal"}))
             self._record("heal", None)
-            return "healed"
+            return {"done": "healed", "node": None}
         if do == "partition":
             group = set(action.group)
             others = set(self.nodes) - group
@@ -265,7 +271,7 @@ class Supervisor:
                 peers = sorted(others if node_id in group else group)
                 self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
             self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}")
-            return "partitioned"
+            return {"done": "partitioned", "node": None}
         node_id = self.resolve(action.node)
         node = self.nodes.get(node_id)
         if do == "restart":
@@ -273,7 +279,7 @@ class Supervisor:
                 raise ActionError(f"node {node_id} is running; kill it first")
             self._start(node_id)
             self._record("simulate recovery", node_id, "restarted")
-            return f"restarted {node_id}"
+            return {"done": f"restarted {node_id}", "node": node_id}
         if node is None or not node.running:
             raise ActionError(f"node {node_id} is not running")
         if do in ("kill", "pause"):
@@ -285,21 +291,21 @@ class Supervisor:
             if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
                 self.last_killed = node_id
             _signal(node.proc.pid, sig)
-            return f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})"
+            return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
         if do == "resume":
             _signal(node.proc.pid, signal.SIGCONT)
             self._record("simulate recovery", node_id, "SIGCONT")
-            return f"resumed {node_id}"
+            return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":
             if self.leader is None or self.leader == node_id:
                 raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
             self._spawn(self._admin(self.leader, {"op": "transfer", "target": node_id}))
             self._record("transfer", node_id, f"leadership from {self.leader}")
-            return f"transferring leadership to {node_id}"
+            return {"done": f"transferring leadership to {node_id}", "node": node_id}
         if do == "leave":
             self._record("leave", node_id, "leaving the formation and the cluster")
             self._spawn(self._leave(node_id))
-            return f"node {node_id} leaving"
+            return {"done": f"node {node_id} leaving", "node": node_id}
         raise ActionError(f"cannot {do}")
 
     def _spawn(self, coro) -> None:
@@ -391,7 +397,7 @@ class Supervisor:
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running}
                               for n in self.nodes.values()}}
         action = Action.from_dict({k: v for k, v in request.items() if k != "verb"} | {"do": verb}, "request")
-        return {"ok": True, "done": self.perform(action)}
+        return {"ok": True} | self.perform(action)
 
 
 def _signal(pid: int, sig: int) -> None:

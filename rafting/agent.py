@@ -63,6 +63,7 @@ class Agent:
         self._frame_started = 0.0
         self._init_proposed_term = -1
         self._latencies: deque[float] = deque(maxlen=10000)
+        self._latency_cache: tuple[float, dict] = (0.0, {})
         self._waiters: dict[int, asyncio.Future] = {}
         self._leader_client: AdminClient | None = None
         self._input_sent_frame = -1
@@ -428,10 +429,15 @@ class Agent:
         return status
 
     def _latency_summary(self) -> dict:
-        if not self._latencies:
-            return {}
-        ms = sorted(x * 1000 for x in self._latencies)
-        return {"count": len(ms), "p50": statistics.median(ms), "p99": ms[min(len(ms) - 1, int(len(ms) * 0.99))]}
+        """Percentiles of propose -> applied for the frames this node led;
+        recomputed at most once a second, since status is polled often."""
+        now = time.monotonic()
+        if now - self._latency_cache[0] >= 1.0 or self._latency_cache[1].get("count", 0) == 0:
+            ms = sorted(x * 1000 for x in self._latencies)
+            summary = {"count": len(ms), "p50": statistics.median(ms),
+                       "p99": ms[min(len(ms) - 1, int(len(ms) * 0.99))]} if ms else {}
+            self._latency_cache = (now, summary)
+        return self._latency_cache[1]
 
     def _admin_transfer(self, request: dict) -> dict:
         target = request.get("target")
