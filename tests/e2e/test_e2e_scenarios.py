@@ -64,3 +64,40 @@ def test_a_bad_scenario_file_is_refused_with_file_key_and_reason(tmp_path, text,
     with pytest.raises(scenario.ScenarioError) as caught:
         scenario.load(path)
     assert reason in str(caught.value) and str(path) in str(caught.value)
+
+
+@pytest.mark.timeout(120)
+def test_a_partition_and_its_heal_from_a_scenario_file(tmp_path):
+    """Node 0 is cut off from the others for 15 frames: the majority side goes
+    on (electing a leader if 0 led), and after the heal everyone agrees."""
+    path = tmp_path / "partition.toml"
+    path.write_text(f"""
+[scenario]
+name = "partition"
+frames = 60
+
+[cluster]
+agents = 3
+base_port = {free_base_port('127.0.0.1', 4)}
+
+[[action]]
+frame = 10
+do = "partition"
+group = [0]
+
+[[action]]
+frame = 25
+do = "heal"
+
+[expect]
+polygon_order = 3
+converged = true
+views_agree = true
+events = ["partition", "heal"]
+""")
+    done = subprocess.run([sys.executable, "-m", "cluster.cli", "run", str(path), "--run-dir", str(tmp_path / "run"),
+                           "--quiet"], capture_output=True, text=True, timeout=110, cwd=REPO)
+    assert done.returncode == 0, done.stdout + done.stderr
+    check = subprocess.run([sys.executable, "-m", "cluster.cli", "check", str(tmp_path / "run")],
+                           capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert check.returncode == 0, check.stdout
