@@ -67,6 +67,7 @@ class Agent:
         self._waiters: dict[int, asyncio.Future] = {}
         self._leader_client: AdminClient | None = None
         self._input_sent_frame = -1
+        self._reachable: set[int] = set()  # peers the transport can send to
         self._t0 = time.monotonic()
         self._first_append: float | None = None  # when we first accepted a leader's AppendEntries
 
@@ -300,9 +301,8 @@ class Agent:
             self.transport.set_peers(self._peer_addresses())
 
     def _peer_addresses(self) -> dict[int, tuple[str, int]]:
-        members = set(self.raft.config.members) if hasattr(self, "raft") else set()
-        members |= set(self._peers)
-        if hasattr(self, "raft") and self.raft.leader_id is not None:
+        members = set(self.raft.config.members) | set(self._peers)
+        if self.raft.leader_id is not None:
             members.add(self.raft.leader_id)
         self._reachable = members - {self.id}
         return {p: self.address_of(p) for p in self._reachable}
