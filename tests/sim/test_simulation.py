@@ -41,3 +41,10 @@ def test_a_seed_replays_exactly():
 def test_the_same_seed_without_faults_elects_once():
     result = run_seed(7, SimOptions(fault_ticks=0, nodes=5))
     assert result.elections == 1
+
+
+@pytest.mark.soak
+@pytest.mark.timeout(3600)
+def test_soak_many_more_seeds():
+    for seed in range(1000, 21000):
+        run_seed(seed)
