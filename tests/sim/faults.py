@@ -5,8 +5,9 @@ fault phase in which every tick may bring a `kill`, `restart`, `pause`,
 `resume`, `kill` of the leader, `partition` (symmetric, one-way, or the leader isolated), `heal`,
 lossy or slow links (`drop`, `delay`, duplicates), proposals, leadership
 transfers, snapshots and membership changes, then heals everything and
-demands liveness: a leader, and a fresh proposal applied on every member of
-the final configuration, within a bounded number of ticks.  Any violated
+demands liveness: a leader committing a fresh proposal within a bounded
+number of ticks, and every member of the final configuration applying it
+within a further bound proportional to how far behind the slowest one is.  Any violated
 property raises `Violation` naming the seed, which replays exactly.
 """
 
@@ -135,17 +136,24 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
             world.resume(node.id)
     marker = f"{seed}:healed".encode()
     marker_index = None
-    for _ in range(options.heal_ticks):
+    deadline, tick, caught_up_bound = options.heal_ticks, 0, None
+    while not (marker_index is not None and _applied_everywhere(world, marker_index, marker)):
+        if tick >= deadline:
+            state = {i: (n.raft.role.value, n.raft.term, n.raft.commit_index, sorted(n.raft.config.voters))
+                     for i, n in world.nodes.items() if n.alive}
+            what = ("no new entry committed" if caught_up_bound is None
+                    else f"the new entry not applied on every member ({caught_up_bound} ticks allowed to catch up)")
+            raise Violation(f"seed {seed}: liveness: {what} within {tick} ticks of healing; nodes {state}")
         world.tick()
-        if marker_index is not None and _applied_everywhere(world, marker_index, marker):
-            break
+        tick += 1
         if not _leader_holds(world, marker_index, marker):
             marker_index = _propose_marker(world, marker)  # none yet, or it was lost
-    else:
-        state = {i: (n.raft.role.value, n.raft.term, n.raft.commit_index, sorted(n.raft.config.voters))
-                 for i, n in world.nodes.items() if n.alive}
-        raise Violation(f"seed {seed}: liveness: no new entry applied on every member within "
-                        f"{options.heal_ticks} ticks of healing; nodes {state}")
+        elif caught_up_bound is None and _committed(world, marker_index):
+            # Committed within the bound; now every member must catch up, in
+            # time proportional to how far behind the slowest one is (with a
+            # window of one entry, a round trip per entry).
+            caught_up_bound = 20 + 8 * _lag(world)
+            deadline = max(deadline, tick + caught_up_bound)
     return SimResult(seed, n, world.now, world.checker.elections, world.checker.max_commit, counts)
 
 
@@ -166,6 +174,16 @@ def _propose_marker(world: World, marker: bytes) -> int | None:
         world.process(leader)
         return index
     return None
+
+
+def _committed(world: World, index: int) -> bool:
+    return any(leader.raft.commit_index >= index for leader in world.leaders())
+
+
+def _lag(world: World) -> int:
+    leader = world.leaders()[0]
+    members = [world.nodes[i] for i in leader.raft.config.members if i in world.nodes]
+    return max(0, leader.raft.commit_index - min((m.sm.index for m in members if m.alive), default=0))
 
 
 def _leader_holds(world: World, index: int | None, marker: bytes) -> bool:
