@@ -369,8 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-level", default="WARNING", help="logging level (default: WARNING)")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
-    def verb(name: str, func, help_text: str, run_dir: bool = True) -> argparse.ArgumentParser:
-        p = verbs.add_parser(name, help=help_text, description=help_text)
+    def verb(name: str, func, help_text: str | None, run_dir: bool = True) -> argparse.ArgumentParser:
+        # A verb without help text (the detached supervisor's) is left out of the listing.
+        p = verbs.add_parser(name, description=help_text, **({"help": help_text} if help_text else {}))
         p.set_defaults(func=func)
         if run_dir:
             p.add_argument("--run-dir", type=Path, default=None, help="the run directory (default: runs/latest)")
@@ -381,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--duration", type=float, help="stop after this many seconds")
     up.add_argument("--detach", action="store_true", help="return once a leader is elected; stop with `down`")
     up.add_argument("--quiet", action="store_true", help="no live status line")
-    sup = verb("_supervise", cmd_supervise, argparse.SUPPRESS)
+    sup = verb("_supervise", cmd_supervise, None)
     sup.add_argument("--duration", type=float)
 
     run = verb("run", cmd_run, "run a scenario file; exit non-zero if the run misses what it expects")
