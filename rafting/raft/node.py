@@ -566,7 +566,7 @@ class RaftNode:
         self._commit_news = True
         if self.id not in self.config.voters and self.log.config_index <= self.commit_index:
             # Our own removal is committed: hand over to the most up-to-date voter.
-            target = max(self.progress, key=lambda p: self.progress[p].match if p in voters else -1)
+            target = max(self.progress, key=lambda p: self.progress[p].match if p in voters else -1, default=None)
             if target in voters:
                 self._send(target, TimeoutNow(self.term, self.id))
             self._become_follower(self.term, None)
