@@ -39,10 +39,22 @@ def check_ports(host: str, ports: list[int]) -> None:
                           f"{'are' if len(busy) > 1 else 'is'} busy; choose another --base-port")
 
 
-def free_base_port(host: str, count: int, start: int = 20000, stop: int = 60000) -> int:
-    """A base port with `count` free ports after it (for tests and benchmarks)."""
+def _ephemeral_low() -> int:
+    """The bottom of the kernel's range for outgoing connections' ports."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_base_port(host: str, count: int, start: int = 10000, stop: int | None = None) -> int:
+    """A base port with `count` free ports after it (for tests and benchmarks).
+    Drawn below the ephemeral range, so no outgoing connection can take one
+    of them between this check and the node's bind."""
     import random
 
+    stop = stop or _ephemeral_low()
     rng = random.Random()  # seeded by the OS: parallel callers spread out
     for _ in range(200):
         base = rng.randrange(start, stop - count)
