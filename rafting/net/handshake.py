@@ -35,7 +35,7 @@ import hmac
 import logging
 import secrets
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NoReturn, Protocol
 
 import msgpack
 
@@ -227,6 +227,25 @@ async def _reject(ch: FrameChannel, reason: str) -> None:
         pass
 
 
+async def _refuse(ch: FrameChannel, reason: str) -> NoReturn:
+    await _reject(ch, reason)
+    raise HandshakeError(reason)
+
+
+async def _expect(ch: FrameChannel, cls: type, expecting: str, other: str):
+    """The next message, which must be a `cls`.  The other side's Reject ends
+    the handshake with its reason; anything else wrong is refused back."""
+    try:
+        msg = await _read(ch, expecting)
+    except HandshakeError as e:
+        await _refuse(ch, e.reason)
+    if isinstance(msg, Reject):
+        raise HandshakeError(f"refused by {other}: {msg.reason}")
+    if not isinstance(msg, cls):
+        await _refuse(ch, f"expected {expecting}, got {type(msg).__name__.lower()}")
+    return msg
+
+
 async def server_handshake(ch: FrameChannel, *, cluster_id: str, token: str | bytes,
                            node_id: int, admin_allowed: bool) -> Hello:
     """Accepting side.  Returns the client's verified hello."""
@@ -247,21 +266,9 @@ async def server_handshake(ch: FrameChannel, *, cluster_id: str, token: str | by
     nonce = secrets.token_bytes(NONCE_SIZE)
     ch.write_frame(Challenge(node_id, nonce, mac(token, _SERVER_PROOF, msg, node_id, nonce)).encode())
     await ch.drain()
-    try:
-        reply = await _read(ch, "auth")
-    except HandshakeError as e:
-        await _reject(ch, e.reason)
-        raise
-    if isinstance(reply, Reject):
-        raise HandshakeError(f"refused by client: {reply.reason}")
-    try:
-        if not isinstance(reply, Auth):
-            raise HandshakeError(f"expected auth, got {type(reply).__name__.lower()}")
-        if not hmac.compare_digest(reply.mac, mac(token, _CLIENT_PROOF, msg, node_id, nonce)):
-            raise HandshakeError(WRONG_TOKEN)
-    except HandshakeError as e:
-        await _reject(ch, e.reason)
-        raise
+    reply = await _expect(ch, Auth, "auth", "client")
+    if not hmac.compare_digest(reply.mac, mac(token, _CLIENT_PROOF, msg, node_id, nonce)):
+        await _refuse(ch, WRONG_TOKEN)
     ch.write_frame(Ok().encode())
     return msg
 
@@ -276,23 +283,11 @@ async def client_handshake(ch: FrameChannel, *, cluster_id: str, token: str | by
     hello = Hello(cluster_id, role, node_id, secrets.token_bytes(NONCE_SIZE))
     ch.write_frame(hello.encode())
     await ch.drain()
-    try:
-        msg = await _read(ch, "challenge")
-    except HandshakeError as e:
-        await _reject(ch, e.reason)
-        raise
-    if isinstance(msg, Reject):
-        raise HandshakeError(f"refused by server: {msg.reason}")
-    try:
-        if not isinstance(msg, Challenge):
-            raise HandshakeError(f"expected challenge, got {type(msg).__name__.lower()}")
-        if not hmac.compare_digest(msg.mac, mac(token, _SERVER_PROOF, hello, msg.node_id, msg.nonce)):
-            raise HandshakeError(WRONG_TOKEN)
-        if expect_node is not None and msg.node_id != expect_node:
-            raise HandshakeError(f"address is node {msg.node_id}, expected node {expect_node}")
-    except HandshakeError as e:
-        await _reject(ch, e.reason)
-        raise
+    msg = await _expect(ch, Challenge, "challenge", "server")
+    if not hmac.compare_digest(msg.mac, mac(token, _SERVER_PROOF, hello, msg.node_id, msg.nonce)):
+        await _refuse(ch, WRONG_TOKEN)
+    if expect_node is not None and msg.node_id != expect_node:
+        await _refuse(ch, f"address is node {msg.node_id}, expected node {expect_node}")
     ch.write_frame(Auth(mac(token, _CLIENT_PROOF, hello, msg.node_id, msg.nonce)).encode())
     await ch.drain()
     verdict = await _read(ch, "verdict")
