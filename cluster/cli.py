@@ -29,7 +29,7 @@ from pathlib import Path
 
 from cluster import scenario as scenarios
 from cluster.actions import SIGNALS, ActionError
-from cluster.launch import LaunchError, check_ports
+from cluster.launch import LaunchError, check_ports, port_free
 from cluster.rundir import RunDir, RunDirError, alive
 from cluster.supervisor import Supervisor
 from rafting.net import admin_request_sync
@@ -273,29 +273,19 @@ def cmd_down(args) -> int:
             os.kill(pid, signal.SIGKILL)
     settings = run.settings()
     busy = [p for p in (settings.cluster.base_port + n for n in run.node_ids())
-            if not _port_closed(settings.cluster.host, p)]
+            if not port_free(settings.cluster.host, p)]
     print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped"
           + (f"; ports still busy: {busy}" if busy else ""))
     return 1 if busy else 0
 
 
-def _port_closed(host: str, port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex((host, port)) != 0
-
-
 # --- reading a run --------------------------------------------------------------------------------
-
-
-def _finished_run(path: Path) -> RunDir:
-    return RunDir.open(path)
 
 
 def cmd_plot(args) -> int:
     from cluster import plots
 
-    run = _finished_run(args.run)
+    run = RunDir.open(args.run)
     for path in plots.draw_all(run) or []:
         print(path)
     return 0
@@ -304,7 +294,7 @@ def cmd_plot(args) -> int:
 def cmd_events(args) -> int:
     from cluster import report
 
-    run = _finished_run(args.run)
+    run = RunDir.open(args.run)
     report.merge_events(run)
     print(report.events_table(run, latex=args.latex, everything=args.all))
     return 0
@@ -313,7 +303,7 @@ def cmd_events(args) -> int:
 def cmd_check(args) -> int:
     from cluster import check
 
-    run = _finished_run(args.run)
+    run = RunDir.open(args.run)
     ok, lines = check.check(run)
     print(check.format_verdict(ok, lines), end="")
     return 0 if ok else 1

@@ -21,7 +21,6 @@ from __future__ import annotations
 import os
 import secrets
 import time
-import tomllib
 from pathlib import Path
 
 from rafting.settings import Settings, SettingsError
@@ -133,13 +132,7 @@ class RunDir:
 
     def settings(self) -> Settings:
         try:
-            with open(self.config_file, "rb") as f:
-                data = tomllib.load(f)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise RunDirError(f"{self.config_file}: {exc}") from None
-        try:
-            return Settings.from_dict({k: v for k, v in data.items() if k in ("cluster", "timing", "formation")},
-                                      str(self.config_file))
+            return Settings.from_file(self.config_file)
         except SettingsError as exc:
             raise RunDirError(str(exc)) from None
 

@@ -16,9 +16,9 @@ must show.
     do = "kill"
     node = 1                         # an id, or leader / follower / next / last-killed
 
-    [expect]                         # checked after the run (see EXPECTATIONS)
-    polygon_order = 3
-    converged = true
+    [expect]                         # checked after the run (see EXPECTATIONS), on
+    polygon_order = 3                # top of what `rafting-cluster check` holds
+    converged = true                 # every run to
 
 Unknown keys, wrong types and impossible schedules are refused with the
 file, the key and the reason.
@@ -33,6 +33,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cluster import check, report
 from cluster.actions import Action, ActionError
 from cluster.rundir import RunDir
 from rafting.records import read_rows
@@ -41,14 +42,12 @@ from rafting.settings import Settings, SettingsError
 EXPECTATIONS = {
     "polygon_order": (int, "agents in the formation at the end, sitting on a regular polygon"),
     "converged": (bool, "every agent in the formation within tolerance of its goal at the end"),
-    "tolerance": (float, "the distance counted as converged (default 0.02 x radius)"),
     "max_elections": (int, "at most this many terms with a leader"),
     "elections_only_after_faults": (bool, "every leader after the first follows a leader kill, pause, transfer or partition"),
     "killed_agents_frozen": (bool, "an agent killed and not restarted stops moving within a few frames and stays put"),
     "survivors_converged": (bool, "every agent not killed for good ends within tolerance of its goal"),
     "goals_fixed": (bool, "no agent's goal ever changes"),
     "errors_non_increasing": (bool, "no agent's error grows from one frame to the next while its goal stays put"),
-    "views_agree": (bool, "every node's own positions.csv equals the run's on the frames they share"),
     "events": (list, "event types that must appear in events.csv"),
 }
 
@@ -123,10 +122,7 @@ def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
         if key not in EXPECTATIONS:
             raise ScenarioError(f"{where}: [expect] unknown key {key!r}; known: {sorted(EXPECTATIONS)}")
         kind = EXPECTATIONS[key][0]
-        ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            ok = True
-        if not ok:
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise ScenarioError(f"{where}: [expect] {key} must be {kind.__name__}, got {value!r}")
     return Scenario(head.get("name", path.stem if path else "scenario"), head.get("description", ""),
                     frames, settings, actions, dict(expect), path)
@@ -168,47 +164,43 @@ def _check_schedule(actions: list[Action], agents: int, where: str) -> None:
 
 
 def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
-    """Each expectation of the scenario, checked against the run's files."""
-    rows = list(read_rows(run.positions_file)) if run.positions_file.exists() else []
+    """Each expectation of the scenario, checked against the run's files --
+    after the verdict every run gets (`check`: frames contiguous, every
+    node's view equal to the run's, applied logs agreeing, one leader per
+    term, the final polygon regular), whose lines come first."""
+    expect = scenario.expect
+    ok, lines = check.check(run, expected_order=expect.get("polygon_order"))
+    results = [(not line.startswith("[FAIL]"), ("(skipped) " if line.startswith("[skip]") else "") + line[7:])
+               for line in lines]  # check's lines open with "[ok]   ", "[FAIL] " or "[skip] "
+    summary = report.summary(run, write=False)
+    tol = summary["tolerance"]
+    if "converged" in expect:
+        results.append((summary["converged"] == expect["converged"],
+                        f"converged={summary['converged']} (largest final error "
+                        f"{_num(summary['final_max_error'])}, tolerance {tol:g})"))
+    if "polygon_order" in expect:
+        results.append((summary["polygon_order"] == expect["polygon_order"],
+                        f"polygon of order {summary['polygon_order']} (expected {expect['polygon_order']})"))
+    if "max_elections" in expect:
+        results.append((summary["elections"] <= expect["max_elections"],
+                        f"{summary['elections']} terms had a leader (at most {expect['max_elections']})"))
     events = list(read_rows(run.events_file)) if run.events_file.exists() else []
+    if expect.get("elections_only_after_faults"):
+        allowed = 1 + _leader_losses(events)
+        results.append((summary["elections"] <= allowed,
+                        f"{summary['elections']} elections for {allowed - 1} leader losses or hand-overs"))
+    rows = list(read_rows(run.positions_file)) if run.positions_file.exists() else []
     by_frame: dict[int, list[dict]] = defaultdict(list)
     for r in rows:
         by_frame[int(r["frame"])].append(r)
-    frames = sorted(by_frame)
-    results: list[tuple[bool, str]] = []
-    if not frames:
-        return [(False, "the run committed no frames")]
-    contiguous = frames == list(range(frames[0], frames[-1] + 1))
-    results.append((contiguous, f"frames {frames[0]}..{frames[-1]} are contiguous" if contiguous
-                    else "frames have gaps"))
-    last = by_frame[frames[-1]]
-    radius = scenario.settings.formation.radius
-    expect = scenario.expect
-    tol = float(expect.get("tolerance", 0.02 * radius))
-    in_formation = [r for r in last if _finite(r["goal_x"])]
-    final_error = max((float(r["error"]) for r in in_formation), default=math.inf)
-    if "converged" in expect:
-        ok = (final_error <= tol) == expect["converged"]
-        results.append((ok, f"converged={final_error <= tol} (largest final error {final_error:.4f}, tolerance {tol})"))
-    if "polygon_order" in expect:
-        order = len(in_formation)
-        ok = order == expect["polygon_order"] and _regular(in_formation, radius, tol)
-        results.append((ok, f"polygon of order {order} (expected {expect['polygon_order']}), regular within {tol}"))
-    leader_terms = {int(e["term"]) for e in events if e["type"] == "leader" and e["term"]}
-    if "max_elections" in expect:
-        ok = len(leader_terms) <= expect["max_elections"]
-        results.append((ok, f"{len(leader_terms)} terms had a leader (at most {expect['max_elections']})"))
-    if expect.get("elections_only_after_faults"):
-        allowed = 1 + _leader_losses(events)
-        ok = len(leader_terms) <= allowed
-        results.append((ok, f"{len(leader_terms)} elections for {allowed - 1} leader losses or hand-overs"))
     killed = _killed_for_good(events)
     if expect.get("killed_agents_frozen"):
         results += [_frozen(agent, frame, by_frame) for agent, frame in killed.items()] or [(False, "no agent was killed")]
     if expect.get("survivors_converged"):
-        errors = [float(r["error"]) for r in last if r["agent"] not in killed and _finite(r["error"])]
+        last = by_frame[max(by_frame)] if by_frame else []
+        errors = [e for r in last if r["agent"] not in killed and math.isfinite(e := report.as_float(r["error"], math.nan))]
         worst = max(errors, default=math.inf)
-        results.append((worst <= tol, f"agents never killed end within {tol} of their goals (largest error {worst:.4f})"))
+        results.append((worst < tol, f"agents never killed end within {tol:g} of their goals (largest error {worst:.4f})"))
     if expect.get("goals_fixed"):
         goals = defaultdict(set)
         for r in rows:
@@ -217,30 +209,13 @@ def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
         results.append((not moved, f"goals never change (agents whose goal moved: {moved or 'none'})"))
     if expect.get("errors_non_increasing"):
         results.append(_non_increasing(by_frame))
-    if expect.get("views_agree"):
-        results.append(_views_agree(run, by_frame))
     for kind in expect.get("events", []):
         results.append((any(e["type"] == kind for e in events), f"an event of type {kind!r} was recorded"))
     return results
 
 
-def _finite(text: str) -> bool:
-    try:
-        return math.isfinite(float(text))
-    except ValueError:
-        return False
-
-
-def _regular(rows: list[dict], radius: float, tol: float) -> bool:
-    pts = [(float(r["x"]), float(r["y"])) for r in rows]
-    if len(pts) < 2:
-        return True
-    cx, cy = sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts)
-    radii = [math.dist(p, (cx, cy)) for p in pts]
-    angles = sorted(math.atan2(p[1] - cy, p[0] - cx) for p in pts)
-    gaps = [b - a for a, b in zip(angles, angles[1:])] + [angles[0] + 2 * math.pi - angles[-1]]
-    even = 2 * math.pi / len(pts)
-    return all(abs(r - radius) <= 2 * tol for r in radii) and all(abs(g - even) <= 4 * tol / radius for g in gaps)
+def _num(value) -> str:
+    return "none" if value is None else f"{value:.4f}"
 
 
 def _leader_losses(events: list[dict]) -> int:
@@ -289,26 +264,11 @@ def _non_increasing(by_frame: dict) -> tuple[bool, str]:
     prev: dict[str, tuple] = {}
     for f in sorted(by_frame):
         for r in by_frame[f]:
-            if not _finite(r["error"]):
+            err = report.as_float(r["error"], math.nan)
+            if not math.isfinite(err):
                 continue
-            key, err, goal = r["agent"], float(r["error"]), (r["goal_x"], r["goal_y"])
+            key, goal = r["agent"], (r["goal_x"], r["goal_y"])
             if key in prev and prev[key][1] == goal:
                 worst = max(worst, err - prev[key][0])
             prev[key] = (err, goal)
     return worst <= 1e-12, f"errors never grow while goals stay put (largest growth {worst:.2e})"
-
-
-def _views_agree(run: RunDir, by_frame: dict) -> tuple[bool, str]:
-    mismatches = 0
-    for node_id in run.node_ids():
-        path = run.node_dir(node_id) / "positions.csv"
-        if not path.exists():
-            continue
-        theirs = defaultdict(set)
-        for r in read_rows(path):
-            theirs[int(r["frame"])].add((r["agent"], r["x"], r["y"]))
-        for frame, rows in theirs.items():
-            mine = {(r["agent"], r["x"], r["y"]) for r in by_frame.get(frame, [])}
-            if mine and mine != rows:
-                mismatches += 1
-    return mismatches == 0, f"every node's view equals the run's ({mismatches} frames differ)"

@@ -15,7 +15,6 @@ import asyncio
 import logging
 import os
 import sys
-import tomllib
 from pathlib import Path
 
 from rafting.agent import Agent
@@ -48,15 +47,7 @@ def read_token(args) -> str:
 
 
 def load_settings(args) -> Settings:
-    base = Settings()
-    if args.config:
-        try:
-            with open(args.config, "rb") as f:
-                data = tomllib.load(f)
-            base = Settings.from_dict({k: v for k, v in data.items() if k in ("cluster", "timing", "formation")},
-                                      str(args.config))
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise SystemExit(f"rafting-node: {args.config}: {exc}")
+    base = Settings.from_file(args.config) if args.config else Settings()
     return from_options(args, base).validate()
 
 

@@ -16,6 +16,7 @@ import ast
 import dataclasses
 import inspect
 import math
+import tomllib
 import typing
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
@@ -115,6 +116,17 @@ class Settings:
 
     def to_toml(self) -> str:
         return dump_toml(self.to_dict())
+
+    @classmethod
+    def from_file(cls, path) -> "Settings":
+        """The settings tables of a TOML file (a run's cluster.toml also holds
+        other tables, e.g. [scenario], which are not settings)."""
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise SettingsError(f"{path}: {exc}") from None
+        return cls.from_dict({k: v for k, v in data.items() if k in PARTS}, str(path))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "settings") -> "Settings":

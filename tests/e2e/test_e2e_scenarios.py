@@ -92,7 +92,6 @@ do = "heal"
 [expect]
 polygon_order = 3
 converged = true
-views_agree = true
 events = ["partition", "heal"]
 """)
     done = subprocess.run([sys.executable, "-m", "cluster.cli", "run", str(path), "--run-dir", str(tmp_path / "run"),
