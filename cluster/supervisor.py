@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir, alive
+from cluster.voters import VoterKeeper
 from rafting.net import AdminClient
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -77,6 +78,7 @@ class Supervisor:
         self._tasks: set[asyncio.Task] = set()
         self._last_line = 0.0
         self._round = 0
+        self.keeper = VoterKeeper(settings.cluster.voters)
 
     # --- life ------------------------------------------------------------------------
 
@@ -106,6 +108,7 @@ class Supervisor:
         while not self.stop_requested.is_set():
             await self._poll()
             self._notice_exits()
+            self.keeper.step(self)
             self._run_schedule()
             self._print_status()
             if self.frames and self.frame >= self.frames:
@@ -340,6 +343,7 @@ class Supervisor:
         raise ActionError(f"{request['op']} failed: {answer.get('error')}")
 
     async def _join(self, node_id: int) -> None:
+        self.keeper.joining.add(node_id)
         try:
             # The formation grows at once (the leader moves the new agent from
             # this frame on); the Raft membership follows as it catches up.
@@ -352,11 +356,14 @@ class Supervisor:
                 if st.get("progress", {}).get(str(node_id), -1) >= st.get("commit", 1 << 62):
                     break
                 await asyncio.sleep(0.02)
-            await self._on_leader({"op": "promote", "id": node_id})
-            self._record("config", node_id, "promoted from learner to voter")
+            if self.keeper.wants_voter(self):  # else it stays a learner: the voting set is full
+                await self._on_leader({"op": "promote", "id": node_id})
+                self._record("config", node_id, "promoted from learner to voter")
         except ActionError as exc:
             self.errors.append(f"join {node_id}: {exc}")
             log.error("join %d: %s", node_id, exc)
+        finally:
+            self.keeper.joining.discard(node_id)
 
     async def _leave(self, node_id: int) -> None:
         try:

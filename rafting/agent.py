@@ -121,8 +121,10 @@ class Agent:
         s = self.settings
         self.dir.mkdir(parents=True, exist_ok=True)
         self.storage = DiskStorage.open(self.dir / "raft", fsync=s.cluster.fsync)
-        founders = frozenset(range(s.cluster.agents)) if not self._peers else frozenset(self._peers)
-        initial = ClusterConfig(frozenset()) if self._join else ClusterConfig(founders)
+        founders = sorted(range(s.cluster.agents) if not self._peers else self._peers)
+        # The first `voting_set()` founders vote; the rest are learners (thesis §4.2.1).
+        voters = frozenset(founders[:s.cluster.voting_set()])
+        initial = ClusterConfig(frozenset()) if self._join else ClusterConfig(voters, frozenset(founders) - voters)
         self.raft = RaftNode(
             self.id, s.raft(), random.Random(int.from_bytes(os.urandom(8), "big")),
             initial_config=initial, hard_state=self.storage.hard_state,
@@ -351,7 +353,7 @@ class Agent:
             return  # only a leader whose term has begun (its no-op committed) drives
         if not swarm.initialized:
             if self._init_proposed_term != raft.term:
-                agents = sorted(raft.config.voters)
+                agents = sorted(raft.config.members)  # learners are agents too
                 self._init_proposed_term = raft.term
                 raft.propose(init_command(agents, settings=swarm.settings))
             return
@@ -425,6 +427,7 @@ class Agent:
             progress={str(p): pr.match for p, pr in raft.progress.items()},
             silent=sorted(self._silent), latency_ms=self._latency_summary(),
             snapshot_index=raft.log.snapshot_index,
+            membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
         )
         return status
 
@@ -458,6 +461,9 @@ class Agent:
 
     def _admin_promote(self, request: dict) -> dict:
         return {"index": self.raft.promote(int(request["id"]))}
+
+    def _admin_demote(self, request: dict) -> dict:
+        return {"index": self.raft.demote(int(request["id"]))}
 
     def _admin_remove(self, request: dict) -> dict:
         return {"index": self.raft.remove(int(request["id"]))}
@@ -514,6 +520,10 @@ class Agent:
         finally:
             self._waiters.pop(index, None)
         return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}
+
+
+def _membership(config: ClusterConfig, node_id: int) -> str:
+    return "voter" if node_id in config.voters else "learner" if node_id in config.learners else "none"
 
 
 def _max_error(swarm: Swarm) -> float | None:

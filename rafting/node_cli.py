@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
     add_options(parser, only={"cluster": {"agents", "host", "base_port", "cluster_id", "fsync", "frames",
-                                          "leave_on_failure", "snapshot_entries"},
+                                          "leave_on_failure", "snapshot_entries", "voters"},
                               "timing": {"tick_ms", "heartbeat_ms", "election_min_ms", "election_max_ms"},
                               "formation": {"law", "k", "dt", "radius", "center", "control", "seed", "graph", "spread"}})
     args = parser.parse_args(argv)

@@ -47,6 +47,9 @@ class ClusterSettings:
     """When the leader finds an agent unresponsive, take it out of the formation."""
     snapshot_entries: int = 2000
     """Snapshot the state machine after this many applied entries."""
+    voters: int = 0
+    """Raft voters among the agents (odd); the others are Raft learners that
+    apply the whole log. 0: every agent up to 5, then 5."""
 
     def validate(self) -> None:
         if self.agents < 1:
@@ -57,6 +60,18 @@ class ClusterSettings:
             raise SettingsError(f'fsync must be "always" or "never", got {self.fsync!r}')
         if self.frames < 0 or self.snapshot_entries < 1:
             raise SettingsError("frames must be >= 0 and snapshot_entries >= 1")
+        if self.voters < 0 or self.voters > self.agents:
+            raise SettingsError(f"voters must be 0 (the default) or 1..agents ({self.agents}), got {self.voters}")
+        if self.voters and self.voters % 2 == 0:
+            # An even voting set tolerates no more failures than the odd one below it
+            # and needs a larger quorum (thesis §4: majorities of the voters).
+            raise SettingsError(f"voters must be odd, got {self.voters}")
+
+    def voting_set(self) -> int:
+        """How many voters the cluster keeps.  The default is every agent up
+        to 5: with 2 or 4 agents that is an even set, kept so because every
+        agent of a small swarm voted before learners existed."""
+        return self.voters or min(self.agents, 5)
 
 
 @dataclass(frozen=True)

@@ -331,6 +331,16 @@ class RaftNode:
             raise ConfigChangeRefused(f"node {node_id} is not a learner")
         return self._change_config(ClusterConfig(config.voters | {node_id}, config.learners - {node_id}))
 
+    def demote(self, node_id: int) -> int:
+        """A voter becomes a learner: it keeps receiving the log but no longer
+        counts towards a quorum -- for quorum, a single-server removal (§4.1)."""
+        config = self.config
+        if node_id not in config.voters:
+            raise ConfigChangeRefused(f"node {node_id} is not a voter")
+        if config.voters == {node_id}:
+            raise ConfigChangeRefused("cannot demote the last voter")
+        return self._change_config(ClusterConfig(config.voters - {node_id}, config.learners | {node_id}))
+
     def remove(self, node_id: int) -> int:
         config = self.config
         if node_id not in config.members:
