@@ -70,9 +70,16 @@ def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | No
     return cmd + (["--join"] if join else [])
 
 
-def start_node(run: RunDir, node_id: int, join: bool = False) -> subprocess.Popen:
+def start_node(run: RunDir, node_id: int, join: bool = False, zygote=None) -> subprocess.Popen:
+    """Start a node: forked by `zygote` (cluster/zygote.py) when given, else
+    a fresh interpreter.  Either way its pid goes to nodes/<id>/pid."""
     node_dir = run.node_dir(node_id)
     node_dir.mkdir(parents=True, exist_ok=True)
+    if zygote is not None:
+        argv = node_command(run, node_id, join, parent=zygote.pid)[3:]  # without "python -m rafting.node_cli"
+        proc = zygote.spawn(argv, node_dir / "node.log")
+        (node_dir / "pid").write_text(f"{proc.pid}\n")
+        return proc
     with open(node_dir / "node.log", "ab") as log:
         proc = subprocess.Popen(node_command(run, node_id, join), stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)

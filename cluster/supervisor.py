@@ -33,6 +33,7 @@ from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir, alive
 from cluster.voters import VoterKeeper
+from cluster.zygote import Zygote
 from rafting.net import AdminClient
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -40,6 +41,8 @@ from rafting.settings import Settings
 log = logging.getLogger(__name__)
 
 POLL_S = 0.02
+POLL_OTHERS_S = 1.0
+ZYGOTE_MIN_AGENTS = 10  # from this many agents on, nodes are forked from a pre-imported parent
 
 
 @dataclass
@@ -79,6 +82,10 @@ class Supervisor:
         self._last_line = 0.0
         self._round = 0
         self.keeper = VoterKeeper(settings.cluster.voters)
+        self.zygote: Zygote | None = None
+        # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
+        self.use_zygote = settings.cluster.agents >= ZYGOTE_MIN_AGENTS and not os.environ.get("RAFTING_NO_ZYGOTE")
+        self._voters = set(range(settings.cluster.voting_set()))  # whom to ask while no leader is known
 
     # --- life ------------------------------------------------------------------------
 
@@ -97,6 +104,8 @@ class Supervisor:
         finally:
             server.close()
             await self._stop_all()
+            if self.zygote is not None:
+                self.zygote.close()
             self.run_dir.control_socket.unlink(missing_ok=True)
             self.run_dir.supervisor_pid_file.unlink(missing_ok=True)
             self.events.close()
@@ -152,10 +161,24 @@ class Supervisor:
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
         check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
-        node.proc = start_node(self.run_dir, node_id, join=join)
+        node.proc = start_node(self.run_dir, node_id, join=join, zygote=self._zygote())
         node.status, node.stopped = {}, False
         self.nodes[node_id] = node
         return node
+
+    def _zygote(self):
+        """The pre-imported parent that forks the nodes (cluster/zygote.py);
+        None (plain subprocesses) if it cannot be started or has died."""
+        if self.zygote is not None and self.zygote.proc.poll() is not None:
+            log.warning("the zygote exited (status %s); starting nodes as subprocesses", self.zygote.proc.returncode)
+            self.zygote = None
+        if self.zygote is None and self.use_zygote:
+            self.use_zygote = False  # try once
+            try:
+                self.zygote = Zygote()
+            except OSError as exc:
+                log.warning("cannot start the zygote (%s); starting nodes as subprocesses", exc)
+        return self.zygote
 
     def _notice_exits(self) -> None:
         for node in self.nodes.values():
@@ -171,17 +194,26 @@ class Supervisor:
     # --- watching --------------------------------------------------------------------------
 
     async def _poll(self) -> None:
-        """The leader every round (it says which frame the swarm is at);
-        everyone every tenth, or whenever no leader is known."""
+        """The leader every round (it says which frame the swarm is at); the
+        others in turn, each every POLL_OTHERS_S (a hundred status requests
+        every 200 ms cost a core's share the nodes need); everyone every
+        tenth round while no leader is known."""
         self._round += 1
-        everyone = self.leader is None or self._round % 10 == 0
-        polls = [self._status(node) for node in self.nodes.values()
-                 if node.running and (everyone or node.id == self.leader)]
-        await asyncio.gather(*polls)
+        running = [node for node in self.nodes.values() if node.running]
+        if self.leader is None:
+            chosen = running if self._round % 10 == 0 or len(running) <= 10 else \
+                [n for n in running if n.id in self._voters]
+        else:
+            share = max(1, round(len(running) * POLL_S / POLL_OTHERS_S))
+            others = [n for n in running if n.id != self.leader]
+            start = (self._round * share) % len(others) if others else 0
+            chosen = [n for n in running if n.id == self.leader] + (others[start:] + others[:start])[:share]
+        await asyncio.gather(*(self._status(node) for node in chosen))
         leaders = [n.status for n in self.nodes.values() if n.status.get("role") == "leader"]
         if leaders:
             best = max(leaders, key=lambda st: st["term"])
             self.leader, self.term = best["id"], best["term"]
+            self._voters = set(best.get("voters", self._voters))
             self.frame = max(self.frame, best.get("frame", 0))
             self.max_error = best.get("max_error")
         else:

@@ -31,13 +31,19 @@ from rafting.formation import (
     Swarm, add_agent_command, draw_position, formation_command, init_command, remove_agent_command,
 )
 from rafting.net import AdminClient, NetError, ProtocolError, Transport
-from rafting.raft import AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, EntryKind, NotLeader, RaftNode, Role
+from rafting.raft import (
+    AppendEntries, AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, EntryKind, NotLeader, RaftNode, Role,
+)
 from rafting.raft.codec import CodecError, decode, encode
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, EventLog
 from rafting.settings import Settings
 from rafting.storage import DiskStorage, StorageError
 
 log = logging.getLogger(__name__)
+
+LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
+LEARNER_NICE = 10  # how much lower a learner's CPU priority is (see _set_priority)
+LATE_TICKS = 2  # how far a late loop turn may move a follower's election timer
 
 
 class Agent:
@@ -52,6 +58,8 @@ class Agent:
         self._join = join
         self._parent_pid = parent_pid
         self._stopping = asyncio.Event()
+        self._wake_frames = asyncio.Event()
+        self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
         self.exit_code = 0
         self._process_scheduled = False
         self._last_heard: dict[int, float] = {}
@@ -192,11 +200,24 @@ class Agent:
             asyncio.get_running_loop().call_soon(self._process)
 
     async def _ticker(self) -> None:
+        """Feed the core one tick per `tick_ms` of wall time.  A learner (or
+        a node outside the cluster) never campaigns, so it wakes ten times
+        less often and is fed its ticks in a batch: in a swarm of a hundred
+        processes on two cores, idle wake-ups are what starves the voters."""
         tick = self.settings.timing.tick_ms / 1000
         start, done = time.monotonic(), 0
         while True:
             due = int((time.monotonic() - start) / tick)
-            for _ in range(min(due - done, 10)):  # catch up after a pause, boundedly
+            late = due - done
+            if late > 1 and self._counts_time():
+                # The loop was late (starved, or stopped).  What arrived meanwhile
+                # -- the leader's heartbeats, the followers' answers -- is stepped
+                # first: the readers were woken in this same turn, one yield lets
+                # them run.  Then the election timer moves at most LATE_TICKS: our
+                # own lateness is not the leader's silence (no storms under load).
+                await asyncio.sleep(0)
+                late = min(late, 10 if self.raft.role is Role.LEADER else LATE_TICKS)
+            for _ in range(min(late, 10)):
                 self.raft.tick()
             if due - done > self.raft.settings.election_ticks_min:
                 # We were stopped (SIGSTOP) or starved: our silence, not theirs.
@@ -205,16 +226,22 @@ class Agent:
             done = due
             self._watch_followers()
             self._process()
-            await asyncio.sleep(max(0.0, start + (done + 1) * tick - time.monotonic()))
+            step = tick if self._counts_time() else LEARNER_TICK_S
+            await asyncio.sleep(max(0.0, start + done * tick + step - time.monotonic()))
+
+    def _counts_time(self) -> bool:
+        """Do this node's ticks matter now: is it a voter (it may campaign) or the leader?"""
+        return self.raft.is_voter or self.raft.role is not Role.FOLLOWER
 
     def _process(self) -> None:
         self._process_scheduled = False
         raft = self.raft
+        wire = _Wire()
         try:
             while raft.has_ready():
                 rd = raft.ready()
                 for dst, message in rd.early_messages:  # replicate while we write
-                    self.transport.send(dst, encode(message))
+                    self.transport.send(dst, wire.encode(message))
                 st = self.storage
                 if rd.snapshot is not None:
                     st.save_snapshot(rd.snapshot)
@@ -227,7 +254,7 @@ class Agent:
                 if rd.entries or rd.truncate_from is not None:
                     st.sync()
                 for dst, message in rd.messages:
-                    self.transport.send(dst, encode(message))
+                    self.transport.send(dst, wire.encode(message))
                     if self._first_append is None and type(message) is AppendEntriesResponse and message.success:
                         self._first_append = time.monotonic()
                         self._event("first-append", f"{(self._first_append - self._t0) * 1000:.1f} ms after start")
@@ -271,6 +298,7 @@ class Agent:
             return  # written before a restart
         self.positions_csv.write_many(self.swarm.rows())
         self._frame_written = frame
+        self._wake_frames.set()  # agent control: our input for the next frame is due
         if self._proposed_frame == frame and self.raft.role is Role.LEADER:
             self._latencies.append(time.monotonic() - self._proposed_at)
 
@@ -290,6 +318,7 @@ class Agent:
                 self._event("candidate")
             elif raft.role is Role.LEADER:
                 self._event("leader")
+                self._wake_frames.set()
                 self._silent.clear()
                 now = time.monotonic()
                 self._last_heard.update({p: now for p in raft.config.members})
@@ -301,9 +330,33 @@ class Agent:
                 self._event("config", f"voters {sorted(raft.config.voters)} learners {sorted(raft.config.learners)}")
             self._config = raft.config
             self.transport.set_peers(self._peer_addresses())
+            self._set_priority()
+
+    def _set_priority(self) -> None:
+        """Voters first: a learner runs LEARNER_NICE steps nicer, so when a
+        hundred agents share two cores the few voters -- whose lateness can
+        cost an election -- get the CPU first.  A promoted learner asks for
+        its priority back (which needs CAP_SYS_NICE or RLIMIT_NICE; if it is
+        refused, the node says so and runs on)."""
+        want = self._base_nice if self.raft.is_voter or not self.raft.config.voters else \
+            min(19, self._base_nice + LEARNER_NICE)
+        if want == self._nice:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, want)
+            self._nice = want
+        except OSError as exc:
+            log.warning("cannot change this node's CPU priority to nice %d: %s", want, exc)
 
     def _peer_addresses(self) -> dict[int, tuple[str, int]]:
-        members = set(self.raft.config.members) | set(self._peers)
+        """Whom to keep a connection to.  A voter may lead, so it reaches
+        every member; a learner only ever answers the leader and never asks
+        for votes, so it reaches the voters alone: N*V connections, not N*N."""
+        config = self.raft.config
+        if self.raft.is_voter or not config.voters:
+            members = set(config.members) | set(self._peers)
+        else:
+            members = set(config.voters)
         if self.raft.leader_id is not None:
             members.add(self.raft.leader_id)
         self._reachable = members - {self.id}
@@ -335,9 +388,19 @@ class Agent:
     # --- the formation -------------------------------------------------------------
 
     async def _frames(self) -> None:
+        """The leader looks ten times a frame whether the next is due; the
+        others only need to send their own input once a frame is applied
+        (agent control), so they sleep until woken (see _write_frame)."""
         period = self.settings.formation.dt
         while True:
-            await asyncio.sleep(period / 10)
+            if self.raft.role is Role.LEADER:
+                await asyncio.sleep(period / 10)
+            else:
+                try:
+                    await asyncio.wait_for(self._wake_frames.wait(), period / 2)
+                except asyncio.TimeoutError:
+                    pass
+                self._wake_frames.clear()
             try:
                 self._drive_frame(period)
             except (NotLeader, ConfigChangeRefused):
@@ -520,6 +583,30 @@ class Agent:
         finally:
             self._waiters.pop(index, None)
         return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}
+
+
+class _Wire:
+    """Encode each distinct message once: a leader sends the same
+    AppendEntries (or heartbeat) to every follower that is in step, and a
+    hundred encodings of it were most of its work per frame.  Within one
+    term a leader's log never changes under an index (§5.3, Leader
+    Append-Only), so term, leader, prev index and term, entry count and
+    commit name the message exactly."""
+
+    __slots__ = ("_cache",)
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple, bytes] = {}
+
+    def encode(self, message) -> bytes:
+        if type(message) is not AppendEntries:
+            return encode(message)
+        key = (message.term, message.leader_id, message.prev_log_index, message.prev_log_term,
+               len(message.entries), message.leader_commit)
+        data = self._cache.get(key)
+        if data is None:
+            data = self._cache[key] = encode(message)
+        return data
 
 
 def _membership(config: ClusterConfig, node_id: int) -> str:

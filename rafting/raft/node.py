@@ -508,12 +508,19 @@ class RaftNode:
                 return
         if self.heartbeat_elapsed >= self.settings.heartbeat_ticks:
             self.heartbeat_elapsed = 0
+            learners = self.config.learners
             for peer, pr in self.progress.items():
                 if pr.mode is Mode.REPLICATE and pr.inflight and not pr.progressed:
                     pr.probe(pr.match + 1)  # a message was lost: resend from what we know
+                elif pr.sent and peer in learners and pr.mode is Mode.REPLICATE:
+                    # A learner never campaigns, so a heartbeat only tells it the
+                    # commit index -- which what we sent it this period already did.
+                    pr.sent = pr.progressed = False
+                    continue
                 pr.progressed = False
                 pr.paused = False
                 self._send_append(peer, heartbeat=True)
+                pr.sent = False
 
     def _quorum_active(self) -> bool:
         voters = self.config.voters
@@ -619,6 +626,7 @@ class RaftNode:
         entries = self._batch(pr.next, last)
         self._send(peer, AppendEntries(
             self.term, self.id, prev, self.log.term_at(prev), tuple(entries), self.commit_index))
+        pr.sent = True
         pr.commit_sent = max(pr.commit_sent, min(self.commit_index, prev + len(entries)))
         if pr.mode is Mode.PROBE:
             pr.paused = True
@@ -635,6 +643,7 @@ class RaftNode:
         commit = min(self.commit_index, prev)
         self._send(peer, AppendEntries(self.term, self.id, prev, self.log.term_at(prev), (), commit))
         pr.commit_sent = max(pr.commit_sent, commit)
+        pr.sent = True
 
     def _batch(self, start: int, last: int) -> list[Entry]:
         s = self.settings

@@ -36,6 +36,7 @@ class Progress:
     snapshot_index: int = 0  # SNAPSHOT: which snapshot we are sending
     snapshot_offset: int = 0  # SNAPSHOT: the next chunk's offset
     commit_sent: int = 0  # the highest leader_commit we told it
+    sent: bool = False  # an AppendEntries went out since the last heartbeat
 
     def probe(self, next_index: int) -> None:
         self.mode = Mode.PROBE

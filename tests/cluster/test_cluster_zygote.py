@@ -1,0 +1,49 @@
+"""The zygote (cluster/zygote.py): nodes forked from one pre-imported parent
+are still separate processes with their own pid, log and exit status, and
+they stop when the zygote is gone (the supervisor's orphan protection)."""
+
+import os
+import signal
+import pytest
+
+from cluster.launch import free_base_port
+from cluster.rundir import alive
+from cluster.zygote import Zygote
+from tests.e2e.procs import wait_for
+
+
+@pytest.fixture
+def zygote():
+    z = Zygote()
+    yield z
+    z.close()
+
+
+def test_a_forked_node_reports_its_exit_status_and_writes_its_own_log(zygote, tmp_path):
+    proc = zygote.spawn(["--id", "0", "--no-such-option"], tmp_path / "node.log")
+    assert proc.pid not in (os.getpid(), zygote.pid)
+    assert wait_for(lambda: proc.poll() is not None, "the node to exit") and proc.returncode == 2  # argparse's
+    assert "rafting-node: error:" in (tmp_path / "node.log").read_text()
+
+
+def _node_argv(node, port, tmp_path, parent):
+    return ["--id", str(node), "--agents", "2", "--base-port", str(port), "--data-dir", str(tmp_path / f"n{node}"),
+            "--token-file", str(tmp_path / "token"), "--exit-with-parent", str(parent)]
+
+
+def test_a_forked_node_is_killed_by_pid_and_stops_with_the_zygote(zygote, tmp_path):
+    port = free_base_port("127.0.0.1", 2)
+    (tmp_path / "token").write_text("t" * 32 + "\n")
+    first = zygote.spawn(_node_argv(0, port, tmp_path, zygote.pid), tmp_path / "n0.log")
+    second = zygote.spawn(_node_argv(1, port, tmp_path, zygote.pid), tmp_path / "n1.log")
+    wait_for(lambda: "listening" in (tmp_path / "n0.log").read_text(), "node 0 to listen", timeout=20)
+    os.kill(first.pid, signal.SIGKILL)
+    assert wait_for(lambda: first.poll() is not None, "the kill to be reported") and first.returncode == -signal.SIGKILL
+    assert second.poll() is None and alive(second.pid)
+    zygote.proc.kill()  # as if the supervisor had died and taken the zygote with it
+    zygote.proc.wait()
+    try:
+        wait_for(lambda: not alive(second.pid), "the orphaned node to stop", timeout=5)
+    finally:
+        if alive(second.pid):
+            os.kill(second.pid, signal.SIGKILL)
