@@ -39,6 +39,8 @@ from rafting.storage import DiskStorage, StorageError
 
 log = logging.getLogger(__name__)
 
+EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
+
 
 class Agent:
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
@@ -70,6 +72,7 @@ class Agent:
         self._reachable: set[int] = set()  # peers the transport can send to
         self._t0 = time.monotonic()
         self._first_append: float | None = None  # when we first accepted a leader's AppendEntries
+        self._failed = False  # a Ready could not be carried out: touch nothing more
 
     # --- addresses ------------------------------------------------------------
 
@@ -101,9 +104,9 @@ class Agent:
         log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, self.address,
                  self.raft.term, self.raft.log.last_index, sorted(self.raft.config.voters))
         self._event("start", f"pid {os.getpid()}")
-        tasks = [asyncio.create_task(self._ticker()), asyncio.create_task(self._frames())]
+        tasks = [self._spawn(self._ticker(), "ticker"), self._spawn(self._frames(), "frames")]
         if self._parent_pid:
-            tasks.append(asyncio.create_task(self._watch_parent()))
+            tasks.append(self._spawn(self._watch_parent(), "watch-parent"))
         self._process()
         await self._stopping.wait()
         for task in tasks:
@@ -111,6 +114,23 @@ class Agent:
         await asyncio.gather(*tasks, return_exceptions=True)
         await self._shutdown()
         return self.exit_code
+
+    def _spawn(self, coro, name: str) -> asyncio.Task:
+        """A background task whose end, unless we are stopping, stops the
+        node: none may die silently while the process lives on."""
+        task = asyncio.create_task(coro, name=f"node {self.id} {name}")
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task) -> None:
+        if task.cancelled() or self._stopping.is_set():
+            return
+        exc = task.exception()
+        if exc is None:
+            log.critical("background task %r ended unexpectedly; stopping", task.get_name())
+        else:
+            log.critical("background task %r failed; stopping", task.get_name(), exc_info=exc)
+        self.stop(EXIT_INTERNAL_ERROR)
 
     def stop(self, code: int = 0) -> None:
         if not self._stopping.is_set():
@@ -173,7 +193,15 @@ class Agent:
             # A leader adding us knows us before we know it: answer it anyway.
             self._reachable.add(sender)
             self.transport.add_peer(sender, self.address_of(sender))
-        self.raft.step(sender, message)
+        try:
+            self.raft.step(sender, message)
+        except Exception:
+            # Not the peer's fault: a bug here must stop the node, not just
+            # the one connection the transport would close.
+            log.critical("stepping a message from node %d failed; stopping", sender, exc_info=True)
+            self._failed = True
+            self.stop(EXIT_INTERNAL_ERROR)
+            return
         self._schedule()
 
     def _on_peer_down(self, peer: int) -> None:
@@ -207,6 +235,8 @@ class Agent:
 
     def _process(self) -> None:
         self._process_scheduled = False
+        if self._failed:
+            return
         raft = self.raft
         try:
             while raft.has_ready():
@@ -234,11 +264,19 @@ class Agent:
                     self._event("snapshot", f"installed from the leader at index {rd.snapshot.meta.last_included_index}")
                 self._apply(rd.committed)
                 raft.advance(rd)
+            self._observe()
         except StorageError as exc:
             log.critical("storage failed, stopping rather than carrying on: %s", exc)
+            self._failed = True
             self.stop(4)
             return
-        self._observe()
+        except Exception:
+            # A Ready taken and not carried out leaves memory and disk apart:
+            # every later Ready would build on a log that is not on disk.
+            log.critical("processing a Ready failed; stopping before memory and disk drift apart",
+                         exc_info=True)
+            self._failed = True
+            self.stop(EXIT_INTERNAL_ERROR)
 
     def _apply(self, committed) -> None:
         rows = []

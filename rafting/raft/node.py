@@ -271,6 +271,7 @@ class RaftNode:
             messages=self._out_messages,
             early_messages=self._out_early,
         )
+        _check_consistent(rd)
         upto = self._next_committed_index()
         if upto > self.applied_index:
             rd.committed = self.log.slice(self.applied_index + 1, upto + 1)
@@ -825,6 +826,13 @@ class RaftNode:
         # our log holds its last entry with the same term.
         if self.log.term_at(index) == term:
             self._out_entries = [e for e in self._out_entries if e.index > index]
+            if self._out_truncate is not None and self._out_truncate <= index:
+                # This batch also truncated at t <= index (a new leader's
+                # suffix, then its snapshot, in one Ready): the disk still
+                # holds the old entry at `index`, so saving the snapshot
+                # discards its whole log; what remains to drop starts after
+                # the snapshot.  Truncating at t would cut into it.
+                self._out_truncate = index + 1
         else:
             self._out_entries = []
             self._out_truncate = index + 1
@@ -851,3 +859,23 @@ class RaftNode:
         InstallSnapshotResponse: _on_snapshot_response,
         TimeoutNow: _on_timeout_now,
     }
+
+
+def _check_consistent(rd: Ready) -> None:
+    """A Ready is one instruction to storage: its parts must fit together in
+    the order snapshot, truncate, append (issue 9: a truncation inside the
+    snapshot it also handed out wedged a node).  A contradiction is a bug in
+    this module; refuse to hand it out."""
+    floor = rd.snapshot.meta.last_included_index if rd.snapshot is not None else None
+    if floor is not None and rd.truncate_from is not None and rd.truncate_from <= floor:
+        raise AssertionError(f"Ready truncates at {rd.truncate_from}, inside its snapshot through {floor}")
+    entries = rd.entries
+    if entries:
+        first = entries[0].index
+        if floor is not None and first <= floor:
+            raise AssertionError(f"Ready appends entry {first}, inside its snapshot through {floor}")
+        if rd.truncate_from is not None and first > rd.truncate_from:
+            raise AssertionError(f"Ready truncates at {rd.truncate_from} but appends from {first}")
+        for before, after in zip(entries, entries[1:]):
+            if after.index != before.index + 1:
+                raise AssertionError(f"Ready appends entry {after.index} after {before.index}")

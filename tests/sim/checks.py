@@ -108,7 +108,10 @@ class Checker:
             # An acknowledgement promises that our log matches the leader's up to match_index.
             leader = self.world.nodes.get(dst)
             mine = node.raft.log.term_at(msg.match_index)
-            if leader is not None and leader.raft is not None and leader.raft.term == msg.term and mine is not None:
+            # (Not if a later message of the same batch moved us to a newer
+            # term: that leader's entries may since have replaced ours.)
+            if (leader is not None and leader.raft is not None and leader.raft.term == msg.term
+                    and node.raft.term == msg.term and mine is not None):
                 theirs = leader.raft.log.term_at(msg.match_index)
                 if theirs is not None and theirs != mine:
                     self.fail(f"node {node.id} acknowledges index {msg.match_index} to leader {dst} holding "

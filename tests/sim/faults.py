@@ -70,6 +70,7 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
     world.max_delay = rng.choice([0, 1, 2, 4, 8])
+    world.batching = rng.choice([0.0, 0.5, 0.9])
     counts: dict[str, int] = {}
     doomed: set[int] = set()  # terms whose leader had its chance
     proposals = 0

@@ -43,8 +43,13 @@ class Disk:
         pos = entry.index - self.snapshot_index - 1
         return pos < self.synced and self.entries[pos].term == entry.term
 
+    # The disk refuses what DiskStorage refuses (rafting/storage/disk.py), with
+    # the same exception, so a Ready the real store would choke on fails here.
+
     def save_snapshot(self, snap: Snapshot) -> None:
         index, term = snap.meta.last_included_index, snap.meta.last_included_term
+        if index < self.snapshot_index:
+            raise ValueError(f"snapshot through {index} is older than the one stored (through {self.snapshot_index})")
         pos = index - self.snapshot_index - 1
         if 0 <= pos < len(self.entries) and self.entries[pos].term == term:
             self.entries = self.entries[pos + 1 :]
@@ -54,14 +59,17 @@ class Disk:
         self.snapshot = snap
 
     def truncate_from(self, index: int) -> None:
-        keep = max(index - self.snapshot_index - 1, 0)
+        if index <= self.snapshot_index:
+            raise ValueError(f"cannot truncate from {index}: entries through {self.snapshot_index} are in the snapshot")
+        keep = index - self.snapshot_index - 1
         del self.entries[keep:]
         self.synced = min(self.synced, keep)
 
     def append(self, entries: list[Entry]) -> None:
         for entry in entries:
             expected = self.snapshot_index + len(self.entries) + 1
-            assert entry.index == expected, f"disk append not contiguous: {entry.index} after {expected - 1}"
+            if entry.index != expected:
+                raise ValueError(f"entry index {entry.index} does not follow the log (expected {expected})")
             self.entries.append(entry)
 
     def crash(self, rng: random.Random) -> None:
@@ -127,6 +135,9 @@ class World:
         self.duplicate = 0.0
         self.max_delay = 1
         self.blocked: set[tuple[int, int]] = set()  # (from, to) links that lose everything
+        # How often a node steps the next due message before taking a Ready,
+        # as the agent steps everything one read brought (issue 9 item 2).
+        self.batching = 0.0
         self.snapshot_filler = snapshot_filler
         self.checker = Checker(self)
         for node_id in founders:
@@ -243,6 +254,7 @@ class World:
             heapq.heappush(self.queue, (self.now + rng.randint(0, self.max_delay), self._seq, src, dst, msg))
 
     def deliver_due(self, crash_mid_persist: float = 0.0) -> None:
+        pending: dict[int, SimNode] = {}  # stepped, Ready not yet taken
         while self.queue and self.queue[0][0] <= self.now:
             _, _, src, dst, msg = heapq.heappop(self.queue)
             node = self.nodes.get(dst)
@@ -252,6 +264,12 @@ class World:
                 node.held.append((src, msg))
                 continue
             node.raft.step(src, msg)
+            if self.batching and self.rng.random() < self.batching:
+                pending[node.id] = node
+                continue
+            pending.pop(node.id, None)
+            self.process(node, crash_mid_persist)
+        for node in pending.values():
             self.process(node, crash_mid_persist)
 
     def tick(self, crash_mid_persist: float = 0.0) -> None:
