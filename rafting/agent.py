@@ -104,6 +104,9 @@ class Agent:
         log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, self.address,
                  self.raft.term, self.raft.log.last_index, sorted(self.raft.config.voters))
         self._event("start", f"pid {os.getpid()}")
+        if self.raft.lost_tail_term:
+            self._event("abstain", f"lost acknowledged entries in term {self.raft.lost_tail_term}: no vote "
+                        "until caught up with a leader of a later term")
         tasks = [self._spawn(self._ticker(), "ticker"), self._spawn(self._frames(), "frames")]
         if self._parent_pid:
             tasks.append(self._spawn(self._watch_parent(), "watch-parent"))
@@ -262,6 +265,9 @@ class Agent:
                 if rd.snapshot is not None and rd.restore:
                     self.swarm = Swarm.restore(rd.snapshot.data)
                     self._event("snapshot", f"installed from the leader at index {rd.snapshot.meta.last_included_index}")
+                for peer, believed, last in rd.lost_tails:
+                    self._event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
+                                "replicating again from there", node=peer)
                 self._apply(rd.committed)
                 raft.advance(rd)
             self._observe()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Run the deterministic Raft simulator over many seeds.
 
-    python scripts/simulate.py --seeds 2000 [--start 0] [--no-snapshots] [--no-membership]
+    python scripts/simulate.py --seeds 2000 [--start 0] [--no-snapshots] [--no-membership] [--no-amnesia]
                                [--canary NAME] [--nodes N]
 
 Each seed draws a cluster and a fault schedule, checks Raft's safety
@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--nodes", type=int, choices=range(1, 8), help="fix the cluster size (default: drawn per seed)")
     parser.add_argument("--no-snapshots", action="store_true", help="never compact logs")
     parser.add_argument("--no-membership", action="store_true", help="never change the membership")
+    parser.add_argument("--no-amnesia", action="store_true",
+                        help="never lose synced records (the amnesia fault, issue 9 item 1)")
     parser.add_argument("--canary", action="append", default=[], choices=sorted(CANARIES),
                         help="switch on a deliberate bug (repeatable): the run should report violations")
     parser.add_argument("--fault-ticks", type=int, default=SimOptions.fault_ticks)
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     options = SimOptions(
         fault_ticks=args.fault_ticks, snapshots=not args.no_snapshots, membership=not args.no_membership,
-        canaries=frozenset(args.canary), nodes=args.nodes,
+        canaries=frozenset(args.canary), nodes=args.nodes, amnesia=not args.no_amnesia,
     )
     violations = elections = committed = 0
     began = time.perf_counter()

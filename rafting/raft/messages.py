@@ -55,6 +55,11 @@ class HardState:
 
     term: int = 0
     voted_for: int | None = None
+    # Not in Figure 2: the term at which this server found entries it may
+    # have acknowledged missing from its own log (storage repaired a damaged
+    # tail of synced records); 0 if none.  While set it neither votes nor
+    # campaigns -- see `RaftNode._abstaining` for the rule and why it is safe.
+    lost_tail_term: int = 0
 
 
 @dataclass(frozen=True, slots=True)

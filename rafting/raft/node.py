@@ -96,6 +96,8 @@ CANARIES = frozenset(
         "keep_conflicting_entries",
         "config_on_commit",
         "snapshot_forgets_config",
+        "vote_despite_lost_tail",
+        "ignore_lost_tail",
     }
 )
 
@@ -110,11 +112,15 @@ class Ready:
     messages: list[tuple[int, Message]] = field(default_factory=list)
     committed: list[Entry] = field(default_factory=list)
     early_messages: list[tuple[int, Message]] = field(default_factory=list)
+    # (follower, the match we believed, its real last index) for each follower
+    # found to have lost entries it acknowledged: worth an event.
+    lost_tails: list[tuple[int, int, int]] = field(default_factory=list)
 
     def __bool__(self) -> bool:
         return bool(
             self.hard_state or self.snapshot or self.truncate_from is not None
             or self.entries or self.messages or self.committed or self.early_messages
+            or self.lost_tails
         )
 
 
@@ -150,6 +156,7 @@ class RaftNode:
         self._snapshot = snapshot
         self.term = hard_state.term
         self.voted_for = hard_state.voted_for
+        self.lost_tail_term = hard_state.lost_tail_term
         self.role = Role.FOLLOWER
         self.leader_id: int | None = None
         self.commit_index = meta.last_included_index
@@ -173,6 +180,7 @@ class RaftNode:
         self._out_restore = False
         self._out_messages: list[tuple[int, Message]] = []
         self._out_early: list[tuple[int, Message]] = []
+        self._out_lost_tails: list[tuple[int, int, int]] = []
         self._broadcast_due = False
         self._commit_news = False
         if bootstrap:
@@ -190,6 +198,29 @@ class RaftNode:
     def is_voter(self) -> bool:
         return self.id in self.config.voters
 
+    def _abstaining(self) -> bool:
+        """Lost-tail abstention, a simpler rule than Protocol-Aware Recovery's
+        (Alagappan et al., FAST 2018): a node whose storage repaired damage
+        to records it had synced -- so it may have acknowledged entries it no
+        longer holds -- records its term R at that moment (`lost_tail_term`,
+        persisted before the repair) and, until it has matched a leader of a
+        term T > R up to an entry of term T, grants no vote or pre-vote and
+        never campaigns.
+
+        Why it is safe: an entry e it acknowledged and that was committed
+        counting its acknowledgement was committed in some term C <= R (it
+        acknowledged in its own term, which never exceeds R).  By Leader
+        Completeness (§5.4.3) every leader of a term T > R >= C holds e, and
+        e's term is at most C < T, so in that leader's log e precedes every
+        entry of term T.  Matching the leader's log up to a term-T entry
+        therefore gives this node e back; before that, its vote could elect
+        a candidate lacking e (a majority for e may have needed it).  A
+        leader of R itself is not enough: it may hold e beyond what it has
+        sent.  The price: while a node abstains, the others must form a
+        quorum without it -- at most a minority may abstain at once.  A torn
+        write of records never synced sets nothing (nobody saw them)."""
+        return self.lost_tail_term > 0 and "vote_despite_lost_tail" not in self._bugs
+
     def _may_campaign(self) -> bool:
         """A voter campaigns; so does a node whose own removal is appended
         but not committed -- otherwise a leader that dies right after
@@ -197,6 +228,8 @@ class RaftNode:
         others need X's vote, and X's longer log refuses theirs).  Votes are
         still counted in the latest configuration.  A node that knows its
         removal is committed never campaigns (thesis §4.2.3)."""
+        if self._abstaining():
+            return False
         if self.is_voter:
             return True
         log = self.log
@@ -215,6 +248,7 @@ class RaftNode:
             "commit": self.commit_index,
             "applied": self.applied_index,
             "last_index": self.log.last_index,
+            "lost_tail_term": self.lost_tail_term,
             "voters": sorted(self.config.voters),
             "learners": sorted(self.config.learners),
         }
@@ -250,7 +284,7 @@ class RaftNode:
         return bool(
             self._hs_dirty or self._out_entries or self._out_truncate is not None
             or self._out_snapshot or self._out_messages or self._out_early or self._broadcast_due
-            or self._next_committed_index() > self.applied_index
+            or self._out_lost_tails or self._next_committed_index() > self.applied_index
         )
 
     def ready(self) -> Ready:
@@ -261,7 +295,7 @@ class RaftNode:
         hard_state = None
         if self._hs_dirty:
             vote = None if "vote_not_persisted" in self._bugs else self.voted_for
-            hard_state = HardState(self.term, vote)
+            hard_state = HardState(self.term, vote, self.lost_tail_term)
         rd = Ready(
             hard_state=hard_state,
             snapshot=self._out_snapshot,
@@ -270,6 +304,7 @@ class RaftNode:
             entries=self._out_entries,
             messages=self._out_messages,
             early_messages=self._out_early,
+            lost_tails=self._out_lost_tails,
         )
         _check_consistent(rd)
         upto = self._next_committed_index()
@@ -278,6 +313,7 @@ class RaftNode:
             self.applied_index = upto
         self._hs_dirty = False
         self._out_entries, self._out_messages, self._out_early = [], [], []
+        self._out_lost_tails = []
         self._out_truncate, self._out_snapshot, self._out_restore = None, None, False
         return rd
 
@@ -679,7 +715,23 @@ class RaftNode:
             elif pr.commit_sent < min(self.commit_index, pr.match):
                 self._commit_news = True  # it answered after the commit moved: tell it at the next tick
             return
-        if msg.match_index <= pr.match or pr.mode is Mode.SNAPSHOT:
+        if pr.mode is Mode.SNAPSHOT:
+            return
+        if (msg.conflict_term == 0 and msg.conflict_index - 1 < pr.match <= msg.match_index
+                and "ignore_lost_tail" not in self._bugs):
+            # Its log ends below what it acknowledged, answering a message
+            # sent at or above that: it lost its tail (storage repaired a
+            # damaged record, or a power cut took unsynced writes).  Believe
+            # its real last index, which we matched before, and re-replicate
+            # from there -- else the rule below would ignore it for ever.
+            last = msg.conflict_index - 1
+            self._out_lost_tails.append((sender, pr.match, last))
+            pr.match = last
+            pr.commit_sent = min(pr.commit_sent, last)
+            pr.probe(last + 1)
+            self._send_append(sender)
+            return
+        if msg.match_index <= pr.match:
             return  # stale: we already know it has more than that
         if pr.mode is Mode.PROBE and msg.match_index != pr.next - 1:
             return  # an answer to an older probe
@@ -718,10 +770,10 @@ class RaftNode:
         if "vote_without_log_check" in self._bugs:
             log_ok = True
         if msg.pre_vote:
-            grant = log_ok and msg.term > self.term and not self._in_lease()
+            grant = log_ok and msg.term > self.term and not self._in_lease() and not self._abstaining()
             self._send(sender, RequestVoteResponse(msg.term if grant else self.term, grant, True))
             return
-        grant = log_ok and self.voted_for in (None, msg.candidate_id)
+        grant = log_ok and self.voted_for in (None, msg.candidate_id) and not self._abstaining()
         if grant:
             self.voted_for = msg.candidate_id
             self._hs_dirty = True
@@ -789,6 +841,11 @@ class RaftNode:
             upto = min(msg.leader_commit, last_new)
             if upto > self.commit_index:
                 self._set_commit(upto)
+        if self.lost_tail_term and self.term > self.lost_tail_term and self.log.term_at(last_new) == self.term:
+            # Matched a leader of a later term up to one of its own entries:
+            # we hold every entry we may have helped commit (see _abstaining).
+            self.lost_tail_term = 0
+            self._hs_dirty = True
         self._send(sender, AppendEntriesResponse(self.term, True, last_new))
 
     def _truncate(self, index: int) -> None:

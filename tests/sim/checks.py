@@ -160,10 +160,13 @@ class Checker:
     def _check_commit_safe(self, index: int) -> None:
         term = self.committed[index][0]
         views = {i: _log_view(n) for i, n in self.world.nodes.items()}
+        # A node that lost acknowledged entries neither votes nor campaigns.
+        abstain = (set() if "vote_despite_lost_tail" in self.world.canaries
+                   else {i for i, n in self.world.nodes.items() if n.abstaining})
         for x, (x_last, x_term, x_has, config, x_base) in views.items():
-            if x not in config.voters or index <= x_base or x_has(index) == term:
+            if x not in config.voters or index <= x_base or x_has(index) == term or x in abstain:
                 continue
-            electors = [v for v in config.voters if v in views
+            electors = [v for v in config.voters if v in views and v not in abstain
                         and (x_term, x_last) >= (views[v][1], views[v][0])]
             if len(electors) >= config.quorum():
                 self.fail(f"committed entry {index} (term {term}) is unsafe: node {x} lacks it, "

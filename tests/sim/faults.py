@@ -17,7 +17,7 @@ import heapq
 import random
 from dataclasses import dataclass, field
 
-from rafting.raft import ConfigChangeRefused, NotLeader, RaftSettings, Role
+from rafting.raft import ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
 from tests.sim.checks import Violation
 from tests.sim.world import World
 
@@ -32,6 +32,7 @@ class SimOptions:
     membership: bool = True
     canaries: frozenset[str] = frozenset()
     nodes: int | None = None  # None: drawn from the seed (1 to 7)
+    amnesia: bool = True
 
 
 @dataclass
@@ -66,6 +67,9 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
         "partial_then_kill": rng.choice([0.0, 0.0, 0.0, 0.01, 0.03]),
         # ... and a new leader that dies before its no-op is anywhere.
         "kill_new_leader": rng.choice([0.0, 0.0, 0.2, 0.5]),
+        # A crash that also loses records the node had synced (issue 9 item 1),
+        # on a minority at most: it abstains from elections until caught up.
+        "amnesia": rng.choice([0.0, 0.0, 0.01, 0.03]) if options.amnesia else 0.0,
     }
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
@@ -94,6 +98,10 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
                 if node.raft.leader_id == victim and rng.random() < 0.8:
                     node.raft.leader_unreachable()
                     world.process(node)
+        if live and rng.random() < rates["amnesia"]:
+            victim = rng.choice(live)
+            if _abstainers_stay_a_minority(world, {victim}):
+                world.crash(victim, amnesia=True); did("amnesia")
         if dead and rng.random() < rates["restart"]:
             world.restart(rng.choice(dead)); did("restart")
         if live and rng.random() < rates["pause"]:
@@ -207,6 +215,19 @@ def _applied_everywhere(world: World, index: int, marker: bytes) -> bool:
     return True
 
 
+def _abstainers_stay_a_minority(world: World, more: set[int] = frozenset(), config=None) -> bool:
+    """Would the nodes that abstain (having lost acknowledged entries), with
+    `more`, stay a minority of the voters of every configuration in play?
+    Past that, no election can succeed until one catches up -- which needs an
+    election: a limit of the rule, not a bug the simulator should report."""
+    abstain = {i for i, n in world.nodes.items() if n.abstaining} | set(more)
+    configs = [world.checker.config_at(world.checker.max_commit)]
+    configs += [c for c in (n.config() for n in world.nodes.values()) if c is not None]
+    if config is not None:
+        configs.append(config)
+    return all(2 * len(abstain & c.voters) < len(c.voters) for c in configs if c.voters)
+
+
 def _partition(world: World, rng) -> None:
     ids = sorted(world.nodes)
     kind = rng.choice(["split", "one-way", "isolate-leader"])
@@ -296,9 +317,15 @@ def _change_membership(world: World, rng) -> str:
             world.add_node(new)
             leader.raft.add_learner(new)
         elif choice == "promote" and config.learners:
-            leader.raft.promote(rng.choice(sorted(config.learners)))
+            target = rng.choice(sorted(config.learners))
+            if not _abstainers_stay_a_minority(world, config=ClusterConfig(config.voters | {target})):
+                return "member-skip"
+            leader.raft.promote(target)
         elif choice == "remove" and len(config.members) > 1:
-            leader.raft.remove(rng.choice(sorted(config.members)))
+            target = rng.choice(sorted(config.members))
+            if not _abstainers_stay_a_minority(world, config=ClusterConfig(config.voters - {target})):
+                return "member-skip"
+            leader.raft.remove(target)
         else:
             return "member-skip"
     except (ConfigChangeRefused, NotLeader):

@@ -129,6 +129,7 @@ def test_a_restarted_node_recovers_its_configuration_from_snapshot_and_log():
     run_until(world, lambda: leader_of(world) is not None)
     world.add_node(4)
     change(world, lambda raft: raft.add_learner(4), lambda c: 4 in c.learners)
+    run_until(world, lambda: world.nodes[4].raft.applied_index >= 4)  # the learner has something to snapshot
     snapshot_everywhere(world)
     change(world, lambda raft: raft.promote(4), lambda c: 4 in c.voters)  # after the snapshot: in the log only
     run_until(world, lambda: all(n.raft.commit_index >= leader_of(world).raft.log.config_index for n in world.live()))

@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import heapq
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
 from tests.sim.checks import Checker
@@ -78,6 +78,25 @@ class Disk:
         del self.entries[keep:]
         self.synced = len(self.entries)
 
+    def lose_synced_tail(self, rng: random.Random) -> bool:
+        """Amnesia: damage to records that were synced -- bit rot, a bad
+        sector -- which recovery repairs by cutting the log there.  As
+        DiskStorage does on finding it, mark the hard state: this node may
+        have acknowledged what it lost (rafting/raft/node.py, `_abstaining`)."""
+        if not self.synced:
+            return False
+        keep = rng.randint(max(0, self.synced - 8), self.synced - 1)
+        del self.entries[keep:]
+        self.synced = keep
+        hs = self.hard_state
+        if hs.term:
+            self.hard_state = replace(hs, lost_tail_term=hs.term)
+        return True
+
+    @property
+    def lost_tail_term(self) -> int:
+        return self.hard_state.lost_tail_term
+
 
 class StateMachine:
     """The application: a running digest of every applied entry, so two
@@ -117,6 +136,14 @@ class SimNode:
     @property
     def alive(self) -> bool:
         return self.raft is not None
+
+    @property
+    def abstaining(self) -> bool:
+        """Lost acknowledged entries and has not caught up since."""
+        return bool(self.raft.lost_tail_term if self.raft is not None else self.disk.lost_tail_term)
+
+    def config(self) -> ClusterConfig | None:
+        return self.raft.log.config if self.raft is not None else getattr(self, "last_config", None)
 
 
 class World:
@@ -168,12 +195,15 @@ class World:
         self.checker.booted(node)
         self.process(node)
 
-    def crash(self, node_id: int) -> None:
+    def crash(self, node_id: int, amnesia: bool = False) -> None:
+        """Kill the node; with `amnesia` it also loses records it had synced."""
         node = self.nodes[node_id]
         if node.alive:
             node.last_config = node.raft.log.config  # approximately what it would recover
             node.raft = node.sm = None
             node.disk.crash(self.rng)
+            if amnesia:
+                node.disk.lose_synced_tail(self.rng)
             node.held = []
             node.paused = False
 
