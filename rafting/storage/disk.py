@@ -5,6 +5,7 @@ directory.
     <directory>/hardstate.bin     term and vote (`hard_state`)
     <directory>/snapshot.bin      the latest snapshot (`snapshot`)
     <directory>/log/*.seg         the entries after it (`segment_log`)
+    <directory>/log.synced        how much of the newest segment was synced (`synced`)
 
 Figure 2 asks that currentTerm, votedFor and log[] be "updated on stable
 storage before responding to RPCs".  The node does that by calling
@@ -27,6 +28,7 @@ loses nothing, a power cut may lose the recent past.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import logging
 import os
@@ -126,7 +128,19 @@ class DiskStorage:
             log_dir = directory / LOG_DIRNAME
             _make_dir(log_dir, durable)
             floor = snap.meta.last_included_index if snap else 0
-            seglog = SegmentLog.open(log_dir, floor=floor, durable=durable, segment_bytes=segment_bytes)
+
+            def before_losing_synced() -> None:
+                # Durable before the log is cut: a crash in between must not
+                # leave a shorter log and no memory of what it lost.
+                nonlocal hs
+                if hs.term and hs.lost_tail_term != hs.term:
+                    hs = dataclasses.replace(hs, lost_tail_term=hs.term)
+                    atomic.store(hs_path, hard_state.MAGIC, hard_state.encode(hs), durable=durable)
+                    log.warning("%s: lost synced log records in term %d; this node will not vote "
+                                "until it has caught up with a later leader", directory, hs.term)
+
+            seglog = SegmentLog.open(log_dir, floor=floor, durable=durable, segment_bytes=segment_bytes,
+                                     before_losing_synced=before_losing_synced)
             store = cls(directory, fsync, lock_fd, hs, snap, seglog)
             # With no snapshot the log must start at index 1.
             store._fit_log_to(snap.meta if snap else SnapshotMeta())
@@ -164,6 +178,11 @@ class DiskStorage:
     @property
     def hard_state(self) -> HardState:
         return self._hard_state
+
+    @property
+    def lost_synced(self) -> bool:
+        """Recovery cut off log records that had been synced (see segment_log)."""
+        return self._log.lost_synced
 
     @property
     def snapshot(self) -> Snapshot | None:

@@ -14,10 +14,20 @@ commit), so a batch of entries costs one disk flush however many it holds.
 
 Recovery reads every segment and trusts nothing it has not checked: each
 record's CRCs, that each record holds the index after the previous one, and
-that each segment starts where the one before ended.  Damage at the very end
-of the last segment is what an interrupted write leaves (a crash in the
-middle of appending) and is cut off with a warning; damage anywhere else is
-durable data gone bad and raises `CorruptLogError`.
+that each segment starts where the one before ended.  In the last segment,
+the synced length (`synced`, kept after every sync) says what damage means:
+  - beyond it: an unsynced batch, torn or with pages that reached the disk
+    out of order (a hole, then data) -- nobody was told of those entries,
+    so they are cut off with a warning;
+  - within it, reaching to the end of the sound data: synced records lost
+    (decay, a bad sector) -- cut off too, but the node may have acknowledged
+    them, so `lost_synced` is set (and `before_losing_synced` called before
+    anything is cut) and the node abstains from elections until it has
+    caught up (rafting/raft/node.py, `_abstaining`);
+  - within it, followed by sound records: a hole in durable data; refused
+    with `CorruptLogError`, as is damage in any earlier segment.
+A store without a readable marker (written before it existed) falls back to
+the old rule: damage at the very end is a torn write, anything else refused.
 
 To keep that distinction sound across a power cut, the log never lets bytes
 become durable out of order: a segment is fsynced before the next one is
@@ -46,6 +56,7 @@ from rafting.raft.messages import Entry, EntryKind
 from .atomic import fsync_dir, write_all
 from .errors import CorruptLogError
 from .framing import HEADER_SIZE, Outcome, frame, read_frame
+from .synced import SyncedMarker, sound_record_after
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +101,11 @@ def _is_torn(outcome: Outcome, data: bytes, offset: int, end: int) -> bool:
     return data.count(0, rest) == len(data) - rest
 
 
-def _scan(path: Path, data: bytes, first_index: int, is_last: bool) -> tuple[list[Entry], list[int], int]:
-    """The entries of one segment, their offsets, and where the sound records end."""
+def _scan(path: Path, data: bytes, first_index: int, is_last: bool,
+          synced: int | None = None) -> tuple[list[Entry], list[int], int, bool]:
+    """The entries of one segment, their offsets, where the sound records
+    end, and whether the damage cut off there lay in synced bytes.  `synced`
+    is the last segment's synced length (None: unknown)."""
     view = memoryview(data)
     entries: list[Entry] = []
     offsets: list[int] = []
@@ -114,6 +128,26 @@ def _scan(path: Path, data: bytes, first_index: int, is_last: bool) -> tuple[lis
             offsets.append(offset)
             offset, index = end, index + 1
             continue
+        if is_last and synced is not None:
+            if synced >= 0 and offset >= synced:
+                log.warning(
+                    "%s: damaged record at byte offset %d (%s) lies past the %d synced bytes: an "
+                    "unfinished batch nobody was told of; truncating %d bytes",
+                    path, offset, outcome.value, synced, len(data) - offset,
+                )
+                return entries, offsets, offset, False
+            limit = len(data) if synced < 0 else min(synced, len(data))
+            later = sound_record_after(data, offset, limit, index)
+            if later is not None:
+                raise CorruptLogError(
+                    path, offset, f"{outcome.value} in synced data, followed by a sound record at "
+                    f"byte offset {later}: durable entries are damaged")
+            log.warning(
+                "%s: synced records damaged from byte offset %d (%s, entry %d on); truncating %d "
+                "bytes -- this node may have acknowledged them and will not vote until caught up",
+                path, offset, outcome.value, index, len(data) - offset,
+            )
+            return entries, offsets, offset, True
         if is_last and _is_torn(outcome, data, offset, end):
             log.warning(
                 "%s: torn final record at byte offset %d (%s); truncating %d bytes",
@@ -122,7 +156,7 @@ def _scan(path: Path, data: bytes, first_index: int, is_last: bool) -> tuple[lis
             break
         where = "followed by further data" if is_last else "in a segment that is not the last"
         raise CorruptLogError(path, offset, f"{outcome.value}, {where}")
-    return entries, offsets, offset
+    return entries, offsets, offset, False
 
 
 class SegmentLog:
@@ -138,6 +172,8 @@ class SegmentLog:
         self._fd: int | None = None  # the last segment, open for writing
         self._dirty = False  # the last segment has writes not yet fsynced
         self._dir_dirty = False  # names created or removed since the last fsync
+        self._marker: SyncedMarker | None = None
+        self.lost_synced = False  # recovery cut off records that had been synced
 
     # --- reading ----------------------------------------------------------
 
@@ -165,10 +201,14 @@ class SegmentLog:
     # --- recovery ---------------------------------------------------------
 
     @classmethod
-    def open(cls, directory: Path, *, floor: int, durable: bool, segment_bytes: int) -> SegmentLog:
+    def open(cls, directory: Path, *, floor: int, durable: bool, segment_bytes: int,
+             before_losing_synced=None) -> SegmentLog:
         """Recover the log in `directory`.  Segments wholly below `floor`
-        are removed unread: the snapshot replaces them."""
+        are removed unread: the snapshot replaces them.  If synced records
+        must be cut off, `before_losing_synced()` runs first (the store
+        records that this node may have lost what it acknowledged)."""
         self = cls(directory, durable=durable, segment_bytes=segment_bytes)
+        self._marker = marker = SyncedMarker(directory, durable=durable)
         found: list[tuple[int, Path]] = []
         for path in directory.iterdir():
             match = _SEGMENT_NAME.match(path.name)
@@ -190,10 +230,19 @@ class SegmentLog:
                 expected = self._segments[-1].last_index + 1
                 raise CorruptLogError(path, 0, f"segment starts at index {first}, expected {expected}")
             data = path.read_bytes()
-            entries, offsets, sound = _scan(path, data, first, is_last)
+            synced = marker.synced_bytes(first) if is_last else None
+            entries, offsets, sound, lost = _scan(path, data, first, is_last, synced)
+            if lost:
+                self.lost_synced = True
+                if before_losing_synced is not None:
+                    before_losing_synced()
             if not offsets:
                 if not is_last:
                     raise CorruptLogError(path, 0, "empty segment in the middle of the log")
+                if synced is not None and synced > 0 and not lost:
+                    lost = self.lost_synced = True  # it held synced records
+                    if before_losing_synced is not None:
+                        before_losing_synced()
                 # A crash between creating the segment and its first record.
                 log.warning("%s: removing an empty final segment", path)
                 path.unlink()
@@ -203,6 +252,15 @@ class SegmentLog:
                 self._cut_file(path, sound)
             self._segments.append(_Segment(first, path, offsets, sound))
             self._entries.extend(entries)
+        marked = marker.loaded
+        vanished = marked is not None and marked[1] > 0 and (not found or marked[0] > found[-1][0])
+        if vanished and not self.lost_synced:
+            # The marker names a synced segment after the last one found.
+            log.warning("%s: the segment synced last (from index %d) is missing; this node may have "
+                        "acknowledged entries it no longer holds", directory, marker.loaded[0])
+            self.lost_synced = True
+            if before_losing_synced is not None:
+                before_losing_synced()
         self._floor = self._segments[0].first_index - 1 if self._segments else floor
         return self
 
@@ -306,6 +364,8 @@ class SegmentLog:
             del segment.offsets[keep:]
             segment.size = cut
         del self._entries[index - self._floor - 1 :]
+        # Never let the marker claim bytes that later writes will put here.
+        self._write_marker(durable=True)
 
     def compact(self, through: int) -> None:
         """Forget the entries up to `through`, which a durable snapshot now
@@ -339,6 +399,7 @@ class SegmentLog:
             if self._durable:
                 fsync_dir(self.directory)
                 self._dir_dirty = False
+        self._write_marker(durable=True)
 
     def sync(self) -> None:
         if self._durable:
@@ -348,6 +409,15 @@ class SegmentLog:
                 fsync_dir(self.directory)
         self._dirty = False
         self._dir_dirty = False
+        self._write_marker()
+
+    def _write_marker(self, durable: bool = False) -> None:
+        """Record the last segment's synced length (`synced`): only after
+        the fsync it reports, and durably when the log shrank."""
+        if self._marker is None:
+            return
+        last = self._segments[-1] if self._segments else None
+        self._marker.write(last.first_index if last else 0, last.size if last else 0, durable=durable)
 
     def _close_fd(self) -> None:
         if self._fd is not None:
@@ -357,3 +427,5 @@ class SegmentLog:
 
     def close(self) -> None:
         self._close_fd()
+        if self._marker is not None:
+            self._marker.close()
