@@ -1,0 +1,68 @@
+"""Issue 9 items 1 and 7 over real processes: a follower killed with SIGKILL
+whose newest segment then loses its last record -- cut short, one bit
+flipped, its last 512 bytes zeroed -- restarts, repairs its log, and is
+brought back by the leader (which used to ignore its rejections below the
+match index it believed: the follower stayed at its cut-down log for good).
+Every record here was synced, so the follower also abstains from elections
+until it has caught up with a later leader (rafting/raft/node.py)."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+
+from cluster.check import check
+from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
+
+FAST = {"dt": 0.05}
+CATCH_UP_S = 5.0
+
+
+def _damage(segment, how: str) -> str:
+    data = bytearray(segment.read_bytes())
+    if how == "cut":
+        cut = 1 + (len(data) * 7919) % 64  # 1..64 bytes, varied by the file
+        data = data[:-cut]
+        what = f"cut {cut} bytes"
+    elif how == "flip":
+        data[-3] ^= 0x20  # a bit of the last record's payload
+        what = "flipped one bit"
+    else:
+        data[-512:] = bytes(min(512, len(data)))
+        what = "zeroed the last 512 bytes"
+    segment.write_bytes(bytes(data))
+    return what
+
+
+@pytest.mark.timeout(180)
+def test_a_follower_that_lost_its_last_synced_record_catches_up_within_5_s(cluster):
+    c = cluster(5, formation=FAST)
+    c.start()
+    leader = c.wait_leader()
+    victim = next(i for i in c.ids if i != leader)
+    timings = []
+    for how in ("cut", "flip", "zero512"):
+        c.wait_until(lambda: c.status(victim)["applied"] >= c.status(leader)["commit"] > 0,
+                     "the follower to be in step", timeout=20)
+        c.kill(victim, signal.SIGKILL)
+        assert c.wait_exit(victim) == -signal.SIGKILL
+        segment = sorted((c.node_dir(victim) / "raft" / "log").glob("*.seg"))[-1]
+        what = _damage(segment, how)
+        began = time.monotonic()
+        c.start_node(victim)
+        target = c.status(leader)["commit"]
+        c.wait_until(lambda: c.status(victim)["applied"] >= target,
+                     f"node {victim} ({what}) to apply the leader's commit {target}", timeout=CATCH_UP_S)
+        timings.append((how, time.monotonic() - began))
+        assert c.leader() == leader  # no election was needed
+        assert c.status(victim)["lost_tail_term"] == c.status(leader)["term"]  # it abstains
+    print("catch-up after restart:", ", ".join(f"{how} {s:.2f} s" for how, s in timings))
+    log = c.log_text(victim)
+    assert log.count("synced records damaged") == 3, log
+    events = (c.node_dir(leader) / "events.csv").read_text()
+    assert events.count("lost-tail") == 3, events
+    assert c.stop() == []
+    ok, lines = check(c.run)
+    assert ok, "\n".join(lines)
