@@ -13,6 +13,7 @@ summary: seeds run, violations, seeds per second.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
@@ -38,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fault-ticks", type=int, default=SimOptions.fault_ticks)
     parser.add_argument("--verbose", action="store_true", help="print one line per seed")
     args = parser.parse_args(argv)
+    # Some seeds run the real DiskStorage, whose recovery warns of every repair.
+    logging.basicConfig(level=logging.ERROR)
     options = SimOptions(
         fault_ticks=args.fault_ticks, snapshots=not args.no_snapshots, membership=not args.no_membership,
         canaries=frozenset(args.canary), nodes=args.nodes, amnesia=not args.no_amnesia,

@@ -156,6 +156,11 @@ def _scan(path: Path, data: bytes, first_index: int, is_last: bool,
             break
         where = "followed by further data" if is_last else "in a segment that is not the last"
         raise CorruptLogError(path, offset, f"{outcome.value}, {where}")
+    if is_last and synced is not None and offset < synced:
+        # Whole records, but fewer bytes than were synced: cut at a boundary.
+        log.warning("%s: ends at byte %d, before the %d bytes synced; this node may have acknowledged "
+                    "entries from %d on and will not vote until caught up", path, offset, synced, index)
+        return entries, offsets, offset, True
     return entries, offsets, offset, False
 
 

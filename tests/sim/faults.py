@@ -14,7 +14,10 @@ property raises `Violation` naming the seed, which replays exactly.
 from __future__ import annotations
 
 import heapq
+import os
 import random
+import tempfile
+from pathlib import Path
 from dataclasses import dataclass, field
 
 from rafting.raft import ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
@@ -33,6 +36,7 @@ class SimOptions:
     canaries: frozenset[str] = frozenset()
     nodes: int | None = None  # None: drawn from the seed (1 to 7)
     amnesia: bool = True
+    real_disk_every: int = 10  # every tenth seed keeps its logs in the real DiskStorage (0: never)
 
 
 @dataclass
@@ -46,8 +50,24 @@ class SimResult:
 
 
 def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
+    if options.real_disk_every and seed % options.real_disk_every == 3:
+        # In memory where the system has it: the simulated crash decides what is lost.
+        shm = "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
+        with tempfile.TemporaryDirectory(prefix=f"rafting-sim-{seed}-", dir=shm) as root:
+            return _run_seed(seed, options, Path(root))
+    return _run_seed(seed, options, None)
+
+
+def _run_seed(seed: int, options: SimOptions, disk_root: Path | None) -> SimResult:
     n = options.nodes or random.Random(f"nodes:{seed}").choice([1, 2, 3, 3, 3, 4, 5, 5, 5, 6, 7])
-    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries)
+    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries, disk_root=disk_root)
+    try:
+        return _drive(world, seed, n, options)
+    finally:
+        world.close()
+
+
+def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
     rng = world.rng
     rates = {
         "kill": rng.choice([0.0, 0.005, 0.01, 0.02]),

@@ -6,7 +6,10 @@ network holds messages in a heap keyed by delivery tick, so random delays
 reorder them; it can drop, duplicate and cut links one way or both.  A disk
 keeps what a real one keeps: the hard state and snapshot are written
 atomically and durably, appended entries only once synced, so a crash in
-the middle of persisting a Ready may lose an unsynced suffix.
+the middle of persisting a Ready may lose an unsynced suffix; it refuses
+what DiskStorage refuses.  With `disk_root`, nodes use the real DiskStorage
+instead (tests/sim/real_disk.py).  Several messages may be stepped before a
+Ready is taken, as the agent does with what one read brought.
 
 The driver follows the core's contract (rafting/raft/node.py): apply the
 committed entries (allowed before persisting, since they must already be
@@ -20,9 +23,11 @@ import hashlib
 import heapq
 import random
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
 from tests.sim.checks import Checker
+from tests.sim.real_disk import RealDisk
 
 
 @dataclass
@@ -148,7 +153,8 @@ class SimNode:
 
 class World:
     def __init__(self, seed: int, settings: RaftSettings, founders: list[int], *,
-                 canaries: frozenset[str] = frozenset(), snapshot_filler: int = 40) -> None:
+                 canaries: frozenset[str] = frozenset(), snapshot_filler: int = 40,
+                 disk_root: Path | None = None) -> None:
         self.seed = seed
         self.rng = random.Random(seed)
         self.settings = settings
@@ -166,6 +172,7 @@ class World:
         # as the agent steps everything one read brought (issue 9 item 2).
         self.batching = 0.0
         self.snapshot_filler = snapshot_filler
+        self.disk_root = disk_root  # set: nodes keep their log in a real DiskStorage under it
         self.checker = Checker(self)
         for node_id in founders:
             self.add_node(node_id, self.bootstrap)
@@ -175,7 +182,8 @@ class World:
     def add_node(self, node_id: int, initial_config: ClusterConfig | None = None) -> SimNode:
         node = self.nodes.get(node_id)
         if node is None:
-            node = self.nodes[node_id] = SimNode(node_id)
+            disk = RealDisk(self.disk_root / str(node_id)) if self.disk_root is not None else Disk()
+            node = self.nodes[node_id] = SimNode(node_id, disk)
             node.initial_config = initial_config or ClusterConfig(frozenset())
         if not node.alive:
             self._boot(node)
@@ -183,6 +191,8 @@ class World:
 
     def _boot(self, node: SimNode) -> None:
         node.incarnation += 1
+        if hasattr(node.disk, "reopen"):
+            node.disk.reopen()  # the real DiskStorage recovers its directory
         rng = random.Random(self.rng.getrandbits(64))
         node.raft = RaftNode(
             node.id, self.settings, rng, initial_config=node.initial_config,
@@ -224,6 +234,11 @@ class World:
             for sender, msg in held:
                 node.raft.step(sender, msg)
                 self.process(node)
+
+    def close(self) -> None:
+        for node in self.nodes.values():
+            if isinstance(node.disk, RealDisk) and node.disk._view is None:
+                node.disk.store.close()
 
     def live(self) -> list[SimNode]:
         return [n for n in self.nodes.values() if n.alive and not n.paused]
