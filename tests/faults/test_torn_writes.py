@@ -54,12 +54,14 @@ def test_a_hole_in_an_unsynced_batch_after_a_power_cut_is_repaired_without_absta
     store.close()
 
 
-@pytest.mark.parametrize("damage", ["cut", "flip", "zero512"])
+@pytest.mark.parametrize("damage", ["cut", "cut_at_a_record_boundary", "flip", "zero512"])
 def test_damage_to_the_last_synced_records_is_cut_off_and_remembered(tmp_path, damage):
     seg = _store_with(tmp_path, synced=30)
     data = bytearray(seg.read_bytes())
     if damage == "cut":
         data = data[:-17]
+    elif damage == "cut_at_a_record_boundary":
+        data = data[: -2 * (len(data) // 30)]  # two whole records: the file looks clean
     elif damage == "flip":
         data[-5] ^= 0x10
     else:
