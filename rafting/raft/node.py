@@ -29,6 +29,13 @@ when it is appended, one change may be uncommitted at a time, and a new
 leader makes no change before its term's first entry is committed (the fix
 Ongaro posted in 2015 for the single-server bug).
 
+A follower's log can lose entries it acknowledged (storage repaired a
+damaged tail, or a power cut took writes with fsync off): the leader then
+sees rejections below the match index it holds for it, believes them, and
+re-replicates from the follower's real end, reporting it in
+`Ready.lost_tails`.  A node whose storage lost *synced* records abstains
+from elections until it has caught up with a later leader (`_abstaining`).
+
 A proposal made on a follower is refused with `NotLeader`, which carries the
 leader the follower knows of (if any); the caller retries there.
 """
