@@ -44,8 +44,9 @@ def test_a_follower_that_lost_its_last_synced_record_catches_up_within_5_s(clust
     victim = next(i for i in c.ids if i != leader)
     timings = []
     for how in ("cut", "flip", "zero512"):
-        c.wait_until(lambda: c.status(victim)["applied"] >= c.status(leader)["commit"] > 0,
-                     "the follower to be in step", timeout=20)
+        c.wait_until(lambda: c.status(leader)["commit"] > 0, "a commit", timeout=20)
+        in_step = c.status(leader)["commit"]
+        c.wait_until(lambda: c.status(victim)["applied"] >= in_step, "the follower to be in step", timeout=20)
         c.kill(victim, signal.SIGKILL)
         assert c.wait_exit(victim) == -signal.SIGKILL
         segment = sorted((c.node_dir(victim) / "raft" / "log").glob("*.seg"))[-1]
