@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
 LEARNER_NICE = 10  # how much lower a learner's CPU priority is (see _set_priority)
 LATE_TICKS = 2  # how far a late loop turn may move a follower's election timer
+EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
 
 
 class Agent:
@@ -78,6 +79,7 @@ class Agent:
         self._reachable: set[int] = set()  # peers the transport can send to
         self._t0 = time.monotonic()
         self._first_append: float | None = None  # when we first accepted a leader's AppendEntries
+        self._failed = False  # a Ready could not be carried out: touch nothing more
 
     # --- addresses ------------------------------------------------------------
 
@@ -109,9 +111,12 @@ class Agent:
         log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, self.address,
                  self.raft.term, self.raft.log.last_index, sorted(self.raft.config.voters))
         self._event("start", f"pid {os.getpid()}")
-        tasks = [asyncio.create_task(self._ticker()), asyncio.create_task(self._frames())]
+        if self.raft.lost_tail_term:
+            self._event("abstain", f"lost acknowledged entries in term {self.raft.lost_tail_term}: no vote "
+                        "until caught up with a leader of a later term")
+        tasks = [self._spawn(self._ticker(), "ticker"), self._spawn(self._frames(), "frames")]
         if self._parent_pid:
-            tasks.append(asyncio.create_task(self._watch_parent()))
+            tasks.append(self._spawn(self._watch_parent(), "watch-parent"))
         self._process()
         await self._stopping.wait()
         for task in tasks:
@@ -119,6 +124,23 @@ class Agent:
         await asyncio.gather(*tasks, return_exceptions=True)
         await self._shutdown()
         return self.exit_code
+
+    def _spawn(self, coro, name: str) -> asyncio.Task:
+        """A background task whose end, unless we are stopping, stops the
+        node: none may die silently while the process lives on."""
+        task = asyncio.create_task(coro, name=f"node {self.id} {name}")
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task) -> None:
+        if task.cancelled() or self._stopping.is_set():
+            return
+        exc = task.exception()
+        if exc is None:
+            log.critical("background task %r ended unexpectedly; stopping", task.get_name())
+        else:
+            log.critical("background task %r failed; stopping", task.get_name(), exc_info=exc)
+        self.stop(EXIT_INTERNAL_ERROR)
 
     def stop(self, code: int = 0) -> None:
         if not self._stopping.is_set():
@@ -183,7 +205,15 @@ class Agent:
             # A leader adding us knows us before we know it: answer it anyway.
             self._reachable.add(sender)
             self.transport.add_peer(sender, self.address_of(sender))
-        self.raft.step(sender, message)
+        try:
+            self.raft.step(sender, message)
+        except Exception:
+            # Not the peer's fault: a bug here must stop the node, not just
+            # the one connection the transport would close.
+            log.critical("stepping a message from node %d failed; stopping", sender, exc_info=True)
+            self._failed = True
+            self.stop(EXIT_INTERNAL_ERROR)
+            return
         self._schedule()
 
     def _on_peer_down(self, peer: int) -> None:
@@ -235,6 +265,8 @@ class Agent:
 
     def _process(self) -> None:
         self._process_scheduled = False
+        if self._failed:
+            return
         raft = self.raft
         wire = _Wire()
         try:
@@ -261,13 +293,24 @@ class Agent:
                 if rd.snapshot is not None and rd.restore:
                     self.swarm = Swarm.restore(rd.snapshot.data)
                     self._event("snapshot", f"installed from the leader at index {rd.snapshot.meta.last_included_index}")
+                for peer, believed, last in rd.lost_tails:
+                    self._event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
+                                "replicating again from there", node=peer)
                 self._apply(rd.committed)
                 raft.advance(rd)
+            self._observe()
         except StorageError as exc:
             log.critical("storage failed, stopping rather than carrying on: %s", exc)
+            self._failed = True
             self.stop(4)
             return
-        self._observe()
+        except Exception:
+            # A Ready taken and not carried out leaves memory and disk apart:
+            # every later Ready would build on a log that is not on disk.
+            log.critical("processing a Ready failed; stopping before memory and disk drift apart",
+                         exc_info=True)
+            self._failed = True
+            self.stop(EXIT_INTERNAL_ERROR)
 
     def _apply(self, committed) -> None:
         rows = []

@@ -108,7 +108,10 @@ class Checker:
             # An acknowledgement promises that our log matches the leader's up to match_index.
             leader = self.world.nodes.get(dst)
             mine = node.raft.log.term_at(msg.match_index)
-            if leader is not None and leader.raft is not None and leader.raft.term == msg.term and mine is not None:
+            # (Not if a later message of the same batch moved us to a newer
+            # term: that leader's entries may since have replaced ours.)
+            if (leader is not None and leader.raft is not None and leader.raft.term == msg.term
+                    and node.raft.term == msg.term and mine is not None):
                 theirs = leader.raft.log.term_at(msg.match_index)
                 if theirs is not None and theirs != mine:
                     self.fail(f"node {node.id} acknowledges index {msg.match_index} to leader {dst} holding "
@@ -157,10 +160,13 @@ class Checker:
     def _check_commit_safe(self, index: int) -> None:
         term = self.committed[index][0]
         views = {i: _log_view(n) for i, n in self.world.nodes.items()}
+        # A node that lost acknowledged entries neither votes nor campaigns.
+        abstain = (set() if "vote_despite_lost_tail" in self.world.canaries
+                   else {i for i, n in self.world.nodes.items() if n.abstaining})
         for x, (x_last, x_term, x_has, config, x_base) in views.items():
-            if x not in config.voters or index <= x_base or x_has(index) == term:
+            if x not in config.voters or index <= x_base or x_has(index) == term or x in abstain:
                 continue
-            electors = [v for v in config.voters if v in views
+            electors = [v for v in config.voters if v in views and v not in abstain
                         and (x_term, x_last) >= (views[v][1], views[v][0])]
             if len(electors) >= config.quorum():
                 self.fail(f"committed entry {index} (term {term}) is unsafe: node {x} lacks it, "

@@ -14,10 +14,13 @@ property raises `Violation` naming the seed, which replays exactly.
 from __future__ import annotations
 
 import heapq
+import os
 import random
+import tempfile
+from pathlib import Path
 from dataclasses import dataclass, field
 
-from rafting.raft import ConfigChangeRefused, NotLeader, RaftSettings, Role
+from rafting.raft import ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
 from tests.sim.checks import Violation
 from tests.sim.world import World
 
@@ -32,6 +35,8 @@ class SimOptions:
     membership: bool = True
     canaries: frozenset[str] = frozenset()
     nodes: int | None = None  # None: drawn from the seed (1 to 7)
+    amnesia: bool = True
+    real_disk_every: int = 10  # every tenth seed keeps its logs in the real DiskStorage (0: never)
 
 
 @dataclass
@@ -45,8 +50,24 @@ class SimResult:
 
 
 def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
+    if options.real_disk_every and seed % options.real_disk_every == 3:
+        # In memory where the system has it: the simulated crash decides what is lost.
+        shm = "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
+        with tempfile.TemporaryDirectory(prefix=f"rafting-sim-{seed}-", dir=shm) as root:
+            return _run_seed(seed, options, Path(root))
+    return _run_seed(seed, options, None)
+
+
+def _run_seed(seed: int, options: SimOptions, disk_root: Path | None) -> SimResult:
     n = options.nodes or random.Random(f"nodes:{seed}").choice([1, 2, 3, 3, 3, 4, 5, 5, 5, 6, 7])
-    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries)
+    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries, disk_root=disk_root)
+    try:
+        return _drive(world, seed, n, options)
+    finally:
+        world.close()
+
+
+def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
     rng = world.rng
     rates = {
         "kill": rng.choice([0.0, 0.005, 0.01, 0.02]),
@@ -66,10 +87,14 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
         "partial_then_kill": rng.choice([0.0, 0.0, 0.0, 0.01, 0.03]),
         # ... and a new leader that dies before its no-op is anywhere.
         "kill_new_leader": rng.choice([0.0, 0.0, 0.2, 0.5]),
+        # A crash that also loses records the node had synced (issue 9 item 1),
+        # on a minority at most: it abstains from elections until caught up.
+        "amnesia": rng.choice([0.0, 0.0, 0.01, 0.03]) if options.amnesia else 0.0,
     }
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
     world.max_delay = rng.choice([0, 1, 2, 4, 8])
+    world.batching = rng.choice([0.0, 0.5, 0.9])
     counts: dict[str, int] = {}
     doomed: set[int] = set()  # terms whose leader had its chance
     proposals = 0
@@ -93,6 +118,10 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
                 if node.raft.leader_id == victim and rng.random() < 0.8:
                     node.raft.leader_unreachable()
                     world.process(node)
+        if live and rng.random() < rates["amnesia"]:
+            victim = rng.choice(live)
+            if _abstainers_stay_a_minority(world, {victim}):
+                world.crash(victim, amnesia=True); did("amnesia")
         if dead and rng.random() < rates["restart"]:
             world.restart(rng.choice(dead)); did("restart")
         if live and rng.random() < rates["pause"]:
@@ -206,6 +235,19 @@ def _applied_everywhere(world: World, index: int, marker: bytes) -> bool:
     return True
 
 
+def _abstainers_stay_a_minority(world: World, more: set[int] = frozenset(), config=None) -> bool:
+    """Would the nodes that abstain (having lost acknowledged entries), with
+    `more`, stay a minority of the voters of every configuration in play?
+    Past that, no election can succeed until one catches up -- which needs an
+    election: a limit of the rule, not a bug the simulator should report."""
+    abstain = {i for i, n in world.nodes.items() if n.abstaining} | set(more)
+    configs = [world.checker.config_at(world.checker.max_commit)]
+    configs += [c for c in (n.config() for n in world.nodes.values()) if c is not None]
+    if config is not None:
+        configs.append(config)
+    return all(2 * len(abstain & c.voters) < len(c.voters) for c in configs if c.voters)
+
+
 def _partition(world: World, rng) -> None:
     ids = sorted(world.nodes)
     kind = rng.choice(["split", "one-way", "isolate-leader"])
@@ -295,9 +337,15 @@ def _change_membership(world: World, rng) -> str:
             world.add_node(new)
             leader.raft.add_learner(new)
         elif choice == "promote" and config.learners:
-            leader.raft.promote(rng.choice(sorted(config.learners)))
+            target = rng.choice(sorted(config.learners))
+            if not _abstainers_stay_a_minority(world, config=ClusterConfig(config.voters | {target})):
+                return "member-skip"
+            leader.raft.promote(target)
         elif choice == "remove" and len(config.members) > 1:
-            leader.raft.remove(rng.choice(sorted(config.members)))
+            target = rng.choice(sorted(config.members))
+            if not _abstainers_stay_a_minority(world, config=ClusterConfig(config.voters - {target})):
+                return "member-skip"
+            leader.raft.remove(target)
         else:
             return "member-skip"
     except (ConfigChangeRefused, NotLeader):

@@ -6,7 +6,10 @@ network holds messages in a heap keyed by delivery tick, so random delays
 reorder them; it can drop, duplicate and cut links one way or both.  A disk
 keeps what a real one keeps: the hard state and snapshot are written
 atomically and durably, appended entries only once synced, so a crash in
-the middle of persisting a Ready may lose an unsynced suffix.
+the middle of persisting a Ready may lose an unsynced suffix; it refuses
+what DiskStorage refuses.  With `disk_root`, nodes use the real DiskStorage
+instead (tests/sim/real_disk.py).  Several messages may be stepped before a
+Ready is taken, as the agent does with what one read brought.
 
 The driver follows the core's contract (rafting/raft/node.py): apply the
 committed entries (allowed before persisting, since they must already be
@@ -19,10 +22,12 @@ from __future__ import annotations
 import hashlib
 import heapq
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
 from tests.sim.checks import Checker
+from tests.sim.real_disk import RealDisk
 
 
 @dataclass
@@ -43,8 +48,13 @@ class Disk:
         pos = entry.index - self.snapshot_index - 1
         return pos < self.synced and self.entries[pos].term == entry.term
 
+    # The disk refuses what DiskStorage refuses (rafting/storage/disk.py), with
+    # the same exception, so a Ready the real store would choke on fails here.
+
     def save_snapshot(self, snap: Snapshot) -> None:
         index, term = snap.meta.last_included_index, snap.meta.last_included_term
+        if index < self.snapshot_index:
+            raise ValueError(f"snapshot through {index} is older than the one stored (through {self.snapshot_index})")
         pos = index - self.snapshot_index - 1
         if 0 <= pos < len(self.entries) and self.entries[pos].term == term:
             self.entries = self.entries[pos + 1 :]
@@ -54,14 +64,17 @@ class Disk:
         self.snapshot = snap
 
     def truncate_from(self, index: int) -> None:
-        keep = max(index - self.snapshot_index - 1, 0)
+        if index <= self.snapshot_index:
+            raise ValueError(f"cannot truncate from {index}: entries through {self.snapshot_index} are in the snapshot")
+        keep = index - self.snapshot_index - 1
         del self.entries[keep:]
         self.synced = min(self.synced, keep)
 
     def append(self, entries: list[Entry]) -> None:
         for entry in entries:
             expected = self.snapshot_index + len(self.entries) + 1
-            assert entry.index == expected, f"disk append not contiguous: {entry.index} after {expected - 1}"
+            if entry.index != expected:
+                raise ValueError(f"entry index {entry.index} does not follow the log (expected {expected})")
             self.entries.append(entry)
 
     def crash(self, rng: random.Random) -> None:
@@ -69,6 +82,25 @@ class Disk:
         keep = rng.randint(self.synced, len(self.entries))
         del self.entries[keep:]
         self.synced = len(self.entries)
+
+    def lose_synced_tail(self, rng: random.Random) -> bool:
+        """Amnesia: damage to records that were synced -- bit rot, a bad
+        sector -- which recovery repairs by cutting the log there.  As
+        DiskStorage does on finding it, mark the hard state: this node may
+        have acknowledged what it lost (rafting/raft/node.py, `_abstaining`)."""
+        if not self.synced:
+            return False
+        keep = rng.randint(max(0, self.synced - 8), self.synced - 1)
+        del self.entries[keep:]
+        self.synced = keep
+        hs = self.hard_state
+        if hs.term:
+            self.hard_state = replace(hs, lost_tail_term=hs.term)
+        return True
+
+    @property
+    def lost_tail_term(self) -> int:
+        return self.hard_state.lost_tail_term
 
 
 class StateMachine:
@@ -110,10 +142,19 @@ class SimNode:
     def alive(self) -> bool:
         return self.raft is not None
 
+    @property
+    def abstaining(self) -> bool:
+        """Lost acknowledged entries and has not caught up since."""
+        return bool(self.raft.lost_tail_term if self.raft is not None else self.disk.lost_tail_term)
+
+    def config(self) -> ClusterConfig | None:
+        return self.raft.log.config if self.raft is not None else getattr(self, "last_config", None)
+
 
 class World:
     def __init__(self, seed: int, settings: RaftSettings, founders: list[int], *,
-                 canaries: frozenset[str] = frozenset(), snapshot_filler: int = 40) -> None:
+                 canaries: frozenset[str] = frozenset(), snapshot_filler: int = 40,
+                 disk_root: Path | None = None) -> None:
         self.seed = seed
         self.rng = random.Random(seed)
         self.settings = settings
@@ -127,7 +168,11 @@ class World:
         self.duplicate = 0.0
         self.max_delay = 1
         self.blocked: set[tuple[int, int]] = set()  # (from, to) links that lose everything
+        # How often a node steps the next due message before taking a Ready,
+        # as the agent steps everything one read brought (issue 9 item 2).
+        self.batching = 0.0
         self.snapshot_filler = snapshot_filler
+        self.disk_root = disk_root  # set: nodes keep their log in a real DiskStorage under it
         self.checker = Checker(self)
         for node_id in founders:
             self.add_node(node_id, self.bootstrap)
@@ -137,7 +182,8 @@ class World:
     def add_node(self, node_id: int, initial_config: ClusterConfig | None = None) -> SimNode:
         node = self.nodes.get(node_id)
         if node is None:
-            node = self.nodes[node_id] = SimNode(node_id)
+            disk = RealDisk(self.disk_root / str(node_id)) if self.disk_root is not None else Disk()
+            node = self.nodes[node_id] = SimNode(node_id, disk)
             node.initial_config = initial_config or ClusterConfig(frozenset())
         if not node.alive:
             self._boot(node)
@@ -145,6 +191,8 @@ class World:
 
     def _boot(self, node: SimNode) -> None:
         node.incarnation += 1
+        if hasattr(node.disk, "reopen"):
+            node.disk.reopen()  # the real DiskStorage recovers its directory
         rng = random.Random(self.rng.getrandbits(64))
         node.raft = RaftNode(
             node.id, self.settings, rng, initial_config=node.initial_config,
@@ -157,12 +205,15 @@ class World:
         self.checker.booted(node)
         self.process(node)
 
-    def crash(self, node_id: int) -> None:
+    def crash(self, node_id: int, amnesia: bool = False) -> None:
+        """Kill the node; with `amnesia` it also loses records it had synced."""
         node = self.nodes[node_id]
         if node.alive:
             node.last_config = node.raft.log.config  # approximately what it would recover
             node.raft = node.sm = None
             node.disk.crash(self.rng)
+            if amnesia:
+                node.disk.lose_synced_tail(self.rng)
             node.held = []
             node.paused = False
 
@@ -183,6 +234,11 @@ class World:
             for sender, msg in held:
                 node.raft.step(sender, msg)
                 self.process(node)
+
+    def close(self) -> None:
+        for node in self.nodes.values():
+            if isinstance(node.disk, RealDisk) and node.disk._view is None:
+                node.disk.store.close()
 
     def live(self) -> list[SimNode]:
         return [n for n in self.nodes.values() if n.alive and not n.paused]
@@ -243,6 +299,7 @@ class World:
             heapq.heappush(self.queue, (self.now + rng.randint(0, self.max_delay), self._seq, src, dst, msg))
 
     def deliver_due(self, crash_mid_persist: float = 0.0) -> None:
+        pending: dict[int, SimNode] = {}  # stepped, Ready not yet taken
         while self.queue and self.queue[0][0] <= self.now:
             _, _, src, dst, msg = heapq.heappop(self.queue)
             node = self.nodes.get(dst)
@@ -252,6 +309,12 @@ class World:
                 node.held.append((src, msg))
                 continue
             node.raft.step(src, msg)
+            if self.batching and self.rng.random() < self.batching:
+                pending[node.id] = node
+                continue
+            pending.pop(node.id, None)
+            self.process(node, crash_mid_persist)
+        for node in pending.values():
             self.process(node, crash_mid_persist)
 
     def tick(self, crash_mid_persist: float = 0.0) -> None:
