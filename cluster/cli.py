@@ -30,6 +30,7 @@ from pathlib import Path
 from cluster import scenario as scenarios
 from cluster.actions import SIGNALS, ActionError
 from cluster.launch import LaunchError, check_ports, port_free
+from cluster.pids import signal_if_ours
 from cluster.rundir import RunDir, RunDirError, alive
 from cluster.supervisor import Supervisor
 from rafting.net import admin_request_sync
@@ -196,7 +197,7 @@ def cmd_status(args) -> int:
     for node_id in run.node_ids():
         pid = run.pid(node_id)
         host, port = settings.address(node_id)
-        row = {"id": node_id, "address": f"{host}:{port}", "pid": pid, "alive": alive(pid)}
+        row = {"id": node_id, "address": f"{host}:{port}", "pid": pid, "alive": run.node_pid(node_id) is not None}
         if row["alive"]:
             try:
                 st = admin_request_sync((host, port), settings.cluster.cluster_id, token, {"op": "status"}, timeout=1.0)
@@ -227,10 +228,9 @@ def cmd_kill(args) -> int:
     if run.supervisor_pid() is not None:
         print(_control(run, {"verb": "kill", "node": node_id, "signal": args.signal})["done"])
         return 0
-    pid = run.pid(node_id)
-    if not alive(pid):
+    pid = run.node_pid(node_id)  # None for a stale pid file naming someone else's process
+    if pid is None or not signal_if_ours(pid, getattr(signal, f"SIG{args.signal}"), run.path, f"node {node_id}"):
         raise CliError(f"node {node_id} is not running")
-    os.kill(pid, getattr(signal, f"SIG{args.signal}"))
     print(f"sent SIG{args.signal} to node {node_id} (pid {pid})")
     return 0
 
@@ -261,16 +261,18 @@ def cmd_down(args) -> int:
         while alive(sup) and time.monotonic() < deadline:
             time.sleep(0.05)
     # Whatever is left (a supervisor killed with SIGKILL, say): stop it by pid.
-    left = [(n, run.pid(n)) for n in run.node_ids() if alive(run.pid(n))]
-    for _, pid in left:
-        os.kill(pid, signal.SIGCONT)
-        os.kill(pid, signal.SIGTERM)
+    # Only pids that are this run's nodes (cluster/pids.py): a stale pid file
+    # may name a reused pid, and that process is not ours to stop.
+    left = [(n, pid) for n in run.node_ids() if (pid := run.node_pid(n)) is not None]
+    for node_id, pid in left:
+        signal_if_ours(pid, signal.SIGCONT, run.path, f"node {node_id}")
+        signal_if_ours(pid, signal.SIGTERM, run.path, f"node {node_id}")
     deadline = time.monotonic() + 5
-    while any(alive(pid) for _, pid in left) and time.monotonic() < deadline:
+    while any(run.node_pid(n) == pid for n, pid in left) and time.monotonic() < deadline:
         time.sleep(0.05)
     for node_id, pid in left:
-        if alive(pid):
-            os.kill(pid, signal.SIGKILL)
+        if run.node_pid(node_id) == pid:
+            signal_if_ours(pid, signal.SIGKILL, run.path, f"node {node_id}")
     settings = run.settings()
     busy = [p for p in (settings.cluster.base_port + n for n in run.node_ids())
             if not port_free(settings.cluster.host, p)]

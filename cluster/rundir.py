@@ -23,6 +23,7 @@ import secrets
 import time
 from pathlib import Path
 
+from cluster import pids
 from rafting.settings import Settings, SettingsError
 
 DEFAULT_ROOT = Path("runs")
@@ -48,8 +49,9 @@ class RunDir:
                 n += 1
                 path = root / f"{stamp}-{n}"
         path = Path(path)
-        if (path / "supervisor.pid").exists() and _alive(_read_int(path / "supervisor.pid")):
-            raise RunDirError(f"{path} is in use by a running supervisor (pid {_read_int(path / 'supervisor.pid')})")
+        sup = cls(path).supervisor_pid()
+        if sup is not None:
+            raise RunDirError(f"{path} is in use by a running supervisor (pid {sup})")
         if path.exists() and any((path / "nodes").glob("*/raft")):
             raise RunDirError(f"{path} holds an earlier run; give a new --run-dir")
         path.mkdir(parents=True, exist_ok=True)
@@ -137,11 +139,21 @@ class RunDir:
             raise RunDirError(str(exc)) from None
 
     def pid(self, node_id: int) -> int | None:
+        """What the node's pid file says (maybe stale: see `node_pid`)."""
         return _read_int(self.node_dir(node_id) / "pid")
 
+    def node_pid(self, node_id: int) -> int | None:
+        """The node's pid if that process is running and is this run's node
+        (cluster/pids.py: a stale pid file may name a reused pid)."""
+        pid = self.pid(node_id)
+        return pid if alive(pid) and pids.is_node(pid, self.path) else None
+
     def supervisor_pid(self) -> int | None:
+        """The supervisor's pid if it runs and is this run's supervisor."""
         pid = _read_int(self.supervisor_pid_file)
-        return pid if pid and _alive(pid) else None
+        if not (pid and alive(pid)):
+            return None
+        return pid if pids.is_supervisor(pid, self.path, self.supervisor_pid_file) else None
 
 
 def _read_int(path: Path) -> int | None:

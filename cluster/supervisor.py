@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError, check_ports, start_node
-from cluster.rundir import RunDir, alive
+from cluster.rundir import RunDir
 from rafting.net import AdminClient
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -130,8 +130,8 @@ class Supervisor:
                 await node.client.close()
             if node.running:
                 node.stopped = True
-                _signal(node.proc.pid, signal.SIGCONT)  # a paused node cannot stop
-                _signal(node.proc.pid, signal.SIGTERM)
+                _signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
+                _signal(node.proc, signal.SIGTERM)
         deadline = time.monotonic() + 5.0
         while any(n.running for n in self.nodes.values()) and time.monotonic() < deadline:
             await asyncio.sleep(0.05)
@@ -290,10 +290,10 @@ class Supervisor:
                 self._record("simulate failure", node_id, signal.Signals(sig).name)
             if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
                 self.last_killed = node_id
-            _signal(node.proc.pid, sig)
+            _signal(node.proc, sig)
             return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
         if do == "resume":
-            _signal(node.proc.pid, signal.SIGCONT)
+            _signal(node.proc, signal.SIGCONT)
             self._record("simulate recovery", node_id, "SIGCONT")
             return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":
@@ -368,7 +368,7 @@ class Supervisor:
         await asyncio.sleep(0.5)  # let it learn that its removal is committed
         if node.running:
             node.stopped = True
-            _signal(node.proc.pid, signal.SIGTERM)
+            _signal(node.proc, signal.SIGTERM)
 
     # --- the control socket ------------------------------------------------------------------
 
@@ -400,9 +400,11 @@ class Supervisor:
         return {"ok": True} | self.perform(action)
 
 
-def _signal(pid: int, sig: int) -> None:
-    if alive(pid):
-        try:
-            os.kill(pid, sig)
-        except ProcessLookupError:
-            pass
+def _signal(proc, sig: int) -> None:
+    """Signal a node this supervisor started.  Through its Popen, never a
+    bare pid: Popen signals only a child not yet reaped, and only a reaped
+    child's pid can be reused by another process (cluster/pids.py)."""
+    try:
+        proc.send_signal(sig)
+    except ProcessLookupError:
+        pass
