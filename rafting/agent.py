@@ -36,6 +36,7 @@ from rafting.raft.codec import CodecError, decode, encode
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, EventLog
 from rafting.settings import Settings
 from rafting.storage import DiskStorage, StorageError
+from rafting.waiters import ProposalLost, Waiters
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +65,7 @@ class Agent:
         self._init_proposed_term = -1
         self._latencies: deque[float] = deque(maxlen=10000)
         self._latency_cache: tuple[float, dict] = (0.0, {})
-        self._waiters: dict[int, asyncio.Future] = {}
+        self._waiters = Waiters()  # proposals with `wait`, by (index, term)
         self._leader_client: AdminClient | None = None
         self._input_sent_frame = -1
         self._reachable: set[int] = set()  # peers the transport can send to
@@ -231,6 +232,8 @@ class Agent:
                         self._event("first-append", f"{(self._first_append - self._t0) * 1000:.1f} ms after start")
                 if rd.snapshot is not None and rd.restore:
                     self.swarm = Swarm.restore(rd.snapshot.data)
+                    self._waiters.skipped_through(rd.snapshot.meta.last_included_index,
+                                                  rd.snapshot.meta.last_included_term)
                     self._event("snapshot", f"installed from the leader at index {rd.snapshot.meta.last_included_index}")
                 self._apply(rd.committed)
                 raft.advance(rd)
@@ -253,9 +256,7 @@ class Agent:
                 kind = outcome.kind if outcome is not None else entry.kind.name.lower()
                 rows.append((entry.index, entry.term, kind, self.swarm.digest()))
                 self._applied_written = entry.index
-            waiter = self._waiters.pop(entry.index, None)
-            if waiter is not None and not waiter.done():
-                waiter.set_result(entry.term)
+            self._waiters.applied(entry.index, entry.term)
         if rows:
             self.applied_csv.write_many(rows)
         if committed and self.raft.snapshot_due():
@@ -495,24 +496,34 @@ class Agent:
 
     async def _admin_propose(self, request: dict) -> dict:
         """Propose `data`; with `wait`, answer once it is applied here, with
-        the commit latency seen by this (leading) node."""
+        the commit latency seen by this (leading) node.  The answer names
+        the (index, term) the proposal got, and is a success only if the
+        entry applied at that index has that term (rafting/waiters.py);
+        otherwise it is an error saying "superseded, retry"."""
         data = request["data"]
         if not isinstance(data, bytes):
             raise TypeError("data must be bytes")
         began = time.perf_counter()
-        index = self.raft.propose(data)
+        index = self.raft.propose(data)  # EntryTooLarge (a ValueError) past max_entry_bytes
+        term = self.raft.term
         # The waiter exists before the entry can be applied (a lone node
         # commits it in the very next _process), and _schedule() rather than
         # _process() lets proposals that arrive in one turn share one fsync.
         if not request.get("wait"):
             self._schedule()
-            return {"index": index}
-        waiter = self._waiters[index] = asyncio.get_running_loop().create_future()
+            return {"index": index, "term": term}
+        timeout = float(request.get("timeout", 5.0))
+        waiter = self._waiters.expect(index, term)
         self._schedule()
         try:
-            term = await asyncio.wait_for(waiter, timeout=float(request.get("timeout", 5.0)))
+            await asyncio.wait_for(waiter, timeout=timeout)
+        except ProposalLost as exc:
+            return {"error": str(exc), "outcome": exc.outcome, "index": index, "term": term}
+        except asyncio.TimeoutError:
+            return {"error": f"not applied here within {timeout:g} s; outcome unknown (index {index}, term {term})",
+                    "outcome": "unknown", "index": index, "term": term}
         finally:
-            self._waiters.pop(index, None)
+            self._waiters.forget(index, waiter)
         return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}
 
 

@@ -22,7 +22,9 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from rafting.formation import FormationSettings
+from rafting.net.framing import DEFAULT_MAX_FRAME_SIZE
 from rafting.raft import RaftSettings
+from rafting.raft.codec import max_append_entries_size
 
 
 class SettingsError(ValueError):
@@ -47,6 +49,8 @@ class ClusterSettings:
     """When the leader finds an agent unresponsive, take it out of the formation."""
     snapshot_entries: int = 2000
     """Snapshot the state machine after this many applied entries."""
+    max_entry_bytes: int = RaftSettings.max_entry_bytes
+    """The largest command a node takes (bytes); larger proposals are refused."""
 
     def validate(self) -> None:
         if self.agents < 1:
@@ -57,6 +61,16 @@ class ClusterSettings:
             raise SettingsError(f'fsync must be "always" or "never", got {self.fsync!r}')
         if self.frames < 0 or self.snapshot_entries < 1:
             raise SettingsError("frames must be >= 0 and snapshot_entries >= 1")
+        # An AppendEntries carrying the largest entry must fit a frame at any index.
+        raft = RaftSettings(max_entry_bytes=max(1, self.max_entry_bytes))
+        worst = max_append_entries_size(raft.max_entries_per_message, raft.max_message_data)
+        if self.max_entry_bytes < 1 or worst > DEFAULT_MAX_FRAME_SIZE:
+            raise SettingsError(f"max_entry_bytes must be in [1, {self.max_entry_limit()}], got {self.max_entry_bytes}")
+
+    @staticmethod
+    def max_entry_limit() -> int:
+        raft = RaftSettings()
+        return DEFAULT_MAX_FRAME_SIZE - max_append_entries_size(raft.max_entries_per_message, 0)
 
 
 @dataclass(frozen=True)
@@ -70,7 +84,8 @@ class TimingSettings:
     election_max_ms: float = 300.0
     """Upper end of the randomized election timeout."""
 
-    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries) -> RaftSettings:
+    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries,
+             max_entry_bytes: int = RaftSettings.max_entry_bytes) -> RaftSettings:
         ticks = lambda ms: max(1, round(ms / self.tick_ms))  # noqa: E731
         try:
             return RaftSettings(
@@ -78,6 +93,7 @@ class TimingSettings:
                 election_ticks_min=ticks(self.election_min_ms),
                 election_ticks_max=ticks(self.election_max_ms),
                 snapshot_entries=snapshot_entries,
+                max_entry_bytes=max_entry_bytes,
             )
         except ValueError as exc:
             raise SettingsError(f"timing: {exc}") from None
@@ -104,7 +120,7 @@ class Settings:
         return self
 
     def raft(self) -> RaftSettings:
-        return self.timing.raft(self.cluster.snapshot_entries)
+        return self.timing.raft(self.cluster.snapshot_entries, self.cluster.max_entry_bytes)
 
     def address(self, node_id: int) -> tuple[str, int]:
         return self.cluster.host, self.cluster.base_port + node_id

@@ -5,11 +5,11 @@ from rafting.raft.messages import (
     InstallSnapshot, InstallSnapshotResponse, Message, RequestVote, RequestVoteResponse,
     Snapshot, SnapshotMeta, TimeoutNow,
 )
-from rafting.raft.node import ConfigChangeRefused, NotLeader, RaftNode, Ready, Role
+from rafting.raft.node import ConfigChangeRefused, EntryTooLarge, NotLeader, RaftNode, Ready, Role
 from rafting.raft.settings import RaftSettings
 
 __all__ = [
-    "AppendEntries", "AppendEntriesResponse", "ClusterConfig", "ConfigChangeRefused", "Entry",
+    "AppendEntries", "AppendEntriesResponse", "ClusterConfig", "ConfigChangeRefused", "Entry", "EntryTooLarge",
     "EntryKind", "HardState", "InstallSnapshot", "InstallSnapshotResponse", "Message", "NotLeader",
     "RaftNode", "RaftSettings", "Ready", "RequestVote", "RequestVoteResponse", "Role", "Snapshot",
     "SnapshotMeta", "TimeoutNow",

@@ -75,6 +75,20 @@ def encode(message: Message) -> bytes:
     return msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
 
 
+# msgpack's worst case per item: a uint64 takes 9 bytes, an array header 5,
+# a bin header 5; small enums and tags 1.
+_APPEND_HEAD = 1 + 1 + 5 * 9 + 5  # [tag, term, leader, prev index, prev term, [entries], commit]
+_ENTRY_HEAD = 1 + 9 + 9 + 1 + 5  # [index, term, kind, data]
+
+
+def max_append_entries_size(entries: int, data_bytes: int) -> int:
+    """The most bytes an AppendEntries with `entries` entries holding
+    `data_bytes` of data in all can take on the wire, at any index and term.
+    (An index past 65,535 takes 5 bytes, past 2**32 nine: the bound holds
+    for all of them.)"""
+    return _APPEND_HEAD + entries * _ENTRY_HEAD + data_bytes
+
+
 # --- decoding -------------------------------------------------------------
 
 

@@ -81,6 +81,10 @@ class NotLeader(Exception):
         self.leader_hint = leader_hint
 
 
+class EntryTooLarge(ValueError):
+    """A proposal larger than `RaftSettings.max_entry_bytes`."""
+
+
 class ConfigChangeRefused(Exception):
     """A membership change that cannot be made now, and why."""
 
@@ -243,7 +247,11 @@ class RaftNode:
 
     def propose(self, data: bytes) -> int:
         """Append a command to the log; returns its index.  It is committed
-        when it shows up in a Ready's `committed`."""
+        when it shows up in a Ready's `committed`.  Raises EntryTooLarge past
+        `max_entry_bytes`, so that every AppendEntries fits a frame."""
+        if len(data) > self.settings.max_entry_bytes:
+            raise EntryTooLarge(f"a proposal of {len(data)} bytes exceeds the limit of "
+                                f"{self.settings.max_entry_bytes} bytes (max_entry_bytes)")
         return self._propose(EntryKind.NORMAL, data)
 
     def has_ready(self) -> bool:

@@ -25,6 +25,11 @@ class RaftSettings:
     max_bytes_per_message: int = 1 << 20
     """Batching: at most about this many bytes of entry data in one
     AppendEntries (one entry is always allowed)."""
+    max_entry_bytes: int = 1 << 20
+    """The largest command `propose` takes, in bytes of data; larger ones are
+    refused with `EntryTooLarge`.  With `max_bytes_per_message` and
+    `max_entries_per_message` it bounds an AppendEntries on the wire
+    (`codec.max_append_entries_size`), which must fit the network's frame."""
     max_inflight: int = 8
     """AppendEntries in flight to one follower before the leader waits."""
     snapshot_chunk_bytes: int = 64 << 10
@@ -46,5 +51,14 @@ class RaftSettings:
                 "need 0 < heartbeat_ticks < election_ticks_min < election_ticks_max, got "
                 f"{self.heartbeat_ticks}, {self.election_ticks_min}, {self.election_ticks_max}"
             )
-        if self.max_entries_per_message < 1 or self.max_inflight < 1 or self.snapshot_chunk_bytes < 1:
-            raise ValueError("max_entries_per_message, max_inflight and snapshot_chunk_bytes must be >= 1")
+        if (self.max_entries_per_message < 1 or self.max_inflight < 1 or self.snapshot_chunk_bytes < 1
+                or self.max_entry_bytes < 1):
+            raise ValueError("max_entries_per_message, max_inflight, snapshot_chunk_bytes and max_entry_bytes "
+                             "must be >= 1")
+
+    @property
+    def max_message_data(self) -> int:
+        """The most entry data one AppendEntries carries: a batch stops before
+        passing `max_bytes_per_message`, except that one entry (at most
+        `max_entry_bytes`) always goes."""
+        return max(self.max_bytes_per_message, self.max_entry_bytes)
