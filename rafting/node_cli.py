@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from rafting.agent import Agent
+from rafting.net.limits import raise_nofile_limit
 from rafting.settings import Settings, SettingsError, add_options, from_options
 
 
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         runner = uvloop.run
     except ImportError:  # pragma: no cover - uvloop is a dependency, but not on every platform
         runner = asyncio.run
+    raise_nofile_limit()  # the soft default is the shell's accident (rafting/net/limits.py)
     return runner(agent.run())
 
 

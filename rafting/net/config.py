@@ -29,9 +29,17 @@ class NetConfig:
     backoff_max: float = 0.100  # s
     refused_backoff: float = 1.0  # s, after the peer refused our handshake
     read_chunk: int = 256 * 1024  # bytes per read()
+    # Strangers (connections not yet authenticated): rafting/net/listener.py.
+    max_unauthenticated: int = 256  # in all; past it the node stops accepting for a while
+    max_unauthenticated_per_host: int = 64  # from one source address; past it newcomers are closed
+    fd_reserve: int = 64  # descriptors always left free for storage: no accept() eats into them
+    accept_backoff: float = 0.05  # s without accepting after EMFILE/ENFILE/ENOMEM
+    shed_batch: int = 16  # oldest strangers closed when out of descriptors or memory
 
     def __post_init__(self) -> None:
         if self.queue_messages < 1 or self.queue_bytes < 1:
             raise ValueError("queue bounds must be positive")
         if not 0 < self.backoff_min <= self.backoff_max:
             raise ValueError("need 0 < backoff_min <= backoff_max")
+        if self.max_unauthenticated < 1 or self.max_unauthenticated_per_host < 1 or self.fd_reserve < 0:
+            raise ValueError("max_unauthenticated(_per_host) must be positive and fd_reserve >= 0")

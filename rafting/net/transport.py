@@ -35,6 +35,9 @@ ends it.
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one
 connection that carried it with a single log line; the node keeps serving.
+Connections that have not authenticated are admitted within bounds, and a
+want of descriptors or memory on the network side sheds connections instead
+of reaching storage (rafting/net/listener.py).
 All methods are to be called from the event loop's thread.
 """
 
@@ -53,6 +56,7 @@ from rafting.net.connection import Address, Connection, dial, format_address, se
 from rafting.net.errors import BindError, FrameError, HandshakeError, NetError, ProtocolError
 from rafting.net.framing import HEADER
 from rafting.net.handshake import ROLE_ADMIN, ROLE_PEER, server_handshake
+from rafting.net.listener import Admission, Listener
 
 log = logging.getLogger(__name__)
 
@@ -157,7 +161,8 @@ class _PeerLink:
                 self._refusal = e.reason
                 await asyncio.sleep(cfg.refused_backoff)
                 continue
-            except (OSError, TimeoutError, NetError) as e:
+            except (OSError, TimeoutError, NetError, MemoryError) as e:
+                # Out of descriptors (EMFILE) or memory is as transient here as a refused connect.
                 log.debug("cannot connect to %s: %s", self.where, e or type(e).__name__)
                 await self._pause(backoff)
                 backoff = min(backoff * 2, cfg.backoff_max)
@@ -172,6 +177,8 @@ class _PeerLink:
             log.debug("connected to %s", self.where)
             try:
                 reason = await self._pump(conn)
+            except MemoryError:
+                reason = "out of memory"
             finally:
                 self.conn = None
                 self.stats.connected = False
@@ -264,10 +271,10 @@ class Transport:
         self._peers: dict[int, Address] = {}
         self._links: dict[int, _PeerLink] = {}
         self._incoming: dict[int, Connection] = {}
-        self._handlers: set[asyncio.Task] = set()
         self._background: set[asyncio.Task] = set()
         self._blocked: set[int] = set()
-        self._server: asyncio.base_events.Server | None = None
+        self._listener = Listener(config, self._accept, f"node {node_id}")
+        self._started = False
         self._closed = False
         self.address: Address | None = None  # the bound address, once started
         self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0,
@@ -279,13 +286,13 @@ class Transport:
     async def start(self) -> None:
         host, port = self.listen
         try:
-            self._server = await asyncio.start_server(
-                self._accept, host, port, limit=self.config.read_chunk, reuse_address=True)
+            bound = self._listener.start(host, port)
         except OSError as e:
             raise BindError(
                 f"node {self.node_id} cannot listen on {format_address(self.listen)}: "
                 f"{e.strerror or e}") from e
-        self.address = _address(self._server.sockets[0].getsockname()[:2])
+        self._started = True
+        self.address = _address(bound)
         log.info("node %d listening on %s", self.node_id, format_address(self.address))
         for peer_id, addr in self._peers.items():
             self._links[peer_id] = _PeerLink(self, peer_id, addr)
@@ -294,18 +301,15 @@ class Transport:
         if self._closed:
             return
         self._closed = True
-        if self._server is not None:
-            self._server.close()
-        tasks = [link.stop() for link in self._links.values()]
+        tasks = self._listener.close() if self._started else []
+        tasks += [link.stop() for link in self._links.values()]
         self._links.clear()
         for conn in self._incoming.values():
             conn.abort()
-        for task in self._handlers | self._background:
+        for task in self._listener.handlers | self._background:
             task.cancel()
             tasks.append(task)
         await asyncio.gather(*tasks, return_exceptions=True)
-        if self._server is not None:
-            await self._server.wait_closed()
         log.info("node %d transport closed", self.node_id)
 
     async def __aenter__(self) -> Transport:
@@ -332,7 +336,12 @@ class Transport:
         if peer_id in self._blocked:
             link.stats.blocked += 1
             return False
-        return link.enqueue(payload)
+        try:
+            return link.enqueue(payload)
+        except MemoryError:  # lost like any message the queue drops; Raft retries
+            link.stats.dropped += 1
+            log.error("out of memory queueing a message for node %d; dropped it", peer_id)
+            return False
 
     # ------------------------------------------------------------ membership
 
@@ -359,7 +368,7 @@ class Transport:
         if peer_id in self._peers:
             self.remove_peer(peer_id)
         self._peers[peer_id] = addr
-        if self._server is not None:
+        if self._started:
             self._links[peer_id] = _PeerLink(self, peer_id, addr)
 
     def remove_peer(self, peer_id: int) -> None:
@@ -404,7 +413,8 @@ class Transport:
         for pid, link in self._links.items():
             link.stats.queued = len(link.queue)
             peers[pid] = asdict(link.stats)
-        return {**self.counters, "peers": peers, "blocked": sorted(self._blocked)}
+        return {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
+                "peers": peers, "blocked": sorted(self._blocked)}
 
     # ------------------------------------------------------------ internals
 
@@ -422,10 +432,9 @@ class Transport:
         except Exception:
             log.exception("on_peer_down(%d) failed", peer_id)
 
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._handlers.add(task)
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                      adm: Admission) -> None:
+        """Serve one accepted connection (the listener admitted it)."""
         conn = Connection(reader, writer, self.config)
         who = conn.peer
         try:
@@ -436,16 +445,20 @@ class Transport:
                         conn, cluster_id=self.cluster_id, token=self.token, node_id=self.node_id,
                         admin_allowed=self._on_admin is not None)
             except HandshakeError as e:
-                self.counters["refused"] += 1
-                log.warning("refused connection from %s: %s", who, e.reason)
+                if not adm.shed:  # a connection we closed to make room is not the peer's fault
+                    self.counters["refused"] += 1
+                    log.warning("refused connection from %s: %s", who, e.reason)
                 conn.close()
                 return
             except TimeoutError:
                 self.counters["refused"] += 1
-                log.warning("refused connection from %s: no handshake within %.1f s",
-                            who, self.config.handshake_timeout)
+                log.debug("refused connection from %s: no handshake within %.1f s",
+                          who, self.config.handshake_timeout)
+                self._listener.admitted(adm)
+                self._listener.timed_out(f"no handshake within {self.config.handshake_timeout:.1f} s")
                 conn.abort()
                 return
+            self._listener.admitted(adm)
             conn.authenticated()
             if hello.role == ROLE_ADMIN:
                 who = f"admin client at {conn.peer}"
@@ -463,16 +476,18 @@ class Transport:
         except OSError as e:
             log.info("connection from %s broken: %s", who, e or type(e).__name__)
             conn.abort()
+        except MemoryError:
+            # A frame we could not hold: drop this connection and strangers,
+            # never the node (the memory is the network's, not the disk's).
+            conn.abort()
+            self._listener.exhausted(f"out of memory reading from {who}")
         except asyncio.CancelledError:
-            # Only close() cancels a handler.  asyncio's stream server calls
-            # task.exception() on it, so end normally rather than re-raise.
+            # Only close() cancels a handler: end normally rather than re-raise.
             conn.abort()
         except Exception:
             self.counters["closed_bad"] += 1
             log.exception("closed connection from %s: unexpected error", who)
             conn.abort()
-        finally:
-            self._handlers.discard(task)
 
     async def _receive(self, conn: Connection, sender: int) -> None:
         old = self._incoming.get(sender)

@@ -134,7 +134,7 @@ def test_raw_client_that_never_speaks_is_dropped(caplog):
         await b.close()
     with caplog.at_level(logging.WARNING):
         run(go())
-    assert any("no handshake within" in m for m in warnings_of(caplog))
+    assert any("no handshake within" in m for m in warnings_of(caplog, "rafting.net.listener"))
 
 
 @pytest.mark.parametrize("after_handshake, reason", [
