@@ -12,6 +12,11 @@ with every error below the tolerance, each agent lies within it of its
 vertex, so its distance from the formation's centroid is within 2·tol of
 the radius and each side within 2·tol of 2R·sin(π/n).
 
+Comparing nodes where both have a row cannot see what a node skipped, nor a
+node that applied nothing at all; cluster/node_checks.py adds that each
+node's files have no hole (but inside snapshots it installed) and that every
+member running at the end applied what was committed, within a stated bound.
+
 `check(run)` returns (ok, lines): one line per property, saying what was
 checked and what was found; ok is False if any line failed.
 """
@@ -23,7 +28,7 @@ import math
 
 import numpy as np
 
-from cluster import report
+from cluster import node_checks, report
 from cluster.rundir import RunDir
 from rafting.formation.polygon import vertices
 from rafting.records import read_rows
@@ -66,6 +71,9 @@ def check(run: RunDir, expected_order: int | None = None) -> tuple[bool, list[st
     _frames(out, run_view, where)
     _nodes_equal_run(out, run_view, views)
     _applied(out, run)
+    nodes = node_checks.read_nodes(run)
+    node_checks.completeness(out, run, nodes)
+    node_checks.liveness(out, run, nodes)
     _one_leader_per_term(out, run)
     _polygon(out, run, run_view, expected_order)
     return out.ok, out.lines

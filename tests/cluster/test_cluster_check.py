@@ -32,7 +32,7 @@ def test_a_clean_run_passes_every_check(run):
     report.finish(run)
     ok, lines = check(run, expected_order=3)
     assert ok, "\n".join(lines)
-    assert len(lines) == 8 and all(x.startswith("[ok]") for x in lines)
+    assert len(lines) == 11 and all(x.startswith("[ok]") for x in lines)
     assert "frames 0..80 contiguous in positions.csv (81 frames)" in lines[0]
     assert "regular, order 3, expected 3" in line(lines, "final polygon")
     assert format_verdict(ok, lines).endswith("PASS: the run is safe and consistent\n")
@@ -80,8 +80,8 @@ def test_a_node_that_applied_something_else_at_an_index_fails(run):
     write_applied(run, 1, rows)
     ok, lines = check(run)
     assert not ok
-    assert "[FAIL] every node's applied.csv agrees" in line(lines, "applied.csv")
-    assert "index 21" in line(lines, "applied.csv")
+    assert "[FAIL] every node's applied.csv agrees" in line(lines, "applied.csv agrees")
+    assert "index 21" in line(lines, "applied.csv agrees")
 
 
 def test_two_leaders_in_one_term_fail(run):

@@ -1,0 +1,244 @@
+"""Per-node checks of a finished run: no hole in what a node wrote, and no
+live member left behind.
+
+Completeness.  A node applies committed entries in index order, each once
+(§5.3, §5.4.3), and writes one applied.csv row per entry and one
+positions.csv frame per frame that advanced its integrator; a restart
+appends where its files end.  So each file runs without a gap from its first
+row to its last -- except where the node installed a snapshot from the
+leader (§7): the state machine then jumps to the snapshot's last index and
+frame, and the entries and frames inside it are never applied one by one.
+The node records each install in its events.csv ("snapshot", "installed
+from the leader at index N", at the snapshot's frame), and exactly those
+jumps are allowed: a gap must end at N (next row N + 1), or at that frame.
+Comparing nodes only where both have a frame (as check.py's other lines do)
+cannot see a frame or an index a node silently skipped; this does.
+
+Liveness.  A run can be safe and still wrong: a follower that never catches
+up (a lost log tail nobody repairs) applies nothing, disagrees with nobody,
+and passes every safety line.  So every member of the final configuration
+(voters and learners) that was running at the end of the run must have
+applied all of what was committed, within this bound:
+
+    applied >= commit - (LAG_S x the run's mean commit rate + LAG_ENTRIES)
+
+where commit is the highest index any node applied (a leader applies what
+it commits in the same Ready) and the rate is commit / the run's length --
+about LAG_S seconds of the run's progress, plus slack for the entries in
+flight when the nodes were stopped.  Exempt, each named in the line: a node
+that was not running at the end (killed, or stopped more than END_WINDOW_S
+before the last node stopped), one that left the configuration, and one not
+settled for SETTLE_S before it stopped (started, resumed after SIGSTOP, or
+healed from a partition so recently that it may still be catching up), and
+one the run's own faults held back at the end (paused, or on the minority
+side of a partition never healed).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from cluster import report
+from cluster.rundir import RunDir
+from rafting.records import read_rows
+
+LAG_S = 2.0
+LAG_ENTRIES = 10
+END_WINDOW_S = 3.0
+SETTLE_S = 5.0
+SHOWN = 5
+
+_INSTALLED = re.compile(r"installed from the leader at index (\d+)")
+_CONFIG = re.compile(r"voters \[([\d, ]*)\] learners \[([\d, ]*)\]")
+
+
+@dataclass
+class _Node:
+    id: int
+    applied: list[int]  # indexes, in file order
+    frames: list[int]  # distinct frames, in file order
+    events: list[report.Event]
+
+    @property
+    def installs(self) -> list[tuple[int, int | None]]:
+        """(index, frame) of each snapshot installed from the leader."""
+        out = []
+        for e in self.events:
+            m = _INSTALLED.search(e.detail) if e.type == "snapshot" else None
+            if m:
+                out.append((int(m.group(1)), e.frame))
+        return out
+
+
+def read_nodes(run: RunDir) -> dict[int, _Node]:
+    nodes = {}
+    for n in run.node_ids():
+        d = run.node_dir(n)
+        applied = [i for r in read_rows(d / "applied.csv") if (i := report.as_int(r.get("index"))) is not None] \
+            if (d / "applied.csv").is_file() else []
+        frames: list[int] = []
+        if (d / "positions.csv").is_file():
+            for r in read_rows(d / "positions.csv"):
+                f = report.as_int(r.get("frame"))
+                if f is not None and (not frames or frames[-1] != f):
+                    frames.append(f)
+        nodes[n] = _Node(n, applied, frames, report.read_events(d / "events.csv", n))
+    return nodes
+
+
+def _holes(values: list[int], jumps: set[int]) -> list[tuple[int, int]]:
+    """(after, before) for each place where `values` does not step by one,
+    unless it lands right after one of `jumps` (a snapshot's last index or
+    frame that lies beyond the value before)."""
+    holes = []
+    for a, b in zip(values, values[1:]):
+        if b == a + 1:
+            continue
+        if b > a + 1 and (b - 1) in jumps:
+            continue
+        holes.append((a, b))
+    return holes
+
+
+def _describe(holes: list[tuple[int, int]], what: str) -> str:
+    def one(a: int, b: int) -> str:
+        if b <= a:
+            return f"{b} after {a}"
+        return f"{a + 1}" if b == a + 2 else f"{a + 1}-{b - 1}"
+    text = ", ".join(one(a, b) for a, b in holes[:SHOWN])
+    plural = len(holes) > 1 or "-" in text or "after" in text
+    return f"{what + ('es' if what.endswith('x') else 's') if plural else what} {text}" + (
+        ", ..." if len(holes) > SHOWN else "")
+
+
+def completeness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
+    nodes = read_nodes(run) if nodes is None else nodes
+    for name, attr, unit in (("applied.csv", "applied", "index"), ("positions.csv", "frames", "frame")):
+        bad, checked = [], 0
+        for node in nodes.values():
+            values = getattr(node, attr)
+            if not values:
+                continue
+            checked += 1
+            jumps = {i if attr == "applied" else f for i, f in node.installs if (f if attr == "frames" else i) is not None}
+            holes = _holes(values, jumps)
+            if holes:
+                bad.append(f"node {node.id}: {len(holes)} hole(s), {_describe(holes, unit)}")
+        what = (f"no {unit} missing in any node's {name}, first row to last, but inside snapshots installed "
+                f"from the leader ({checked} node(s))")
+        if bad:
+            out.failed(f"{what}: " + "; ".join(bad[:SHOWN]))
+        elif not checked:
+            out.skipped(f"{what}: no {name} found")
+        else:
+            out.passed(what)
+
+
+def _final_members(run: RunDir, nodes: dict[int, _Node]) -> set[int] | None:
+    configs = sorted((e.time_s, e.detail) for n in nodes.values() for e in n.events if e.type == "config")
+    for _, detail in reversed(configs):
+        m = _CONFIG.search(detail)
+        if m:
+            return {int(x) for part in m.groups() for x in part.replace(",", " ").split()}
+    try:
+        return set(range(run.settings().cluster.agents))
+    except Exception:
+        return None
+
+
+def liveness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
+    nodes = read_nodes(run) if nodes is None else nodes
+    with_rows = [n for n in nodes.values() if n.applied]
+    stops = {n.id: n.events[-1].time_s for n in nodes.values() if n.events and n.events[-1].type == "stop"}
+    what = "every member running at the end applied what was committed"
+    if not with_rows or not stops:
+        out.skipped(f"{what}: no node's applied.csv and stop event to judge by")
+        return
+    commit = max(max(n.applied) for n in with_rows)
+    starts = [e.time_s for n in nodes.values() for e in n.events if e.type == "start"]
+    end = max(stops.values())
+    length = max(end - min(starts, default=end), 1.0)
+    bound = int(LAG_S * commit / length) + LAG_ENTRIES
+    members = _final_members(run, nodes)
+    settled = _settle_points(run, nodes)
+    hindered = _hindered_at_end(run, members)
+    behind, judged, exempt = [], [], []
+    for n in sorted(nodes.values(), key=lambda n: n.id):
+        if members is not None and n.id not in members:
+            exempt.append(f"{n.id} left")
+            continue
+        if n.id not in stops or stops[n.id] < end - END_WINDOW_S:
+            exempt.append(f"{n.id} not running at the end")
+            continue
+        if n.id in hindered:
+            exempt.append(f"{n.id} {hindered[n.id]} at the end")
+            continue
+        since = max([t for t in settled.get(n.id, []) if t <= stops[n.id]], default=None)
+        if since is None or stops[n.id] - since < SETTLE_S:
+            exempt.append(f"{n.id} (re)started or resumed under {SETTLE_S:g} s before the end")
+            continue
+        applied = max(n.applied, default=0)
+        judged.append(n.id)
+        if applied < commit - bound:
+            behind.append(f"node {n.id} applied index {applied}, commit index {commit}")
+    text = (f"{what} (within {bound} entries: {LAG_S:g} s at the run's {commit / length:.1f} entries/s "
+            f"+ {LAG_ENTRIES}; commit index {commit}; judged {judged or 'none'}"
+            + (f"; exempt: {', '.join(exempt)}" if exempt else "") + ")")
+    if behind:
+        out.failed(f"{what}: left behind: " + "; ".join(behind) + f" (bound {bound} entries)")
+    else:
+        out.passed(text)
+
+
+def _supervisor_events(run: RunDir) -> list[report.Event]:
+    supervisor = report.supervisor_events_file(run)
+    return report.read_events(supervisor if supervisor.exists() else run.events_file)
+
+
+def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
+    """Nodes the run's own faults kept from catching up at its end: paused
+    (SIGSTOP never followed by SIGCONT; the supervisor's final SIGCONT comes
+    with the SIGTERM that stops it), or on the minority side of a partition
+    never healed."""
+    out: dict[int, str] = {}
+    state: dict[int, str] = {}
+    partition: tuple[set[int], set[int]] | None = None
+    for e in sorted((e for e in _supervisor_events(run) if e.source is None), key=lambda e: e.time_s):
+        if e.type == "simulate failure" and e.node is not None:
+            state[e.node] = "paused" if "SIGSTOP" in e.detail else "down"
+        elif e.type == "simulate recovery" and e.node is not None:
+            state.pop(e.node, None)
+        elif e.type == "partition":
+            groups = [{int(x) for x in g.replace(",", " ").split()} for g in re.findall(r"\[([\d, ]*)\]", e.detail)]
+            partition = (groups[0], groups[1]) if len(groups) == 2 else None
+        elif e.type == "heal":
+            partition = None
+    for node, what in state.items():
+        if what == "paused":
+            out[node] = "paused"
+    if partition is not None:
+        a, b = partition
+        weigh = (lambda g: len(g & members)) if members is not None else len
+        minority = a if weigh(a) < weigh(b) else b
+        for node in minority:
+            out.setdefault(node, "partitioned off")
+    return out
+
+
+def _settle_points(run: RunDir, nodes: dict[int, _Node]) -> dict[int, list[float]]:
+    """When each node last began to run unhindered: its starts, its resumes
+    after SIGSTOP, and every heal of a partition (which may have cut it off)."""
+    points: dict[int, list[float]] = {n: [e.time_s for e in node.events if e.type == "start"]
+                                      for n, node in nodes.items()}
+    for e in _supervisor_events(run):
+        if e.type == "simulate recovery" and e.node in points and "SIGCONT" in e.detail:
+            points[e.node].append(e.time_s)
+        elif e.type == "heal":
+            for times in points.values():
+                times.append(e.time_s)
+    for node in nodes.values():  # a node's own record of a heal or a partition ending
+        for e in node.events:
+            if e.type == "heal":
+                points[node.id].append(e.time_s)
+    return points
