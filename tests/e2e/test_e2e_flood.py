@@ -29,8 +29,17 @@ SOURCES = [f"127.0.0.{i}" for i in range(2, 6)]  # loopback is all of 127/8: fou
 HOLD_S = 5.0  # longer than two handshake deadlines
 
 
-def _limited() -> None:
-    resource.setrlimit(resource.RLIMIT_NOFILE, (LIMIT, LIMIT))
+def _start_limited(c, soft: int, hard: int) -> subprocess.Popen:
+    """Node 0 of `c` under RLIMIT_NOFILE (soft, hard), registered with `c`
+    so that the fixture stops it by its pid."""
+    c.node_dir(0).mkdir(parents=True, exist_ok=True)
+    with open(c.node_dir(0) / "node.log", "ab") as log:
+        node = subprocess.Popen(node_command(c.run, 0), stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard)))
+    c.procs[0] = node
+    c._all.append(node)
+    return node
 
 
 def _flood(addr) -> list[socket.socket]:
@@ -47,12 +56,7 @@ def _flood(addr) -> list[socket.socket]:
 
 def test_a_flood_of_idle_connections_does_not_stop_a_node_short_of_descriptors(cluster):
     c = cluster(1, cluster={"snapshot_entries": 20}, formation={"dt": 0.02})
-    c.node_dir(0).mkdir(parents=True, exist_ok=True)
-    node = subprocess.Popen(node_command(c.run, 0), stdin=subprocess.DEVNULL,
-                            stdout=open(c.node_dir(0) / "node.log", "ab"), stderr=subprocess.STDOUT,
-                            start_new_session=True, preexec_fn=_limited)
-    c.procs[0] = node
-    c._all.append(node)
+    node = _start_limited(c, LIMIT, LIMIT)
     c.wait_leader()
     c.wait_until(lambda: c.status(0)["frame"] >= 5, "frames")
 
@@ -84,3 +88,12 @@ def test_a_flood_of_idle_connections_does_not_stop_a_node_short_of_descriptors(c
     print(f"\nflood of {FLOOD} from {len(SOURCES)} addresses, RLIMIT_NOFILE {LIMIT}: frames "
           f"{before['frame']} -> {seen[-1]['frame']}, snapshot index {before['snapshot_index']} -> "
           f"{seen[-1]['snapshot_index']}; last summary:\n{shed[-1]}")
+
+
+def test_a_node_raises_its_soft_open_file_limit_to_the_hard_one(cluster):
+    c = cluster(1)
+    node = _start_limited(c, LIMIT, 4 * LIMIT)
+    c.wait_leader()
+    with open(f"/proc/{node.pid}/limits") as f:
+        soft, hard = next(line for line in f if line.startswith("Max open files")).split()[3:5]
+    assert (int(soft), int(hard)) == (4 * LIMIT, 4 * LIMIT)
