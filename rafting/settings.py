@@ -22,7 +22,9 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from rafting.formation import FormationSettings
+from rafting.net.framing import DEFAULT_MAX_FRAME_SIZE
 from rafting.raft import RaftSettings
+from rafting.raft.codec import max_append_entries_size
 
 
 class SettingsError(ValueError):
@@ -50,6 +52,8 @@ class ClusterSettings:
     voters: int = 0
     """Raft voters among the agents (odd); the others are Raft learners that
     apply the whole log. 0: every agent up to 5, then 5."""
+    max_entry_bytes: int = RaftSettings.max_entry_bytes
+    """The largest command a node takes (bytes); larger proposals are refused."""
 
     def validate(self) -> None:
         if self.agents < 1:
@@ -72,6 +76,16 @@ class ClusterSettings:
         to 5: with 2 or 4 agents that is an even set, kept so because every
         agent of a small swarm voted before learners existed."""
         return self.voters or min(self.agents, 5)
+        # An AppendEntries carrying the largest entry must fit a frame at any index.
+        raft = RaftSettings(max_entry_bytes=max(1, self.max_entry_bytes))
+        worst = max_append_entries_size(raft.max_entries_per_message, raft.max_message_data)
+        if self.max_entry_bytes < 1 or worst > DEFAULT_MAX_FRAME_SIZE:
+            raise SettingsError(f"max_entry_bytes must be in [1, {self.max_entry_limit()}], got {self.max_entry_bytes}")
+
+    @staticmethod
+    def max_entry_limit() -> int:
+        raft = RaftSettings()
+        return DEFAULT_MAX_FRAME_SIZE - max_append_entries_size(raft.max_entries_per_message, 0)
 
 
 @dataclass(frozen=True)
@@ -85,7 +99,8 @@ class TimingSettings:
     election_max_ms: float = 300.0
     """Upper end of the randomized election timeout."""
 
-    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries) -> RaftSettings:
+    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries,
+             max_entry_bytes: int = RaftSettings.max_entry_bytes) -> RaftSettings:
         ticks = lambda ms: max(1, round(ms / self.tick_ms))  # noqa: E731
         try:
             return RaftSettings(
@@ -93,6 +108,7 @@ class TimingSettings:
                 election_ticks_min=ticks(self.election_min_ms),
                 election_ticks_max=ticks(self.election_max_ms),
                 snapshot_entries=snapshot_entries,
+                max_entry_bytes=max_entry_bytes,
             )
         except ValueError as exc:
             raise SettingsError(f"timing: {exc}") from None
@@ -119,7 +135,7 @@ class Settings:
         return self
 
     def raft(self) -> RaftSettings:
-        return self.timing.raft(self.cluster.snapshot_entries)
+        return self.timing.raft(self.cluster.snapshot_entries, self.cluster.max_entry_bytes)
 
     def address(self, node_id: int) -> tuple[str, int]:
         return self.cluster.host, self.cluster.base_port + node_id
