@@ -27,6 +27,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+from rafting.cluster_file import format_address, parse_address
 from rafting.formation import (
     Swarm, add_agent_command, draw_position, formation_command, init_command, remove_agent_command,
 )
@@ -49,6 +50,7 @@ class Agent:
         self.dir = Path(data_dir)
         self.token = token
         self._peers = dict(peers or {})
+        self._config_addresses: tuple[object, dict[int, tuple[str, int]]] = (None, {})
         self._join = join
         self._parent_pid = parent_pid
         self._stopping = asyncio.Event()
@@ -74,6 +76,16 @@ class Agent:
     # --- addresses ------------------------------------------------------------
 
     def address_of(self, node_id: int) -> tuple[str, int]:
+        """The address the latest configuration gives (a node that joined
+        from another host), else the founders' (cluster file or --peers),
+        else host:base_port+id."""
+        raft = getattr(self, "raft", None)
+        if raft is not None and raft.config.addresses:
+            if self._config_addresses[0] is not raft.config:
+                self._config_addresses = (raft.config, {n: parse_address(a, f"node {n}'s address")
+                                                        for n, a in raft.config.addresses})
+            if node_id in self._config_addresses[1]:
+                return self._config_addresses[1][node_id]
         return self._peers.get(node_id) or self.settings.address(node_id)
 
     @property
@@ -454,7 +466,10 @@ class Agent:
         return {"ok": True, "target": target}
 
     def _admin_add_learner(self, request: dict) -> dict:
-        return {"index": self.raft.add_learner(int(request["id"]))}
+        address = request.get("address")
+        if address is not None:
+            address = format_address(parse_address(address, "address"))  # refused here, not in the log
+        return {"index": self.raft.add_learner(int(request["id"]), address)}
 
     def _admin_promote(self, request: dict) -> dict:
         return {"index": self.raft.promote(int(request["id"]))}

@@ -1,22 +1,31 @@
 """`rafting-node`: run one agent -- one process, one Raft node -- in the foreground.
 
     rafting-node --id 0 --agents 5 --data-dir runs/manual/nodes/0 --token-file runs/manual/token
+    rafting-node --cluster cluster.toml --id 2 --token-file /etc/rafting/token
+    rafting-node --cluster cluster.toml --id 5 --join --address 10.0.0.6:4321 --data-dir /var/lib/rafting
 
 Node i listens on host:base_port+i; the founding members are 0 .. agents-1
-(or those named by --peers).  A node started with --join begins outside the
-cluster and waits for the leader to add it.  Settings may come from a
-cluster.toml (--config) with options laid over it.  SIGTERM stops it cleanly.
+(or those named by --peers).  With a cluster file (--cluster, see
+docs/deploy.md) node i listens on its [nodes] entry's address only, and the
+founders are the file's nodes.  A node started with --join begins outside the
+cluster and waits for the leader to add it; one that is not in the cluster
+file is given its own address with --address, and the others learn it from
+the configuration entry that adds it.  Settings may come from a cluster.toml
+(--config, else the cluster file) with options laid over it.  SIGTERM stops
+it cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import logging
 import os
 import sys
 from pathlib import Path
 
+from rafting import cluster_file
 from rafting.agent import Agent
 from rafting.settings import Settings, SettingsError, add_options, from_options
 
@@ -47,15 +56,62 @@ def read_token(args) -> str:
 
 
 def load_settings(args) -> Settings:
-    base = Settings.from_file(args.config) if args.config else Settings()
-    return from_options(args, base).validate()
+    config = args.config or getattr(args, "cluster.cluster_file", None)
+    base = Settings.from_file(config) if config else Settings()
+    settings = from_options(args, base)
+    if settings.cluster.cluster_file:
+        nodes = cluster_file.nodes_of(settings.cluster.cluster_file)
+        if sorted(nodes) != list(range(len(nodes))):
+            raise SettingsError(f"{settings.cluster.cluster_file}: [nodes] must number the founders 0..{len(nodes) - 1} "
+                                f"(the formation's agents), got {sorted(nodes)}")
+        settings = dataclasses.replace(settings, cluster=dataclasses.replace(settings.cluster, agents=len(nodes)))
+    return settings.validate()
+
+
+def placement(args, settings: Settings) -> tuple[Path, dict[int, tuple[str, int]] | None]:
+    """This node's data directory and the founders' addresses (plus its own)."""
+    data_dir = args.data_dir
+    if not settings.cluster.cluster_file:
+        if args.address:
+            if not args.join:
+                raise SettingsError("--address without --cluster is for a joining node (give --join)")
+            return _need(data_dir), dict(args.peers or {}) | {args.id: args.address}
+        return _need(data_dir), args.peers
+    where = settings.cluster.cluster_file
+    nodes = cluster_file.nodes_of(where)
+    peers = {n: e.address for n, e in nodes.items()}
+    entry = nodes.get(args.id)
+    if entry is not None:
+        if args.address and args.address != entry.address:
+            raise SettingsError(f"{where}: node {args.id} listens on {entry}; --address is for a node not in the file")
+        return _need(data_dir or (Path(entry.data_dir) if entry.data_dir else None)), peers
+    if not (args.join and args.address):
+        raise SettingsError(f"{where}: node {args.id} is not in [nodes]; a new node needs --join and "
+                            f"--address HOST:PORT (its own address, which the leader adds to the configuration)")
+    return _need(data_dir), peers | {args.id: args.address}
+
+
+def _need(data_dir: Path | None) -> Path:
+    if data_dir is None:
+        raise SettingsError("no data directory: give --data-dir (or data_dir in the node's [nodes] entry)")
+    return data_dir
+
+
+def _address(text: str) -> tuple[str, int]:
+    try:
+        return cluster_file.parse_address(text, "--address")
+    except SettingsError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rafting-node", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     parser.add_argument("--id", type=int, required=True, help="this node's id (its agent's number)")
-    parser.add_argument("--data-dir", type=Path, required=True, help="where the node keeps its log and CSV files")
+    parser.add_argument("--data-dir", type=Path, help="where the node keeps its log and CSV files "
+                        "(default: the node's data_dir in the cluster file)")
+    parser.add_argument("--address", type=_address, metavar="HOST:PORT",
+                        help="this node's own address, when it is not in the cluster file (a joining node)")
     parser.add_argument("--token-file", help="file holding the cluster token (else $RAFTING_TOKEN)")
     parser.add_argument("--peers", type=parse_peers, help="ID=HOST:PORT,... of the founding members "
                         "(default: 0..agents-1 on host:base_port+i)")
@@ -64,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
     add_options(parser, only={"cluster": {"agents", "host", "base_port", "cluster_id", "fsync", "frames",
-                                          "leave_on_failure", "snapshot_entries"},
+                                          "leave_on_failure", "snapshot_entries", "cluster_file"},
                               "timing": {"tick_ms", "heartbeat_ms", "election_min_ms", "election_max_ms"},
                               "formation": {"law", "k", "dt", "radius", "center", "control", "seed", "graph", "spread"}})
     args = parser.parse_args(argv)
@@ -72,10 +128,11 @@ def main(argv: list[str] | None = None) -> int:
                         format=f"%(asctime)s node {args.id} %(levelname)s %(name)s: %(message)s")
     try:
         settings = load_settings(args)
+        data_dir, peers = placement(args, settings)
     except SettingsError as exc:
         parser.error(str(exc))
     token = read_token(args)
-    agent = Agent(args.id, settings, args.data_dir, token, peers=args.peers, join=args.join,
+    agent = Agent(args.id, settings, data_dir, token, peers=peers, join=args.join,
                   parent_pid=args.exit_with_parent)
     try:
         import uvloop

@@ -47,6 +47,10 @@ class ClusterSettings:
     """When the leader finds an agent unresponsive, take it out of the formation."""
     snapshot_entries: int = 2000
     """Snapshot the state machine after this many applied entries."""
+    cluster_file: str = ""
+    """A static cluster file ([nodes] id = "host:port", see docs/deploy.md); its addresses replace host and base_port."""
+    netns: bool = False
+    """Each agent in a network namespace of its own, joined by veth links (root only; see cluster/netns.py)."""
 
     def validate(self) -> None:
         if self.agents < 1:
@@ -107,6 +111,14 @@ class Settings:
         return self.timing.raft(self.cluster.snapshot_entries)
 
     def address(self, node_id: int) -> tuple[str, int]:
+        """Where node `node_id` listens: its entry in the cluster file, if
+        there is one, else host:base_port+id."""
+        if self.cluster.cluster_file:
+            from rafting.cluster_file import nodes_of
+
+            entry = nodes_of(self.cluster.cluster_file).get(node_id)
+            if entry is not None:
+                return entry.address
         return self.cluster.host, self.cluster.base_port + node_id
 
     # --- TOML ------------------------------------------------------------------
@@ -229,6 +241,9 @@ def field_docs(cls) -> dict[str, str]:
     return docs
 
 
+ALIASES = {"cluster_file": ("--cluster",)}  # etcd users' spelling: rafting-node --cluster FILE --id N
+
+
 def add_options(parser: argparse.ArgumentParser, only: Mapping[str, set[str]] | None = None) -> None:
     """Add `--field-name` options for the fields of every part of Settings
     (or only those named in `only`, by part).  Unset options stay None."""
@@ -238,17 +253,17 @@ def add_options(parser: argparse.ArgumentParser, only: Mapping[str, set[str]] | 
         for f in fields(cls):
             if only is not None and f.name not in only.get(name, set()):
                 continue
-            flag = "--" + f.name.replace("_", "-")
+            flags = ["--" + f.name.replace("_", "-"), *ALIASES.get(f.name, ())]
             kind = _types(cls)[f.name]
             help_text = f"{docs.get(f.name, '')} (default: {_default(f)})"
             if kind is bool:
-                group.add_argument(flag, dest=f"{name}.{f.name}", action=argparse.BooleanOptionalAction,
+                group.add_argument(*flags, dest=f"{name}.{f.name}", action=argparse.BooleanOptionalAction,
                                    default=None, help=help_text)
             elif typing.get_origin(kind) is tuple:
-                group.add_argument(flag, dest=f"{name}.{f.name}", type=float, nargs=len(typing.get_args(kind)),
+                group.add_argument(*flags, dest=f"{name}.{f.name}", type=float, nargs=len(typing.get_args(kind)),
                                    default=None, help=help_text, metavar="V")
             else:
-                group.add_argument(flag, dest=f"{name}.{f.name}", type=kind, default=None, help=help_text)
+                group.add_argument(*flags, dest=f"{name}.{f.name}", type=kind, default=None, help=help_text)
 
 
 def _default(f: dataclasses.Field) -> Any:

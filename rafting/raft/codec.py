@@ -2,7 +2,8 @@
 
 A message travels as a msgpack array `[tag, field, field, ...]`, its fields
 in the dataclass's order.  Entries travel as `[index, term, kind, data]` and
-a configuration as `[voters, learners]` (sorted id lists).  Decoding checks
+a configuration as `[voters, learners]` (sorted id lists), followed by
+`[[id, "host:port"], ...]` when it carries addresses.  Decoding checks
 every field's type and refuses anything else with `CodecError`: bytes from
 the network are untrusted, and a peer speaking nonsense must cost us a
 closed connection, never a crash.
@@ -53,7 +54,10 @@ def encode_entry(entry: Entry) -> list:
 
 
 def encode_config(config: ClusterConfig) -> list:
-    return [sorted(config.voters), sorted(config.learners)]
+    out = [sorted(config.voters), sorted(config.learners)]
+    if config.addresses:  # only then: a configuration without them keeps its old bytes
+        out.append([[node, addr] for node, addr in config.addresses])
+    return out
 
 
 def encode_config_bytes(config: ClusterConfig) -> bytes:
@@ -112,11 +116,17 @@ def decode_entry(value) -> Entry:
 
 
 def decode_config(value) -> ClusterConfig:
-    voters, learners = _list(value, "config", 2)
-    return ClusterConfig(
-        frozenset(_int(v, "voter id") for v in _list(voters, "voters")),
-        frozenset(_int(v, "learner id") for v in _list(learners, "learners")),
-    )
+    if type(value) is not list or len(value) not in (2, 3):
+        raise CodecError("config: expected a list of 2 or 3 items")
+    voters = frozenset(_int(v, "voter id") for v in _list(value[0], "voters"))
+    learners = frozenset(_int(v, "learner id") for v in _list(value[1], "learners"))
+    addresses = {}
+    for pair in _list(value[2], "addresses") if len(value) == 3 else ():
+        node, addr = _list(pair, "address", 2)
+        if type(addr) is not str or not 0 < len(addr) <= 300:
+            raise CodecError(f"address: expected a host:port string, got {addr!r:.40}")
+        addresses[_int(node, "address id")] = addr
+    return ClusterConfig(voters, learners, tuple(sorted(addresses.items())))
 
 
 def decode_config_bytes(data: bytes) -> ClusterConfig:

@@ -39,10 +39,27 @@ class ClusterConfig:
 
     voters: frozenset[int]
     learners: frozenset[int] = frozenset()
+    addresses: tuple[tuple[int, str], ...] = ()
+    """(id, "host:port") of the members whose address travels with the
+    configuration (a node that joined from a new host).  Opaque to the core:
+    it only keeps them with their members; the shell dials them."""
 
     @property
     def members(self) -> frozenset[int]:
         return self.voters | self.learners
+
+    def address_of(self, node_id: int) -> str | None:
+        return dict(self.addresses).get(node_id)
+
+    def changed(self, voters: frozenset[int], learners: frozenset[int],
+                address: tuple[int, str] | None = None) -> "ClusterConfig":
+        """The next configuration (§6): these voters and learners, keeping the
+        addresses of the members that remain, plus `address` if given."""
+        kept = dict(self.addresses)
+        if address is not None:
+            kept[address[0]] = address[1]
+        members = voters | learners
+        return ClusterConfig(voters, learners, tuple(sorted((i, a) for i, a in kept.items() if i in members)))
 
     def quorum(self) -> int:
         return len(self.voters) // 2 + 1

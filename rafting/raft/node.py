@@ -319,17 +319,20 @@ class RaftNode:
             or self.log.data_bytes >= s.snapshot_log_bytes
         )
 
-    def add_learner(self, node_id: int) -> int:
+    def add_learner(self, node_id: int, address: str | None = None) -> int:
+        """`address` (an opaque "host:port") travels in the configuration
+        entry, so every member learns where the new node listens."""
         config = self.config
         if node_id in config.members:
             raise ConfigChangeRefused(f"node {node_id} is already a member")
-        return self._change_config(ClusterConfig(config.voters, config.learners | {node_id}))
+        entry = (node_id, address) if address else None
+        return self._change_config(config.changed(config.voters, config.learners | {node_id}, entry))
 
     def promote(self, node_id: int) -> int:
         config = self.config
         if node_id not in config.learners:
             raise ConfigChangeRefused(f"node {node_id} is not a learner")
-        return self._change_config(ClusterConfig(config.voters | {node_id}, config.learners - {node_id}))
+        return self._change_config(config.changed(config.voters | {node_id}, config.learners - {node_id}))
 
     def remove(self, node_id: int) -> int:
         config = self.config
@@ -337,7 +340,7 @@ class RaftNode:
             raise ConfigChangeRefused(f"node {node_id} is not a member")
         if config.voters == {node_id}:
             raise ConfigChangeRefused("cannot remove the last voter")
-        return self._change_config(ClusterConfig(config.voters - {node_id}, config.learners - {node_id}))
+        return self._change_config(config.changed(config.voters - {node_id}, config.learners - {node_id}))
 
     def transfer_leadership(self, target: int) -> None:
         """Thesis §3.10: bring `target` up to date, then tell it to start an
