@@ -2,8 +2,9 @@
 verbs and `rafting-cluster chaos`.
 
 An `Action` names what to do (`kill`, `restart`, `pause`, `resume`, `join`,
-`leave`, `transfer`, `partition`, `heal`), to whom, and -- in a scenario -- at
-which frame.  A target is a node id or one of the words a schedule needs
+`leave`, `transfer`, `partition`, `isolate`, `heal`), to whom, and -- in a
+scenario -- at which frame.  `partition`, `isolate` and `heal` move or take
+down links in a `--netns` run, and ask the nodes to drop messages otherwise.  A target is a node id or one of the words a schedule needs
 before it knows who will lead: "leader", "follower" (the lowest-numbered
 live follower), "next" (the node after the leader, round robin) and
 "last-killed".
@@ -13,10 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "heal")
+VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "isolate", "heal")
 TARGET_WORDS = ("leader", "follower", "next", "last-killed")
 SIGNALS = ("KILL", "TERM", "STOP", "CONT", "INT")
-NEEDS_TARGET = {"kill", "restart", "pause", "resume", "leave", "transfer"}
+NEEDS_TARGET = {"kill", "restart", "pause", "resume", "leave", "transfer", "isolate"}
 
 
 class ActionError(ValueError):

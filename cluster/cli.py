@@ -6,6 +6,8 @@
     rafting-cluster leave ID | transfer ID | down
     rafting-cluster plot RUN_DIR | events RUN_DIR | check RUN_DIR
     rafting-cluster chaos --seed S --duration D
+    rafting-cluster partition A,B [C,D,E] | isolate ID | heal
+    rafting-cluster up --agents 5 --netns   # each agent in a network namespace (root)
 
 Verbs that act on a running cluster find it through its run directory
 (`--run-dir`, default runs/latest) and talk to its supervisor over the
@@ -27,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+from cluster import cli_net
 from cluster import scenario as scenarios
 from cluster.actions import SIGNALS, ActionError
 from cluster.launch import LaunchError, check_ports, port_free
@@ -45,14 +48,20 @@ class CliError(Exception):
 # --- starting -------------------------------------------------------------------------------
 
 
-def _prepare(settings: Settings, run_dir: Path | None, extra: dict | None = None) -> RunDir:
+def _prepare(settings: Settings, run_dir: Path | None, extra: dict | None = None) -> tuple[RunDir, Settings]:
     c = settings.cluster
-    check_ports(c.host, [c.base_port + i for i in range(c.agents)])  # before anything is written
+    if c.netns:  # before anything is written: namespaces possible, address block free
+        network = cli_net.plan(settings)
+    else:
+        check_ports(c.host, [c.base_port + i for i in range(c.agents)])
     run = RunDir.create(run_dir)
-    tables = settings.to_dict() | (extra or {})
+    tables = {}
+    if c.netns:  # the run's cluster.toml is its cluster file too: [nodes] id = "host:port"
+        settings, tables = cli_net.place(run, settings, network)
+    tables = settings.to_dict() | tables | (extra or {})
     run.config_file.write_text(dump_toml(tables))
     run.write_token()
-    return run
+    return run, settings
 
 
 def _supervise(run: RunDir, settings: Settings, actions=(), *, duration: float = 0.0, live: bool = True) -> Supervisor:
@@ -86,7 +95,7 @@ def _finish(run: RunDir, quiet: bool = False) -> dict:
 
 def cmd_up(args) -> int:
     settings = from_options(args).validate()
-    run = _prepare(settings, args.run_dir)
+    run, settings = _prepare(settings, args.run_dir)
     if args.detach:
         return _detach(run, args)
     supervisor = _supervise(run, settings, duration=args.duration or 0.0, live=not args.quiet)
@@ -131,11 +140,11 @@ def cmd_run(args) -> int:
     except scenarios.ScenarioError as exc:
         raise CliError(str(exc)) from None
     extra = {"scenario": {"name": scn.name, "file": str(args.scenario), "frames": scn.frames}}
-    run = _prepare(scn.settings, args.run_dir, extra)
+    run, settings = _prepare(scn.settings, args.run_dir, extra)
     (run.path / "scenario.toml").write_bytes(Path(args.scenario).read_bytes())
     print(f"scenario {scn.name}: {scn.description}")
     began = time.monotonic()
-    supervisor = _supervise(run, scn.settings, scn.actions, duration=args.timeout, live=not args.quiet)
+    supervisor = _supervise(run, settings, scn.actions, duration=args.timeout, live=not args.quiet)
     wall = time.monotonic() - began
     _finish(run, quiet=True)
     try:
@@ -195,7 +204,7 @@ def cmd_status(args) -> int:
     rows = []
     for node_id in run.node_ids():
         pid = run.pid(node_id)
-        host, port = settings.address(node_id)
+        host, port = run.address(node_id, settings)
         row = {"id": node_id, "address": f"{host}:{port}", "pid": pid, "alive": alive(pid)}
         if row["alive"]:
             try:
@@ -272,6 +281,11 @@ def cmd_down(args) -> int:
         if alive(pid):
             os.kill(pid, signal.SIGKILL)
     settings = run.settings()
+    if settings.cluster.netns:  # what a SIGKILLed supervisor's reaper did not get to
+        problems = cli_net.down(run)
+        print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped"
+              + (f"; network left behind: {'; '.join(problems)}" if problems else "; no namespace or link left"))
+        return 1 if problems else 0
     busy = [p for p in (settings.cluster.base_port + n for n in run.node_ids())
             if not port_free(settings.cluster.host, p)]
     print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped"
@@ -316,17 +330,32 @@ def cmd_chaos(args) -> int:
     agents = len(run.node_ids())
     down: list[int] = []
     paused: list[int] = []
+    netns_run, cut = run.settings().cluster.netns, False  # --netns: real partitions too
     end = time.monotonic() + args.duration
     while time.monotonic() < end:
         time.sleep(rng.uniform(0.2, 1.0) / args.rate)
         live = [n for n in run.node_ids() if n not in down and n not in paused]
         choices = ["restart"] * bool(down) + ["resume"] * bool(paused)
-        if len(live) - 1 > agents // 2:
+        if cut:  # a partition ends before anything else can cost the majority
+            choices = ["heal"]
+        elif len(live) - 1 > agents // 2:
             choices += ["kill-leader", "kill-follower", "pause"]
+            if netns_run and not down and not paused:
+                choices += ["isolate-leader", "isolate-follower", "partition"]
         choices += ["transfer"]
         what = rng.choice(choices)
         try:
-            if what == "restart":
+            if what == "heal":
+                done = _control(run, {"verb": "heal"})["done"]
+                cut = False
+            elif what.startswith("isolate"):
+                done = _control(run, {"verb": "isolate", "node": what.split("-")[1]})["done"]
+                cut = True
+            elif what == "partition":
+                group = rng.sample(live, rng.randint(1, (len(live) - 1) // 2))
+                done = _control(run, {"verb": "partition", "group": sorted(group)})["done"]
+                cut = True
+            elif what == "restart":
                 node = down.pop(rng.randrange(len(down)))
                 done = _control(run, {"verb": "restart", "node": node})["done"]
             elif what == "resume":
@@ -343,6 +372,8 @@ def cmd_chaos(args) -> int:
             print(f"chaos: {done}", flush=True)
         except (CliError, ValueError, IndexError) as exc:
             print(f"chaos: {what} skipped: {exc}", flush=True)
+    if cut:
+        _control(run, {"verb": "heal"})
     for node in paused:
         _control(run, {"verb": "resume", "node": node})
     for node in down:
@@ -402,7 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
             reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
             reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
 
-    chaos = verb("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running cluster")
+    cli_net.add_verbs(verb)
+
+    chaos = verb("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running cluster "
+                 "(and partitions in a --netns run)")
     chaos.add_argument("--seed", type=int, required=True)
     chaos.add_argument("--duration", type=float, required=True, help="seconds")
     chaos.add_argument("--rate", type=float, default=1.0, help="faults per second, roughly (default 1)")
@@ -415,7 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (CliError, RunDirError, LaunchError, SettingsError, ActionError, scenarios.ScenarioError) as exc:
+    except (CliError, RunDirError, LaunchError, SettingsError, ActionError, scenarios.ScenarioError,
+            cli_net.NetnsError) as exc:
         print(f"rafting-cluster: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

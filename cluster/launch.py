@@ -63,18 +63,28 @@ def free_base_port(host: str, count: int, start: int = 10000, stop: int | None =
     raise LaunchError(f"no {count} free ports found on {host}")
 
 
-def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | None = None) -> list[str]:
+def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | None = None,
+                 address: str | None = None) -> list[str]:
     cmd = [sys.executable, "-m", "rafting.node_cli", "--id", str(node_id),
            "--data-dir", str(run.node_dir(node_id)), "--token-file", str(run.token_file),
            "--config", str(run.config_file), "--exit-with-parent", str(parent or os.getpid())]
-    return cmd + (["--join"] if join else [])
+    return cmd + (["--join"] if join else []) + (["--address", address] if address else [])
 
 
-def start_node(run: RunDir, node_id: int, join: bool = False) -> subprocess.Popen:
+def start_node(run: RunDir, node_id: int, join: bool = False, *, address: tuple[str, int] | None = None,
+               prefix: list[str] = (), own_address: bool = False) -> subprocess.Popen:
+    """Start node `node_id`; `prefix` runs it elsewhere (`ip netns exec NS`),
+    `address` is where it listens (recorded in nodes/<id>/address for the
+    CLI), and `own_address` hands it that address on its command line (a
+    node that is not in the cluster file)."""
     node_dir = run.node_dir(node_id)
     node_dir.mkdir(parents=True, exist_ok=True)
+    text = f"{address[0]}:{address[1]}" if address else None
+    if text:
+        (node_dir / "address").write_text(text + "\n")
+    cmd = [*prefix, *node_command(run, node_id, join, address=text if own_address else None)]
     with open(node_dir / "node.log", "ab") as log:
-        proc = subprocess.Popen(node_command(run, node_id, join), stdin=subprocess.DEVNULL, stdout=log,
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)
     (node_dir / "pid").write_text(f"{proc.pid}\n")
     return proc

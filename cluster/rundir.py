@@ -7,7 +7,8 @@
       control.sock               the supervisor's control socket (UNIX, local only)
       events.csv                 the supervisor's rows; merged with the nodes' at the end
       positions.csv              the committed trajectory
-      nodes/<id>/                node.log, pid, raft/, applied.csv, positions.csv, events.csv
+      nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv
+      netns.json                 --netns only: the run's namespaces and links (cluster/netns.py)
       figures/                   the four panels
       summary.json
 
@@ -135,6 +136,15 @@ class RunDir:
             return Settings.from_file(self.config_file)
         except SettingsError as exc:
             raise RunDirError(str(exc)) from None
+
+    def address(self, node_id: int, settings: Settings | None = None) -> tuple[str, int]:
+        """Where node `node_id` listens: as recorded when it was started
+        (nodes/<id>/address), else as the settings say."""
+        try:
+            host, port = (self.node_dir(node_id) / "address").read_text().strip().rsplit(":", 1)
+            return host.strip("[]"), int(port)
+        except (OSError, ValueError):
+            return (settings or self.settings()).address(node_id)
 
     def pid(self, node_id: int) -> int | None:
         return _read_int(self.node_dir(node_id) / "pid")

@@ -8,7 +8,8 @@ frame, and answers the other shells' verbs on a UNIX socket in the run
 directory (`control.sock`: one JSON request per line, one JSON answer).
 
 Faults are injected from outside, as a user would: signals to processes,
-and partitions through the nodes' admin port.  Joins and leaves are real
+and partitions through the nodes' admin port -- or, with `--netns`, through
+the network itself: links taken down or moved (cluster/netns.py).  Joins and leaves are real
 Raft membership changes: a new process starts outside the cluster, the
 leader adds it as a learner, promotes it once it has caught up, and only then
 puts it into the formation.
@@ -29,6 +30,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+from cluster import netns
 from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir, alive
@@ -77,24 +79,30 @@ class Supervisor:
         self._tasks: set[asyncio.Task] = set()
         self._last_line = 0.0
         self._round = 0
+        self.network: netns.Network | None = None  # --netns: every node on a "host" of its own
+        self._reaper = None
 
     # --- life ------------------------------------------------------------------------
 
     async def run(self) -> int:
         s = self.settings.cluster
-        check_ports(s.host, [s.base_port + i for i in range(s.agents)])
+        if not s.netns:
+            check_ports(s.host, [s.base_port + i for i in range(s.agents)])
         self.run_dir.supervisor_pid_file.write_text(f"{os.getpid()}\n")
         server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.stop_requested.set)
         try:
+            if s.netns:
+                self._make_network()
             for node_id in range(s.agents):
                 self._start(node_id)
             await self._main_loop()
         finally:
             server.close()
             await self._stop_all()
+            self._unmake_network()
             self.run_dir.control_socket.unlink(missing_ok=True)
             self.run_dir.supervisor_pid_file.unlink(missing_ok=True)
             self.events.close()
@@ -148,8 +156,14 @@ class Supervisor:
         node = self.nodes.get(node_id) or NodeProc(node_id)
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
-        check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
-        node.proc = start_node(self.run_dir, node_id, join=join)
+        if self.network is not None:  # a "host" of its own; a new one is given its address
+            self.network.add_node(node_id)
+            self.network.save(self.run_dir.path)
+            node.proc = start_node(self.run_dir, node_id, join=join, address=self.network.address(node_id),
+                                   prefix=self.network.exec_prefix(node_id), own_address=join)
+        else:
+            check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
+            node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id))
         node.status, node.stopped = {}, False
         self.nodes[node_id] = node
         return node
@@ -196,7 +210,68 @@ class Supervisor:
                 await client.close()
 
     def _addr(self, node_id: int) -> tuple[str, int]:
+        if self.network is not None:
+            return self.network.address(node_id)
         return self.settings.address(node_id)
+
+    # --- the network of a --netns run (cluster/netns.py) ---------------------------------------
+
+    def _make_network(self) -> None:
+        network = netns.Network.load(self.run_dir.path)
+        if network is None:
+            raise LaunchError(f"--netns: no {netns.STATE_FILE} in {self.run_dir.path}; start with `up --netns`")
+        self.network = network
+        self._reaper = netns.start_reaper(self.run_dir.path, os.getpid())  # before anything exists to leak
+        try:
+            network.create([])
+        finally:
+            network.save(self.run_dir.path)
+
+    def _unmake_network(self) -> None:
+        if self.network is None:
+            return
+        for problem in netns.cleanup(self.run_dir.path):
+            self.errors.append(f"netns: {problem}")
+            log.error("netns: %s", problem)
+        if self._reaper is not None and self._reaper.poll() is None:
+            self._reaper.terminate()
+            self._reaper.wait()
+        (self.run_dir.path / netns.REAPER_PID_FILE).unlink(missing_ok=True)
+
+    def _network_fault(self, action: Action) -> dict:
+        """partition / isolate / heal: links moved or taken down (--netns),
+        else the nodes asked to drop each other's messages (in-process)."""
+        do, network = action.do, self.network
+        if do == "isolate":
+            node_id = self.resolve(action.node)
+            if network is not None:
+                detail = network.isolate(node_id)
+            else:
+                for other in self.nodes:
+                    peers = sorted(set(self.nodes) - {node_id}) if other == node_id else [node_id]
+                    self._spawn(self._admin(other, {"op": "partition", "peers": peers}))
+                detail = f"in-process: node {node_id} and the others drop each other's messages"
+            self._record("partition", node_id, f"node {node_id} isolated; {detail}")
+            return {"done": f"isolated {node_id} ({detail})", "node": node_id}
+        if do == "heal":
+            if network is not None:
+                detail = network.heal()
+            else:
+                self._spawn(self._admin_all({"op": "heal"}))
+                detail = "in-process: the nodes stop dropping messages"
+            self._record("heal", None, detail)
+            return {"done": f"healed ({detail})", "node": None}
+        group = set(action.group)
+        others = set(self.nodes) - group
+        if network is not None:
+            detail = network.partition([sorted(group), sorted(others)])
+        else:
+            for node_id in self.nodes:
+                peers = sorted(others if node_id in group else group)
+                self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
+            detail = "in-process: the nodes drop messages across the cut"
+        self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}; {detail}")
+        return {"done": f"partitioned {sorted(group)} | {sorted(others)} ({detail})", "node": None}
 
     def _print_status(self) -> None:
         if not self.live:
@@ -260,18 +335,14 @@ class Supervisor:
                 self._record("join", new_id, "process started outside the cluster")
                 self._spawn(self._join(new_id))
             return {"done": f"joining {action.count} node(s)", "node": new_id}
-        if do == "heal":
-            self._spawn(self._admin_all({"op": "heal"}))
-            self._record("heal", None)
-            return {"done": "healed", "node": None}
-        if do == "partition":
-            group = set(action.group)
-            others = set(self.nodes) - group
-            for node_id in self.nodes:
-                peers = sorted(others if node_id in group else group)
-                self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
-            self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}")
-            return {"done": "partitioned", "node": None}
+        if do in ("partition", "isolate", "heal"):
+            try:
+                return self._network_fault(action)
+            except netns.NetnsError as exc:
+                raise ActionError(str(exc)) from None
+            finally:
+                if self.network is not None:
+                    self.network.save(self.run_dir.path)
         node_id = self.resolve(action.node)
         node = self.nodes.get(node_id)
         if do == "restart":
@@ -344,7 +415,10 @@ class Supervisor:
             # The formation grows at once (the leader moves the new agent from
             # this frame on); the Raft membership follows as it catches up.
             await self._on_leader({"op": "join_formation", "id": node_id})
-            await self._on_leader({"op": "add_learner", "id": node_id})
+            request = {"op": "add_learner", "id": node_id}
+            if self.network is not None:  # a new host: its address travels in the configuration entry
+                request["address"] = "%s:%d" % self.network.address(node_id)
+            await self._on_leader(request)
             deadline = time.monotonic() + 20.0
             while time.monotonic() < deadline:  # promote once it has caught up
                 leader = self.nodes.get(self.leader) if self.leader is not None else None
@@ -394,6 +468,7 @@ class Supervisor:
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
+                    "network": "netns " + self.network.prefix if self.network is not None else "loopback",
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running}
                               for n in self.nodes.values()}}
         action = Action.from_dict({k: v for k, v in request.items() if k != "verb"} | {"do": verb}, "request")
