@@ -217,10 +217,10 @@ def cmd_status(args) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'id':>3} {'address':<16} {'pid':>7} {'alive':<5} {'role':<13} {'term':>4} {'leader':>6} "
+    print(f"{'id':>3} {'address':<21} {'pid':>7} {'alive':<5} {'role':<13} {'term':>4} {'leader':>6} "
           f"{'commit':>7} {'applied':>7} {'frame':>6}")
     for r in rows:
-        print(f"{r['id']:>3} {r['address']:<16} {r['pid'] or '-':>7} {str(r['alive']).lower():<5} "
+        print(f"{r['id']:>3} {r['address']:<21} {r['pid'] or '-':>7} {str(r['alive']).lower():<5} "
               f"{r.get('role') or '-':<13} {_dash(r.get('term')):>4} {_dash(r.get('leader')):>6} "
               f"{_dash(r.get('commit')):>7} {_dash(r.get('applied')):>7} {_dash(r.get('frame')):>6}")
     return 0
