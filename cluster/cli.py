@@ -199,18 +199,21 @@ def _node_id(run: RunDir, text: str) -> int:
 
 
 def cmd_status(args) -> int:
-    run = RunDir.open(args.run_dir)
+    remote = bool(getattr(args, "cluster", None))  # a deployment's cluster file: ask every node, pids unknown here
+    run = cli_net.FileView(args.cluster, args.token_file) if remote else RunDir.open(args.run_dir)
     settings, token = run.settings(), run.token()
     rows = []
     for node_id in run.node_ids():
         pid = run.pid(node_id)
         host, port = run.address(node_id, settings)
         row = {"id": node_id, "address": f"{host}:{port}", "pid": pid, "alive": alive(pid)}
-        if row["alive"]:
+        if row["alive"] or remote:
             try:
                 st = admin_request_sync((host, port), settings.cluster.cluster_id, token, {"op": "status"}, timeout=1.0)
                 row |= {k: st.get(k) for k in ("role", "term", "leader", "commit", "applied", "frame", "voters",
                                                "learners", "max_error", "latency_ms")}
+                if remote:
+                    row |= {"pid": st.get("pid"), "alive": True}
             except Exception as exc:
                 row["error"] = str(exc)
         rows.append(row)
@@ -413,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     status = verb("status", cmd_status, "each node's address, pid, role, term, leader, commit, applied and frame")
     status.add_argument("--json", action="store_true", help="print a JSON list, one object per node")
+    cli_net.add_status_options(status)
 
     kill = verb("kill", cmd_kill, "send a signal to a node (default SIGKILL)")
     kill.add_argument("id", help="node id")

@@ -3,6 +3,7 @@
     rafting-cluster partition A,B [C,D,E]    # the groups may not hear each other
     rafting-cluster isolate N|leader         # node N hears no one
     rafting-cluster heal
+    rafting-cluster status --cluster /etc/rafting/cluster.toml --token-file T   # a deployment, no run directory
 
 In a `--netns` run these move or take down links (cluster/netns.py); in a
 loopback run they ask the nodes to drop each other's messages, as before.
@@ -22,7 +23,7 @@ from cluster.rundir import RunDir, alive
 from rafting import cluster_file
 from rafting.settings import Settings
 
-__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups"]
+__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups", "FileView", "add_status_options"]
 
 
 def plan(settings: Settings) -> netns.Network:
@@ -117,3 +118,43 @@ def add_verbs(verb) -> None:
     verb("isolate", _cmd("isolate"), "cut one node off from every other (--netns: its link taken down)").add_argument(
         "id", help="node id, or leader / follower")
     verb("heal", _cmd("heal"), "end every partition and isolation")
+
+
+class FileView:
+    """What `status` reads from a run directory, read from a deployment's
+    cluster file instead: the founders' addresses, the token, no pids."""
+
+    def __init__(self, path, token_file) -> None:
+        self.path = path
+        self.nodes = cluster_file.load(path)
+        self.token_file = token_file
+
+    def settings(self) -> Settings:
+        settings = Settings.from_file(self.path)
+        return dataclasses.replace(settings, cluster=dataclasses.replace(settings.cluster, cluster_file=str(self.path)))
+
+    def token(self) -> str:
+        from cluster.cli import CliError
+
+        try:
+            token = open(self.token_file).read().strip() if self.token_file else os.environ.get("RAFTING_TOKEN", "")
+        except OSError as exc:
+            raise CliError(f"cannot read the token file: {exc}") from None
+        if not token:
+            raise CliError("no cluster token: give --token-file or set RAFTING_TOKEN")
+        return token
+
+    def node_ids(self) -> list[int]:
+        return sorted(self.nodes)
+
+    def pid(self, node_id: int) -> None:
+        return None
+
+    def address(self, node_id: int, settings=None) -> tuple[str, int]:
+        return self.nodes[node_id].address
+
+
+def add_status_options(status) -> None:
+    status.add_argument("--cluster", metavar="FILE", help="a deployment's cluster file: ask the nodes it names "
+                        "(instead of a run directory)")
+    status.add_argument("--token-file", help="the cluster token, with --cluster (else $RAFTING_TOKEN)")
