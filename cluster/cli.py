@@ -437,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
             reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
             reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
 
-    cli_net.add_verbs(verb)
+    cli_net.add_verbs(verb, _control, _node_id)
 
     chaos = verb("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running cluster "
                  "(and partitions in a --netns run)")

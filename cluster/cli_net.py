@@ -18,8 +18,9 @@ import signal
 import time
 
 from cluster import netns
+from cluster.actions import ActionError
 from cluster.netns import NetnsError
-from cluster.rundir import RunDir, alive
+from cluster.rundir import RunDir, RunDirError, alive
 from rafting import cluster_file
 from rafting.settings import Settings
 
@@ -65,59 +66,56 @@ def _read_pid(path) -> int | None:
 
 def parse_groups(run: RunDir, texts: list[str]) -> list[int]:
     """`A,B [C,D,E]` to the group cut off; a second group must be the rest."""
-    from cluster.cli import CliError
-
     known = set(run.node_ids())
     groups = []
     for text in texts:
         try:
             group = sorted({int(x) for x in text.split(",") if x.strip()})
         except ValueError:
-            raise CliError(f"a group is node ids separated by commas, got {text!r}") from None
+            raise ActionError(f"a group is node ids separated by commas, got {text!r}") from None
         if not group:
-            raise CliError(f"empty group {text!r}")
+            raise ActionError(f"empty group {text!r}")
         unknown = set(group) - known
         if unknown:
-            raise CliError(f"no node {', '.join(map(str, sorted(unknown)))} in {run.path} "
+            raise ActionError(f"no node {', '.join(map(str, sorted(unknown)))} in {run.path} "
                            f"(nodes: {', '.join(map(str, sorted(known)))})")
         groups.append(group)
     if len(groups) > 2:
-        raise CliError("partition takes two groups (the second defaults to every other node)")
+        raise ActionError("partition takes two groups (the second defaults to every other node)")
     if len(groups) == 2:
         if set(groups[0]) & set(groups[1]):
-            raise CliError(f"node(s) {sorted(set(groups[0]) & set(groups[1]))} are in both groups")
+            raise ActionError(f"node(s) {sorted(set(groups[0]) & set(groups[1]))} are in both groups")
         if set(groups[0]) | set(groups[1]) != known:
-            raise CliError(f"the two groups must hold every node ({sorted(known)}); "
+            raise ActionError(f"the two groups must hold every node ({sorted(known)}); "
                            f"left out: {sorted(known - set(groups[0]) - set(groups[1]))}")
     if set(groups[0]) == known:
-        raise CliError("a partition needs nodes on both sides")
+        raise ActionError("a partition needs nodes on both sides")
     return groups[0]
 
 
-def _cmd(verb: str):
+def _cmd(verb: str, control, node_id):
     def command(args) -> int:
-        from cluster.cli import _control, _node_id
-
         run = RunDir.open(args.run_dir)
         request: dict = {"verb": verb}
         if verb == "partition":
             request["group"] = parse_groups(run, args.groups)
         elif verb == "isolate":
-            request["node"] = args.id if args.id in ("leader", "follower") else _node_id(run, args.id)
-        print(_control(run, request)["done"])
+            request["node"] = args.id if args.id in ("leader", "follower") else node_id(run, args.id)
+        print(control(run, request)["done"])
         return 0
 
     return command
 
 
-def add_verbs(verb) -> None:
-    """Register partition, isolate and heal with the CLI's `verb` helper."""
-    p = verb("partition", _cmd("partition"), "cut the cluster in two groups that cannot hear each other "
+def add_verbs(verb, control, node_id) -> None:
+    """Register partition, isolate and heal with the CLI's `verb` helper
+    (`control` and `node_id` are the CLI's own: its errors stay its own)."""
+    p = verb("partition", _cmd("partition", control, node_id), "cut the cluster in two groups that cannot hear each other "
              "(--netns: links moved onto separate bridges; else the nodes drop messages)")
     p.add_argument("groups", nargs="+", metavar="GROUP", help="node ids separated by commas, e.g. 0,1 2,3,4")
-    verb("isolate", _cmd("isolate"), "cut one node off from every other (--netns: its link taken down)").add_argument(
+    verb("isolate", _cmd("isolate", control, node_id), "cut one node off from every other (--netns: its link taken down)").add_argument(
         "id", help="node id, or leader / follower")
-    verb("heal", _cmd("heal"), "end every partition and isolation")
+    verb("heal", _cmd("heal", control, node_id), "end every partition and isolation")
 
 
 class FileView:
@@ -134,14 +132,12 @@ class FileView:
         return dataclasses.replace(settings, cluster=dataclasses.replace(settings.cluster, cluster_file=str(self.path)))
 
     def token(self) -> str:
-        from cluster.cli import CliError
-
         try:
             token = open(self.token_file).read().strip() if self.token_file else os.environ.get("RAFTING_TOKEN", "")
         except OSError as exc:
-            raise CliError(f"cannot read the token file: {exc}") from None
+            raise RunDirError(f"cannot read the token file: {exc}") from None
         if not token:
-            raise CliError("no cluster token: give --token-file or set RAFTING_TOKEN")
+            raise RunDirError("no cluster token: give --token-file or set RAFTING_TOKEN")
         return token
 
     def node_ids(self) -> list[int]:

@@ -136,7 +136,7 @@ def pick_subnet(rng=secrets.SystemRandom()) -> ipaddress.IPv4Network:
     """A free /24 of the block; refuses when anyone but a rafting run uses the block."""
     taken = set()
     for net, dev in _root_networks():
-        if not net.overlaps(BLOCK):
+        if not net.overlaps(BLOCK) or net.prefixlen == 0:  # a default route holds nothing
             continue
         if not _ours(dev):
             raise NetnsError(f"the address block {BLOCK} (RFC 2544, used by --netns) is already in use on this "
