@@ -156,11 +156,12 @@ class Supervisor:
         node = self.nodes.get(node_id) or NodeProc(node_id)
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
-        if self.network is not None:  # a "host" of its own; a new one is given its address
+        if self.network is not None:  # a "host" of its own; one not in the cluster file is given its address
             self.network.add_node(node_id)
             self.network.save(self.run_dir.path)
-            node.proc = start_node(self.run_dir, node_id, join=join, address=self.network.address(node_id),
-                                   prefix=self.network.exec_prefix(node_id), own_address=join)
+            outsider = join or node_id >= self.settings.cluster.agents  # (--join decides an empty log only)
+            node.proc = start_node(self.run_dir, node_id, join=outsider, address=self.network.address(node_id),
+                                   prefix=self.network.exec_prefix(node_id), own_address=outsider)
         else:
             check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
             node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id))

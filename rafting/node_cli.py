@@ -86,8 +86,10 @@ def placement(args, settings: Settings) -> tuple[Path, dict[int, tuple[str, int]
             raise SettingsError(f"{where}: node {args.id} listens on {entry}; --address is for a node not in the file")
         return _need(data_dir or (Path(entry.data_dir) if entry.data_dir else None)), peers
     if not (args.join and args.address):
-        raise SettingsError(f"{where}: node {args.id} is not in [nodes]; a new node needs --join and "
-                            f"--address HOST:PORT (its own address, which the leader adds to the configuration)")
+        # --join only decides what an empty log starts from, so it is given on every start of such a node.
+        raise SettingsError(f"{where}: node {args.id} is not in [nodes]; a node outside the file is started with "
+                            f"--join and --address HOST:PORT (its own address, which the leader adds to the "
+                            f"configuration)")
     return _need(data_dir), peers | {args.id: args.address}
 
 

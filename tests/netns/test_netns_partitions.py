@@ -107,3 +107,9 @@ def test_a_node_joins_from_a_new_host_and_is_reached_at_the_address_its_config_e
     # It is a voter the leader replicates to: only its configuration entry told the others where it is.
     target = c.leader()["commit"] + 10
     wait_for(lambda: committed_beyond(c, [5], target), "node 5 to keep up", timeout=20)
+    # Restarted from its data directory, it comes back at its own address (given again: it is in no file).
+    cli("kill", 5, "--run-dir", c.path)
+    wait_for(lambda: not c.run.pid(5) or c.statuses().get(5) is None, "node 5 to die", timeout=10)
+    cli("restart", 5, "--run-dir", c.path)
+    target = c.leader()["commit"] + 10
+    wait_for(lambda: committed_beyond(c, [5], target), "the restarted node 5 to keep up", timeout=30)
