@@ -9,10 +9,10 @@ directory (`control.sock`: one JSON request per line, one JSON answer).
 
 Faults are injected from outside, as a user would: signals to processes,
 and partitions through the nodes' admin port -- or, with `--netns`, through
-the network itself: links taken down or moved (cluster/netns.py).  Joins and leaves are real
-Raft membership changes: a new process starts outside the cluster, the
-leader adds it as a learner, promotes it once it has caught up, and only then
-puts it into the formation.
+the network itself: links taken down or moved (cluster/netns.py).  Joins
+and leaves are real Raft membership changes: a new process starts outside
+the cluster, the leader adds it as a learner, promotes it once it has
+caught up, and only then puts it into the formation.
 
 The nodes die with the supervisor: each watches that the supervisor is still
 its parent (`--exit-with-parent`) and stops within a quarter second when it
