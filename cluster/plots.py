@@ -1,6 +1,7 @@
 """The four panels of every scenario's figure (SCENARIOS.md), drawn from a run directory.
 
-(a) final positions of the agents (dots) and their goals (red ×); (b) the
+(a) final positions of the agents (dots) over their goals (red ×, drawn
+beneath and larger, so a converged agent sits inside its cross); (b) the
 trajectories from start (▲) to end (▼); (c) x (solid) and y (dashed) over
 frames; (d) each agent's error ‖x_i − g_i‖ over frames.  On (c) and (d) a
 leader change is a ● in the new leader's colour on that agent's curve (agent
@@ -16,6 +17,10 @@ so n nodes that agree give n concentric rings per agent.
 One function per panel, each drawing onto a given Axes from a `PlotData`;
 `draw_all` saves each panel to its own PNG and all four to overview.png.
 Figures are made without pyplot (no global state; the Agg canvas renders).
+Panels (a) and (b) keep x and y at one scale (a square looks square); the
+legends of (c) and (d) sit outside the axes, where they hide no curve.  The
+title names the scenario (or the run) and counts the agents in the formation
+at the end -- a node that left is not one of them.
 """
 
 from __future__ import annotations
@@ -81,12 +86,33 @@ def load(run: RunDir) -> PlotData:
                           for e in events if e.type == kind and e.frame is not None
                           and (e.node is not None or e.source is not None)]
     try:
-        s = run.settings()
-        title = f"{run.path.name}: {len(agents)} agents, {s.formation.law} law, {s.formation.control} control"
+        title = caption(run, traj)
     except Exception:  # a figure is still worth drawing without its caption
         title = run.path.name
     return PlotData(frames, agents, *arrays, leader_changes=marks("leader"), faults=marks("simulate failure"),
                     recoveries=marks("simulate recovery"), views=report.node_views(run), title=title)
+
+
+def scenario_name(run: RunDir) -> str | None:
+    """The [scenario] name in the run's cluster.toml, if it ran one."""
+    import tomllib
+
+    try:
+        with open(run.config_file, "rb") as f:
+            return tomllib.load(f).get("scenario", {}).get("name")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+
+
+def caption(run: RunDir, traj) -> str:
+    """"Scenario F: 3 agents, goal law, leader control" -- agents counted in the final formation."""
+    s = run.settings()
+    _, final = report.final_state(traj)
+    members = sum(1 for v in final.values() if math.isfinite(v[2]) and math.isfinite(v[3]))
+    name = scenario_name(run)
+    head = f"Scenario {name}" if name else f"Run {run.path.name}"
+    return (f"{head}: {members} agent{'s' if members != 1 else ''} in the formation, {s.formation.law} law, "
+            f"{s.formation.control} control")
 
 
 def colour(agent: int) -> str:
@@ -99,20 +125,21 @@ def colour(agent: int) -> str:
 def final_positions(data: PlotData, ax, node_views: bool = False) -> None:
     """(a) Agents' final positions (dots) and goals (red ×); with node_views,
     every node's first and last view of every agent as circles."""
+    last_goals = _last_goals(data)
+    if len(last_goals):  # beneath the agents, and larger: a converged agent sits in its cross
+        ax.plot(last_goals[:, 0], last_goals[:, 1], "x", color="red", markersize=16, mew=1.5, alpha=0.7,
+                label="goal", zorder=2)
     for c, agent in enumerate(data.agents):
         r = _last_finite(data.x[:, c])
         if r is not None:
-            ax.plot(data.x[r, c], data.y[r, c], "o", color=colour(agent), markersize=8, label=f"agent {agent}",
-                    zorder=3)
-    last_goals = _last_goals(data)
-    if len(last_goals):
-        ax.plot(last_goals[:, 0], last_goals[:, 1], "x", color="red", markersize=10, mew=2, label="goal", zorder=4)
+            ax.plot(data.x[r, c], data.y[r, c], "o", color=colour(agent), markersize=7, label=f"agent {agent}",
+                    markeredgecolor="white", markeredgewidth=0.8, zorder=4)
     if node_views:
         _node_circles(data, ax)
     ax.set_title("(a) Final positions")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_aspect("equal", adjustable="datalim")
+    _square(ax)
     ax.grid(True, alpha=0.3)
     _legend(ax, data)
 
@@ -129,7 +156,7 @@ def trajectories(data: PlotData, ax) -> None:
     ax.set_title("(b) Trajectories")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_aspect("equal", adjustable="datalim")
+    _square(ax)
     ax.grid(True, alpha=0.3)
     _legend(ax, data, extra=[_proxy("^", "start"), _proxy("v", "end")])
 
@@ -145,7 +172,7 @@ def coordinates(data: PlotData, ax) -> None:
     ax.set_ylabel("Position")
     ax.grid(True, alpha=0.3)
     _legend(ax, data, extra=_mark_proxies(data) + [Line2D([], [], color="grey", ls="-", label="x"),
-                                                  Line2D([], [], color="grey", ls="--", label="y")])
+                                                  Line2D([], [], color="grey", ls="--", label="y")], outside=True)
 
 
 def errors(data: PlotData, ax) -> None:
@@ -158,7 +185,7 @@ def errors(data: PlotData, ax) -> None:
     ax.set_ylabel("Error ‖x_i − g_i‖")
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
-    _legend(ax, data, extra=_mark_proxies(data))
+    _legend(ax, data, extra=_mark_proxies(data), outside=True)
 
 
 PANELS = {
@@ -244,7 +271,13 @@ def _proxy(marker: str, label: str, colour: str = "black", **kw) -> Line2D:
     return Line2D([], [], marker=marker, color=colour, linestyle="none", label=label, **kw)
 
 
-def _legend(ax, data: PlotData, extra: list | None = None) -> None:
+def _square(ax) -> None:
+    """One unit of x as long as one of y, the box keeping its place (a square looks square)."""
+    ax.set_aspect("equal", adjustable="box")
+    ax.margins(0.12)
+
+
+def _legend(ax, data: PlotData, extra: list | None = None, outside: bool = False) -> None:
     handles, labels = ax.get_legend_handles_labels()
     if len(data.agents) > LEGEND_AGENTS:
         pairs = [(h, lab) for h, lab in zip(handles, labels) if not lab.startswith("agent ")]
@@ -252,7 +285,12 @@ def _legend(ax, data: PlotData, extra: list | None = None) -> None:
     for h in extra or []:
         handles.append(h)
         labels.append(h.get_label())
-    if handles:
+    if not handles:
+        return
+    if outside:  # right of the axes: over time, curves fill every corner
+        ax.legend(handles, labels, fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0, framealpha=0.8)
+    else:
         ax.legend(handles, labels, fontsize="small", loc="best", ncol=2 if len(handles) > 6 else 1, framealpha=0.8)
 
 

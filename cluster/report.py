@@ -1,8 +1,9 @@
 """A run's record: one timeline of events, one committed trajectory, one summary.
 
 Every process of a run writes what it saw to its own append-only CSV files
-(rafting/records.py), stamped with wall-clock unix time, so the files merge
-into one timeline by sorting on time_s.  Each node reports only what it saw
+(rafting/records.py), stamped with wall-clock unix time (wall_time), so the
+files merge into one timeline by sorting on it; the merged file's time_s
+counts seconds from the run's first row.  Each node reports only what it saw
 itself -- its own roles (`candidate`, `leader`, `stepdown`), and, while
 leading, the followers it found silent (`failure`) or heard again
 (`recovery`) -- and the supervisor reports what it injected (`simulate
@@ -85,7 +86,7 @@ class Event:
     """One row of an events.csv; `source` is the node whose file it came from
     (None: the supervisor's)."""
 
-    time_s: float
+    wall_time: float
     frame: int | None
     type: str
     node: int | None
@@ -94,19 +95,21 @@ class Event:
     detail: str
     source: int | None = None
 
-    def row(self) -> tuple:
+    def row(self, origin: float) -> tuple:
+        """The CSV row, time_s counted from `origin` (the run's first row)."""
         blank = lambda v: "" if v is None else v  # noqa: E731
-        return (f"{self.time_s:.6f}", blank(self.frame), self.type, blank(self.node), self.address,
+        return (f"{self.wall_time - origin:.6f}", f"{self.wall_time:.6f}", blank(self.frame), self.type, blank(self.node), self.address,
                 blank(self.term), self.detail)
 
 
 def read_events(path: Path, source: int | None = None) -> list[Event]:
-    """The complete rows of one events.csv (rows without a readable time are skipped)."""
+    """The complete rows of one events.csv (rows without a readable time are
+    skipped).  Files written before wall_time existed carried Unix time in time_s."""
     if not Path(path).is_file():
         return []
     out = []
     for r in read_rows(path):
-        t = as_float(r.get("time_s"))
+        t = as_float(r.get("wall_time")) if "wall_time" in r else as_float(r.get("time_s"))
         if t is None:
             log.warning("%s: skipping a row without a time: %r", path, r)
             continue
@@ -127,7 +130,7 @@ def collect_events(run: RunDir) -> list[Event]:
     for node in run.node_ids():
         events += read_events(run.node_dir(node) / "events.csv", node)
     # Stable sort: at equal times the supervisor's rows first, then by node id.
-    events.sort(key=lambda e: e.time_s)
+    events.sort(key=lambda e: e.wall_time)
     return _dedupe(events)
 
 
@@ -141,7 +144,8 @@ def merge_events(run: RunDir) -> list[Event]:
         else:
             _write_csv(kept, EVENT_FIELDS, [])
     events = collect_events(run)
-    _write_csv(run.events_file, EVENT_FIELDS, (e.row() for e in events))
+    origin = events[0].wall_time if events else 0.0
+    _write_csv(run.events_file, EVENT_FIELDS, (e.row(origin) for e in events))
     log.info("merged %d events into %s", len(events), run.events_file)
     return events
 
@@ -199,14 +203,14 @@ def events_table(run: RunDir, latex: bool = False, everything: bool = False) -> 
     and the time since the first row (s).  Fault rows add the node's address,
     as the paper names nodes by theirs."""
     events = collect_events(run)
-    t0 = events[0].time_s if events else 0.0
+    t0 = events[0].wall_time if events else 0.0
     header = ("type", "node", "term", "frame", "time_s")
     rows = []
     for e in events:
         if e.type in ROUTINE_TYPES and not everything:
             continue
         who = f"{_text(e.node)} ({e.address})" if e.type in FAULT_TYPES and e.address else _text(e.node)
-        rows.append((e.type, who, _text(e.term), _text(e.frame), f"{e.time_s - t0:.3f}"))
+        rows.append((e.type, who, _text(e.term), _text(e.frame), f"{e.wall_time - t0:.3f}"))
     right = (False, False, True, True, True)
     if latex:
         return _latex_table(header, rows, right)
@@ -356,9 +360,9 @@ def summary(run: RunDir, write: bool = True, events: list[Event] | None = None,
     run, law, control, agents (configured), radius, tolerance (TOLERANCE·radius);
     converged (the last frame's largest error below tolerance), final_max_error,
     frame_of_convergence (from it on every error stays below tolerance; null if
-    not converged), first_frame, frames (the last frame); elections (terms with
+    not converged), first_frame, frames (how many), last_frame; elections (terms with
     a leader), leaders ({term: [nodes]}), terms_with_two_leaders; failovers (one
-    per kill of the leader: node, term, time_s, frame, detail, new_leader,
+    per kill of the leader: node, term, wall_time, frame, detail, new_leader,
     new_term, to_leader_s, next_frame, to_next_frame_s, to_next_frame_bound_s,
     evidence) and failover_median_s ({to_leader, to_next_frame});
     commit_latency_ms ({count, p50, p90, p99, ...} or null); frames_per_second,
@@ -382,7 +386,7 @@ def summary(run: RunDir, write: bool = True, events: list[Event] | None = None,
     fails = failovers(events, traj, rate)
 
     out = {
-        "run": str(run.path),
+        "run": str(run.path.resolve()),  # absolute, however the run was started
         "law": formation.law,
         "control": formation.control,
         "agents": settings.cluster.agents,
@@ -392,7 +396,8 @@ def summary(run: RunDir, write: bool = True, events: list[Event] | None = None,
         "final_max_error": final_error,
         "frame_of_convergence": convergence_frame(traj, tol) if converged else None,
         "first_frame": min(traj.frames) if traj.frames else None,
-        "frames": last,
+        "frames": len(traj.frames),
+        "last_frame": last,
         "elections": len(leaders),
         "leaders": {str(t): nodes for t, nodes in leaders.items()},
         "terms_with_two_leaders": [t for t, nodes in leaders.items() if len(nodes) > 1],
@@ -435,7 +440,7 @@ def convergence_frame(traj: Trajectory, tol: float) -> int | None:
 def frame_rate(events: list[Event]) -> tuple[float | None, float | None]:
     """Frames per second between the first and the last row that names a frame
     (a node's start, at frame 0, to its stop at the last frame), and that wall time."""
-    stamped = [(e.time_s, e.frame) for e in events if e.frame is not None]
+    stamped = [(e.wall_time, e.frame) for e in events if e.frame is not None]
     if len(stamped) < 2:
         return None, None
     (t0, f0), (t1, f1) = min(stamped), max(stamped)
@@ -462,24 +467,24 @@ def failovers(events: list[Event], traj: Trajectory, rate: float | None) -> list
 
 
 def _failover(kill: Event, term: int, later: list[Event], traj: Trajectory, rate: float | None) -> dict:
-    entry = {"node": kill.node, "term": term, "time_s": kill.time_s, "frame": kill.frame, "detail": kill.detail,
+    entry = {"node": kill.node, "term": term, "wall_time": kill.wall_time, "frame": kill.frame, "detail": kill.detail,
              "new_leader": None, "new_term": None, "to_leader_s": None,
              "next_frame": None, "to_next_frame_s": None, "to_next_frame_bound_s": None, "evidence": None}
     elected = next((e for e in later if e.type == "leader"), None)
     if elected is None:
         return entry
     entry.update(new_leader=elected.node if elected.node is not None else elected.source, new_term=elected.term,
-                 to_leader_s=elected.time_s - kill.time_s)
+                 to_leader_s=elected.wall_time - kill.wall_time)
     if elected.frame is None:
         return entry
     nxt = elected.frame + 1
     if nxt not in traj.frames:
         return entry
     entry["next_frame"] = nxt
-    seen = next((e for e in later if e.time_s >= elected.time_s and e.frame is not None and e.frame >= nxt), None)
+    seen = next((e for e in later if e.wall_time >= elected.wall_time and e.frame is not None and e.frame >= nxt), None)
     if seen is None:
         return entry
-    bound = seen.time_s - kill.time_s
+    bound = seen.wall_time - kill.wall_time
     estimate = bound - ((seen.frame - nxt) / rate if rate else 0.0)
     entry.update(to_next_frame_bound_s=bound, to_next_frame_s=max(estimate, entry["to_leader_s"]),
                  evidence=f"{seen.type} by {'supervisor' if seen.source is None else f'node {seen.source}'} "

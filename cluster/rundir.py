@@ -47,7 +47,7 @@ class RunDir:
             while path.exists():
                 n += 1
                 path = root / f"{stamp}-{n}"
-        path = Path(path)
+        path = Path(path).resolve()  # a run's path is absolute, whoever started it
         if (path / "supervisor.pid").exists() and _alive(_read_int(path / "supervisor.pid")):
             raise RunDirError(f"{path} is in use by a running supervisor (pid {_read_int(path / 'supervisor.pid')})")
         if path.exists() and any((path / "nodes").glob("*/raft")):
@@ -67,10 +67,23 @@ class RunDir:
 
     @classmethod
     def open(cls, path: Path | None) -> "RunDir":
-        path = Path(path) if path is not None else DEFAULT_ROOT / "latest"
-        if not (path / "cluster.toml").is_file():
-            raise RunDirError(f"no run directory at {path} (no cluster.toml); start one with `rafting-cluster up`")
-        return cls(path.resolve())
+        """A run directory made by `up`/`run`, or one of nodes started by hand
+        (nodes/<id>/ data directories and a token, no cluster.toml: its
+        settings are the defaults, as the nodes' own were)."""
+        given = path is not None
+        path = Path(path) if given else DEFAULT_ROOT / "latest"
+        if (path / "cluster.toml").is_file() or _hand_started(path):
+            return cls(path.resolve())
+        where = (f"{path.absolute()}" if given else
+                 f"{path.absolute()} (runs are looked for in ./runs/latest of the current directory, "
+                 f"{Path.cwd()}; give --run-dir DIR for another)")
+        raise RunDirError(f"no run directory at {where}: no cluster.toml and no nodes/<id>/ "
+                          f"with a token; start a cluster with `rafting-cluster up`")
+
+    @property
+    def hand_started(self) -> bool:
+        """Nodes started by hand (README, "One node by hand"): no cluster.toml."""
+        return not self.config_file.is_file()
 
     # --- paths -----------------------------------------------------------------------
 
@@ -131,10 +144,27 @@ class RunDir:
             raise RunDirError(f"cannot read the cluster token: {exc}") from None
 
     def settings(self) -> Settings:
+        """The run's cluster.toml; for nodes started by hand, the settings the
+        lowest-numbered node wrote into its data directory (or the defaults)."""
+        path = self.config_file
+        if self.hand_started:
+            written = [self.node_dir(n) / "settings.toml" for n in self.node_ids()]
+            written = [p for p in written if p.is_file()]
+            if not written:
+                return Settings()
+            path = written[0]
         try:
-            return Settings.from_file(self.config_file)
+            return Settings.from_file(path)
         except SettingsError as exc:
             raise RunDirError(str(exc)) from None
+
+    def address(self, node_id: int) -> tuple[str, int]:
+        """Where node_id listens: what it wrote in its data directory, else the settings' rule."""
+        try:
+            host, port = (self.node_dir(node_id) / "address").read_text().strip().rsplit(":", 1)
+            return host, int(port)
+        except (OSError, ValueError):
+            return self.settings().address(node_id)
 
     def pid(self, node_id: int) -> int | None:
         return _read_int(self.node_dir(node_id) / "pid")
@@ -142,6 +172,10 @@ class RunDir:
     def supervisor_pid(self) -> int | None:
         pid = _read_int(self.supervisor_pid_file)
         return pid if pid and _alive(pid) else None
+
+
+def _hand_started(path: Path) -> bool:
+    return (path / "token").is_file() and any(p.name.isdigit() for p in (path / "nodes").glob("*"))
 
 
 def _read_int(path: Path) -> int | None:

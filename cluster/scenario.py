@@ -188,7 +188,8 @@ def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
     if expect.get("elections_only_after_faults"):
         allowed = 1 + _leader_losses(events)
         results.append((summary["elections"] <= allowed,
-                        f"{summary['elections']} elections for {allowed - 1} leader losses or hand-overs"))
+                        f"{_count(summary['elections'], 'election')}, at most {allowed} allowed: the first, and "
+                        f"one per leader loss or hand-over ({allowed - 1})"))
     rows = list(read_rows(run.positions_file)) if run.positions_file.exists() else []
     by_frame: dict[int, list[dict]] = defaultdict(list)
     for r in rows:
@@ -272,3 +273,8 @@ def _non_increasing(by_frame: dict) -> tuple[bool, str]:
                 worst = max(worst, err - prev[key][0])
             prev[key] = (err, goal)
     return worst <= 1e-12, f"errors never grow while goals stay put (largest growth {worst:.2e})"
+
+
+def _count(n: int, one: str, many: str | None = None) -> str:
+    """1 election, 2 elections, 0 leader losses."""
+    return f"{n} {one if n == 1 else (many or one + 's')}"

@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 
 from cluster.actions import Action, ActionError
+from cluster import outcome
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir, alive
 from rafting.net import AdminClient
@@ -48,6 +49,8 @@ class NodeProc:
     status: dict = field(default_factory=dict)
     client: AdminClient | None = None
     stopped: bool = False  # we stopped it on purpose (leave / down)
+    paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
+    left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
 
     @property
     def running(self) -> bool:
@@ -68,6 +71,7 @@ class Supervisor:
         self.events = EventLog(run.events_file)
         self.started = time.monotonic()
         self.stop_requested = asyncio.Event()
+        self.signalled: int | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if any
         self.leader: int | None = None
         self.term = 0
         self.frame = 0
@@ -87,7 +91,7 @@ class Supervisor:
         server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, self.stop_requested.set)
+            loop.add_signal_handler(sig, self._on_signal, sig)
         try:
             for node_id in range(s.agents):
                 self._start(node_id)
@@ -101,6 +105,10 @@ class Supervisor:
             if self.live and sys.stdout.isatty():
                 print()
         return 0
+
+    def _on_signal(self, sig: int) -> None:
+        self.signalled = sig
+        self.stop_requested.set()
 
     async def _main_loop(self) -> None:
         while not self.stop_requested.is_set():
@@ -150,7 +158,7 @@ class Supervisor:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
         check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
         node.proc = start_node(self.run_dir, node_id, join=join)
-        node.status, node.stopped = {}, False
+        node.status, node.stopped, node.paused = {}, False, False
         self.nodes[node_id] = node
         return node
 
@@ -207,9 +215,10 @@ class Supervisor:
             return
         self._last_line = now
         err = "-" if self.max_error is None else f"{self.max_error:.4f}"
-        up = sum(1 for n in self.nodes.values() if n.running)
+        members = [n for n in self.nodes.values() if not n.left]  # a node that left is not counted
+        up = sum(1 for n in members if n.running)
         line = (f"leader {self.leader if self.leader is not None else '-'}  term {self.term}  "
-                f"frame {self.frame}  max error {err}  nodes up {up}/{len(self.nodes)}")
+                f"frame {self.frame}  max error {err}  nodes up {up}/{len(members)}")
         print(f"\r{line:<78}" if tty else line, end="" if tty else "\n", flush=True)
 
     def _record(self, kind: str, node: int | None, detail: str = "") -> None:
@@ -229,7 +238,7 @@ class Supervisor:
                 log.error("%s: %s", action.describe(), exc)
 
     def resolve(self, target) -> int:
-        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped)
+        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped and not n.paused)
         if isinstance(target, int):
             if target not in self.nodes and target >= self.settings.cluster.agents:
                 raise ActionError(f"no node {target} in this cluster")
@@ -254,12 +263,13 @@ class Supervisor:
         """Carry out one action now; says what was done, and to whom."""
         do = action.do
         if do == "join":
+            joins = []
             for _ in range(action.count):
                 new_id = max(self.nodes) + 1
                 self._start(new_id, join=True)
                 self._record("join", new_id, "process started outside the cluster")
-                self._spawn(self._join(new_id))
-            return {"done": f"joining {action.count} node(s)", "node": new_id}
+                joins.append(self._spawn(self._join(new_id)))
+            return {"done": f"joining {action.count} node(s)", "node": new_id, "_task": self._spawn(_first_error(joins))}
         if do == "heal":
             self._spawn(self._admin_all({"op": "heal"}))
             self._record("heal", None)
@@ -274,6 +284,9 @@ class Supervisor:
             return {"done": "partitioned", "node": None}
         node_id = self.resolve(action.node)
         node = self.nodes.get(node_id)
+        if node is not None and node.left:
+            raise ActionError(f"node {node_id} left the cluster: a node that left is gone "
+                              f"(`join` brings a new one)")
         if do == "restart":
             if node is not None and node.running:
                 raise ActionError(f"node {node_id} is running; kill it first")
@@ -286,32 +299,45 @@ class Supervisor:
             sig = signal.SIGSTOP if do == "pause" else getattr(signal, f"SIG{action.signal}")
             if sig == signal.SIGCONT:
                 self._record("simulate recovery", node_id, "SIGCONT")
+            elif sig == signal.SIGSTOP:
+                node.paused = True
+                self._record("simulate failure", node_id, "SIGSTOP")
             else:
                 self._record("simulate failure", node_id, signal.Signals(sig).name)
             if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
                 self.last_killed = node_id
+            node.paused = sig == signal.SIGSTOP or (node.paused and sig != signal.SIGCONT)
             _signal(node.proc.pid, sig)
             return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
         if do == "resume":
+            node.paused = False
             _signal(node.proc.pid, signal.SIGCONT)
             self._record("simulate recovery", node_id, "SIGCONT")
             return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":
             if self.leader is None or self.leader == node_id:
                 raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
-            self._spawn(self._admin(self.leader, {"op": "transfer", "target": node_id}))
-            self._record("transfer", node_id, f"leadership from {self.leader}")
-            return {"done": f"transferring leadership to {node_id}", "node": node_id}
+            if node.paused:
+                raise ActionError(f"cannot transfer to {node_id}: it is paused (SIGSTOP); resume it first")
+            task = self._spawn(self._transfer(self.leader, node_id))
+            return {"done": f"transferring leadership to {node_id}", "node": node_id, "_task": task}
         if do == "leave":
             self._record("leave", node_id, "leaving the formation and the cluster")
-            self._spawn(self._leave(node_id))
-            return {"done": f"node {node_id} leaving", "node": node_id}
+            return {"done": f"node {node_id} leaving", "node": node_id, "_task": self._spawn(self._leave(node_id))}
         raise ActionError(f"cannot {do}")
 
-    def _spawn(self, coro) -> None:
+    def _spawn(self, coro) -> asyncio.Task:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return task
+
+    async def _transfer(self, leader: int, target: int) -> dict:
+        """Ask the leader to hand over; the `transfer` row is written only when it agreed."""
+        answer = await self._admin(leader, {"op": "transfer", "target": target})
+        if "error" not in answer:
+            self._record("transfer", target, f"leadership from {leader}")
+        return answer
 
     async def _admin(self, node_id: int, request: dict) -> dict:
         client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)
@@ -339,7 +365,8 @@ class Supervisor:
             await asyncio.sleep(0.05)
         raise ActionError(f"{request['op']} failed: {answer.get('error')}")
 
-    async def _join(self, node_id: int) -> None:
+    async def _join(self, node_id: int) -> str | None:
+        """Returns None once node_id is a voter in the formation, else why not."""
         try:
             # The formation grows at once (the leader moves the new agent from
             # this frame on); the Raft membership follows as it catches up.
@@ -357,18 +384,30 @@ class Supervisor:
         except ActionError as exc:
             self.errors.append(f"join {node_id}: {exc}")
             log.error("join %d: %s", node_id, exc)
+            return str(exc)
+        return None
 
-    async def _leave(self, node_id: int) -> None:
+    async def _leave(self, node_id: int) -> str | None:
+        """Returns None once node_id is out of the configuration and stopped, else why not."""
+        error = None
+        node = self.nodes[node_id]
         try:
             await self._on_leader({"op": "leave_formation", "id": node_id})
             await self._on_leader({"op": "remove", "id": node_id})
+            node.left = True  # out of the configuration: gone for good
+            (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
         except ActionError as exc:
             self.errors.append(f"leave {node_id}: {exc}")
-        node = self.nodes[node_id]
+            error = str(exc)
         await asyncio.sleep(0.5)  # let it learn that its removal is committed
         if node.running:
             node.stopped = True
+            _signal(node.proc.pid, signal.SIGCONT)
             _signal(node.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        while node.running and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        return error or (f"node {node_id} did not stop on SIGTERM" if node.running else None)
 
     # --- the control socket ------------------------------------------------------------------
 
@@ -378,6 +417,8 @@ class Supervisor:
                 try:
                     request = json.loads(line)
                     answer = self._control(request)
+                    if asyncio.iscoroutine(answer):
+                        answer = await answer
                 except (ValueError, ActionError, LaunchError) as exc:
                     answer = {"error": str(exc)}
                 writer.write(json.dumps(answer).encode() + b"\n")
@@ -394,10 +435,21 @@ class Supervisor:
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
-                    "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running}
+                    "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
+                                          "paused": n.paused, "left": n.left}
                               for n in self.nodes.values()}}
-        action = Action.from_dict({k: v for k, v in request.items() if k != "verb"} | {"do": verb}, "request")
-        return {"ok": True} | self.perform(action)
+        action = Action.from_dict({k: v for k, v in request.items() if k not in ("verb", "wait")} | {"do": verb},
+                                  "request")
+        reply = {"ok": True} | self.perform(action)
+        if not request.get("wait", True):
+            reply.pop("_task", None)
+            return reply
+        return outcome.outcome(self, action, reply)  # answered once it happened (or not)
+
+
+async def _first_error(tasks: list) -> str | None:
+    errors = [e for e in await asyncio.gather(*tasks) if e]
+    return "; ".join(errors) or None
 
 
 def _signal(pid: int, sig: int) -> None:

@@ -434,8 +434,8 @@ class Agent:
         now = time.monotonic()
         if now - self._latency_cache[0] >= 1.0 or self._latency_cache[1].get("count", 0) == 0:
             ms = sorted(x * 1000 for x in self._latencies)
-            summary = {"count": len(ms), "p50": statistics.median(ms),
-                       "p99": ms[min(len(ms) - 1, int(len(ms) * 0.99))]} if ms else {}
+            pick = lambda q: ms[min(len(ms) - 1, int(len(ms) * q))]  # noqa: E731
+            summary = {"count": len(ms), "p50": statistics.median(ms), "p90": pick(0.9), "p99": pick(0.99)} if ms else {}
             self._latency_cache = (now, summary)
         return self._latency_cache[1]
 

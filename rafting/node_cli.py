@@ -52,8 +52,9 @@ def load_settings(args) -> Settings:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="rafting-node", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    summary, _, rest = __doc__.partition("\n\n")  # the summary once, the rest after the options
+    parser = argparse.ArgumentParser(prog="rafting-node", description=summary.replace("`", ""),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=rest)
     parser.add_argument("--id", type=int, required=True, help="this node's id (its agent's number)")
     parser.add_argument("--data-dir", type=Path, required=True, help="where the node keeps its log and CSV files")
     parser.add_argument("--token-file", help="file holding the cluster token (else $RAFTING_TOKEN)")
@@ -74,7 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         settings = load_settings(args)
     except SettingsError as exc:
         parser.error(str(exc))
+    founders = sorted(args.peers) if args.peers else list(range(settings.cluster.agents))
+    has_state = (args.data_dir / "raft").is_dir() and any((args.data_dir / "raft").iterdir())
+    if args.id not in founders and not args.join and not has_state:
+        # Not a founder, never joined, not told to join: it would wait forever
+        # for a leader that will never add it.
+        parser.error(f"node {args.id} is not a founding member (founders: {_span(founders)}) and has no "
+                     f"state in {args.data_dir}: give --join to start outside the cluster and wait for the "
+                     f"leader to add it, or --agents {args.id + 1} to found a cluster it belongs to")
     token = read_token(args)
+    describe(args.data_dir, args.id, settings, args.peers)
     agent = Agent(args.id, settings, args.data_dir, token, peers=args.peers, join=args.join,
                   parent_pid=args.exit_with_parent)
     try:
@@ -83,6 +93,20 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:  # pragma: no cover - uvloop is a dependency, but not on every platform
         runner = asyncio.run
     return runner(agent.run())
+
+
+def describe(data_dir: Path, node_id: int, settings: Settings, peers) -> None:
+    """pid, address and settings.toml in the data directory, so that a node
+    started by hand can be inspected (`rafting-cluster status --run-dir DIR`)."""
+    host, port = (peers or {}).get(node_id) or settings.address(node_id)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    (data_dir / "pid").write_text(f"{os.getpid()}\n")
+    (data_dir / "address").write_text(f"{host}:{port}\n")
+    (data_dir / "settings.toml").write_text(settings.to_toml())
+
+
+def _span(ids: list[int]) -> str:
+    return f"{ids[0]}..{ids[-1]}" if ids and ids == list(range(ids[0], ids[-1] + 1)) else ", ".join(map(str, ids))
 
 
 if __name__ == "__main__":

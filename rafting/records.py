@@ -15,7 +15,9 @@ import time
 from pathlib import Path
 from typing import Iterable, Iterator
 
-EVENT_FIELDS = ("time_s", "frame", "type", "node", "address", "term", "detail")
+EVENT_FIELDS = ("time_s", "wall_time", "frame", "type", "node", "address", "term", "detail")
+"""time_s: seconds since the file's first row (in a run's merged events.csv, since
+the run's first row); wall_time: Unix time, which orders the rows of several files."""
 APPLIED_FIELDS = ("index", "term", "kind", "digest")
 POSITION_FIELDS = ("frame", "agent", "x", "y", "goal_x", "goal_y", "error")
 
@@ -83,13 +85,35 @@ def read_rows(path: Path) -> Iterator[dict[str, str]]:
 
 
 class EventLog(CsvLog):
-    """events.csv: what a process saw happen, stamped with wall-clock time so
-    that the files of several processes merge into one timeline."""
+    """events.csv: what a process saw happen, stamped with wall-clock time
+    (wall_time) so that the files of several processes merge into one
+    timeline, and with time_s, the seconds since the file's first row (a
+    process that restarts and appends keeps counting from the same origin)."""
 
     def __init__(self, path: Path) -> None:
         super().__init__(path, EVENT_FIELDS)
+        self.origin = _first_wall_time(self.path)
 
     def write(self, kind: str, frame: int | None, node: int | None, address: str, term: int | None,
               detail: str = "") -> None:
-        super().write((f"{time.time():.6f}", "" if frame is None else frame, kind,
+        now = time.time()
+        if self.origin is None:
+            self.origin = now
+        super().write((f"{now - self.origin:.6f}", f"{now:.6f}", "" if frame is None else frame, kind,
                        "" if node is None else node, address, "" if term is None else term, detail))
+
+
+def _first_wall_time(path: Path) -> float | None:
+    """The wall_time of a file's first complete row (None: no row yet, or an old file without the column)."""
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            header, first = f.readline(), f.readline()
+    except OSError:
+        return None
+    if not first.endswith("\n"):
+        return None
+    try:
+        row = dict(zip(next(csv.reader([header])), next(csv.reader([first]))))
+        return float(row["wall_time"])
+    except (KeyError, ValueError, StopIteration):
+        return None

@@ -50,7 +50,7 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def events(c: Cluster, node: int, kind: str, after: float) -> list[dict]:
-    return [r for r in c.rows(node, "events.csv") if r["type"] == kind and float(r["time_s"]) >= after]
+    return [r for r in c.rows(node, "events.csv") if r["type"] == kind and float(r["wall_time"]) >= after]
 
 
 def caught_up(c: Cluster, leader: int) -> bool:
@@ -67,8 +67,8 @@ def restart_round(c: Cluster, node: int) -> dict:
     first = c.wait_until(lambda: events(c, node, "first-append", popen), f"node {node}'s first-append", 20)[0]
     start = events(c, node, "start", popen)[0]
     own = float(re.match(r"([\d.]+) ms after start", first["detail"])[1])
-    return {"to_first_append": (float(first["time_s"]) - popen) * 1000,
-            "to_start_event": (float(start["time_s"]) - popen) * 1000, "own": own}
+    return {"to_first_append": (float(first["wall_time"]) - popen) * 1000,
+            "to_start_event": (float(start["wall_time"]) - popen) * 1000, "own": own}
 
 
 async def watch_failover(c: Cluster, survivors: list[int], old_term: int, frame: int, poll: float,
@@ -115,7 +115,7 @@ def failover_round(c: Cluster, poll: float) -> dict:
     c.kill(leader, signal.SIGKILL)
     t_leader, t_frame = asyncio.run(watch_failover(c, survivors, st["term"], st["frame"], poll))
     c.procs[leader].wait(5)
-    elected = [float(r["time_s"]) for i in survivors for r in events(c, i, "leader", wall)]
+    elected = [float(r["wall_time"]) for i in survivors for r in events(c, i, "leader", wall)]
     out = {"killed": leader, "leader_polled": t_leader and t_leader * 1000, "frame": t_frame and t_frame * 1000,
            "leader_event": (min(elected) - wall) * 1000 if elected else None}
     c.start_node(leader)

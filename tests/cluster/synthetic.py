@@ -57,7 +57,7 @@ def write_events(run: RunDir, node: int | None, rows) -> None:
 def event(after_s: float, frame, kind: str, node, term, detail: str = "") -> tuple:
     address = "" if node is None else f"127.0.0.1:{4321 + node}"
     blank = lambda v: "" if v is None else v  # noqa: E731
-    return (f"{T0 + after_s:.6f}", blank(frame), kind, blank(node), address, blank(term), detail)
+    return (f"{after_s:.6f}", f"{T0 + after_s:.6f}", blank(frame), kind, blank(node), address, blank(term), detail)
 
 
 def write_csv(path: Path, columns, rows) -> None:

@@ -46,12 +46,12 @@ def test_merge_without_supervisor_rows_is_idempotent_too(run):
 
 def test_merged_rows_are_time_ordered_with_every_writer(run):
     events = report.merge_events(run)
-    times = [e.time_s for e in events]
+    times = [e.wall_time for e in events]
     assert times == sorted(times)
     assert {e.source for e in events} == {None, 0, 1, 2}
     rows = list(read_rows(run.events_file))
     assert len(rows) == len(events)
-    assert rows[0]["type"] == "start" and float(rows[0]["time_s"]) == pytest.approx(T0)
+    assert rows[0]["type"] == "start" and float(rows[0]["wall_time"]) == pytest.approx(T0)
 
 
 def test_a_failure_reported_again_by_the_next_leader_is_kept_once(run):
@@ -67,7 +67,7 @@ def test_a_recovery_is_kept_once_and_a_new_failure_after_a_restart_is_kept(run):
         (7.0, 60, "failure", 0, 3, "silent for an election timeout"),
     ])
     events = report.collect_events(run)
-    assert [(e.type, round(e.time_s - T0, 2)) for e in events if e.type in ("failure", "recovery")] == [
+    assert [(e.type, round(e.wall_time - T0, 2)) for e in events if e.type in ("failure", "recovery")] == [
         ("failure", 4.95), ("recovery", 6.15), ("failure", 7.0)]
 
 
@@ -120,7 +120,7 @@ def test_summary_of_a_converged_run(run):
     s = report.finish(run)
     on_disk = json.loads(run.summary_file.read_text())
     assert on_disk == json.loads(json.dumps(s))
-    assert s["converged"] is True and s["frames"] == 80 and s["polygon_order"] == 3
+    assert s["converged"] is True and s["frames"] == 81 and s["last_frame"] == 80 and s["polygon_order"] == 3
     # Goal tracking from a seeded start: the worst error shrinks by 0.9 a frame.
     e0 = max(float(r["error"]) for r in read_rows(run.positions_file) if r["frame"] == "0")
     expected = math.ceil(math.log(s["tolerance"] / e0) / math.log(0.9))
@@ -194,5 +194,5 @@ def test_events_table_of_a_run_still_going_leaves_the_files_alone(run):
 
 def test_rows_without_time_are_skipped(run):
     with open(run.events_file, "a") as f:
-        f.write(",3,exit,1,,,\n")
-    assert all(e.time_s >= T0 for e in report.collect_events(run))
+        f.write(",,3,exit,1,,,\n")  # neither time_s nor wall_time
+    assert all(e.wall_time >= T0 for e in report.collect_events(run))

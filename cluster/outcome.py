@@ -1,0 +1,100 @@
+"""What a verb asked for, and whether it happened.
+
+The supervisor carries out a verb from another shell at once (`perform`) and
+then, before it answers, waits -- within a bound -- for the outcome to be
+visible: a killed process gone, a paused one stopped, a restarted node
+answering, the leadership with the node it was handed to, a joined node a
+voter, a node that left stopped.  The answer says which; a verb exits 0 only
+when it happened (`{"error": reason}` otherwise).  A scenario's schedule
+does not wait: it reads its outcome off the run afterwards.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+
+from cluster import process
+from cluster.actions import Action, ActionError
+
+BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
+            "leave": 15.0}
+"""How long each verb waits for its outcome before it reports failure."""
+
+
+async def outcome(sup, action: Action, reply: dict) -> dict:
+    """Wait for `action` (already performed; `reply` is what perform said) to
+    take effect; return the reply with `done` saying what happened, or raise
+    ActionError with the reason it did not."""
+    bound = BOUNDS_S.get(action.do)
+    if bound is None:
+        return reply
+    node_id = reply.get("node")
+    node = sup.nodes.get(node_id)
+    task = reply.pop("_task", None)
+    deadline = time.monotonic() + bound
+
+    async def until(predicate, poll: float = 0.02) -> bool:
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            await asyncio.sleep(poll)
+        return predicate()
+
+    pid = node.proc.pid if node is not None and node.proc is not None else None
+    if action.do == "kill" and action.signal == "STOP" or action.do == "pause":
+        if not await until(lambda: process.state(pid) == process.STOPPED):
+            raise ActionError(f"node {node_id} (pid {pid}) is not stopped {bound:g} s after SIGSTOP")
+        return reply | {"done": f"paused {node_id} (pid {pid}, SIGSTOP): it is stopped"}
+    if action.do == "kill" and action.signal == "CONT" or action.do == "resume":
+        if not await until(lambda: process.state(pid) != process.STOPPED):
+            raise ActionError(f"node {node_id} (pid {pid}) is still stopped {bound:g} s after SIGCONT")
+        return reply | {"done": f"resumed {node_id} (pid {pid}, SIGCONT): it runs"}
+    if action.do == "kill":
+        if not await until(lambda: not node.running):
+            raise ActionError(f"node {node_id} (pid {pid}) still runs {bound:g} s after SIG{action.signal}")
+        code = node.proc.returncode
+        how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
+        return reply | {"done": f"node {node_id} (pid {pid}) is gone: {how}"}
+    if action.do == "restart":
+        while time.monotonic() < deadline and node.running:
+            await sup._status(node)
+            if node.status:
+                return reply | {"done": f"restarted {node_id} (pid {pid}): it answers, "
+                                        f"{node.status.get('role')} in term {node.status.get('term')}"}
+            await asyncio.sleep(0.05)
+        why = "it exited" if not node.running else "it does not answer"
+        raise ActionError(f"node {node_id} (pid {pid}) was started but {why} after {bound:g} s; "
+                          f"see {sup.run_dir.node_dir(node_id) / 'node.log'}")
+    if action.do == "transfer":
+        answer = await _task_result(task, deadline)
+        if answer is None:
+            raise ActionError(f"transfer to {node_id}: the leader did not answer within {bound:g} s")
+        if "error" in answer:
+            raise ActionError(f"transfer to {node_id} refused by the leader: {answer['error']}")
+        if not await until(lambda: sup.leader == node_id):
+            state = process.state(pid)
+            why = {process.STOPPED: "it is paused (SIGSTOP)", process.GONE: "it is not running"}.get(
+                state, f"the leader is {sup.leader if sup.leader is not None else 'unknown'}")
+            raise ActionError(f"node {node_id} did not become leader within {bound:g} s: {why}")
+        return reply | {"done": f"leadership moved to {node_id} (term {sup.term})"}
+    if action.do in ("join", "leave"):
+        error = await _task_result(task, deadline, default="timed out")
+        if error == "timed out":
+            raise ActionError(f"{action.do} {node_id}: not finished within {bound:g} s")
+        if error:
+            raise ActionError(f"{action.do} {node_id}: {error}")
+        if action.do == "join":
+            return reply | {"done": f"node {node_id} joined: a voter and in the formation"}
+        return reply | {"done": f"node {node_id} left the formation and the cluster, and stopped"}
+    return reply
+
+
+async def _task_result(task, deadline: float, default=None):
+    if task is None:
+        return default
+    try:
+        return await asyncio.wait_for(asyncio.shield(task), max(0.0, deadline - time.monotonic()))
+    except asyncio.TimeoutError:
+        return default

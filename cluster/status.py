@@ -1,0 +1,127 @@
+"""`rafting-cluster status`: every node's state, asked of all nodes at once.
+
+Each node is asked over its admin port at the same moment and given at most
+`BOUND_S` to answer, so `status` answers within that bound (plus the time to
+start) however many nodes hang; every row says how long after the first
+question its answer came (`age_ms`), so rows read at different moments are
+marked as such.  A node that does not answer says why: its process is gone,
+stopped (SIGSTOP: the kernel still accepts its connections, nobody reads
+them), the connection was refused, or no answer came within the bound.  A node
+that left the cluster is shown as left and is not counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+from cluster import process
+from cluster.rundir import RunDir
+from rafting.net import AdminClient
+from rafting.net.errors import HandshakeError
+
+BOUND_S = 0.5
+"""How long status waits for any one node (all are asked at once)."""
+
+FIELDS = ("role", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error", "latency_ms")
+"""What a row takes from the node's own status."""
+
+COLUMNS = (  # (header, width, right-aligned, row -> text); a new column is one more line
+    ("id", 3, True, lambda r: str(r["id"])),
+    ("address", 16, False, lambda r: r["address"]),
+    ("pid", 7, True, lambda r: _dash(r.get("pid"))),
+    ("state", 8, False, lambda r: r["state"]),
+    ("role", 9, False, lambda r: r.get("role") or "-"),
+    ("term", 4, True, lambda r: _dash(r.get("term"))),
+    ("leader", 6, True, lambda r: _dash(r.get("leader"))),
+    ("commit", 7, True, lambda r: _dash(r.get("commit"))),
+    ("applied", 7, True, lambda r: _dash(r.get("applied"))),
+    ("frame", 6, True, lambda r: _dash(r.get("frame"))),
+    ("age_ms", 6, True, lambda r: _dash(r.get("age_ms"))),
+    ("why", 0, False, lambda r: r.get("why") or ""),
+)
+
+
+def snapshot(run: RunDir, addresses: dict[int, tuple[str, int]], cluster_id: str, token: str,
+             bound: float = BOUND_S) -> list[dict]:
+    """One row per node (see the module docstring), all asked at once."""
+    return asyncio.run(_snapshot(run, addresses, cluster_id, token, bound))
+
+
+async def _snapshot(run, addresses, cluster_id, token, bound) -> list[dict]:
+    began = time.monotonic()
+    return list(await asyncio.gather(*(_row(run, n, addr, cluster_id, token, bound, began)
+                                       for n, addr in sorted(addresses.items()))))
+
+
+async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began) -> dict:
+    pid = run.pid(node_id)
+    row = {"id": node_id, "address": f"{addr[0]}:{addr[1]}", "pid": pid}
+    left = run.node_dir(node_id) / "left"
+    state = process.state(pid) if pid else None
+    if left.exists() and state in (None, process.GONE):
+        return row | {"alive": False, "state": "left", "why": "left the cluster"}
+    try:
+        async with AdminClient(addr, cluster_id, token, timeout=bound) as client:
+            st = await client.request({"op": "status"})
+    except Exception as exc:  # noqa: BLE001 - every failure is a reason to show
+        state = process.state(pid) if pid else None
+        row |= {"alive": state not in (process.GONE, process.ZOMBIE) if pid else None,
+                "state": {None: "unknown", process.RUNNING: "running", process.STOPPED: "stopped",
+                          process.ZOMBIE: "exited", process.GONE: "exited"}[state],
+                "why": _why(exc, state, bound)}
+        return row
+    row |= {k: st.get(k) for k in FIELDS}
+    row |= {"pid": pid or st.get("pid"), "alive": True, "state": "running",
+            "age_ms": round((time.monotonic() - began) * 1000)}
+    if left.exists():
+        row["state"] = "leaving"
+    return row
+
+
+def _why(exc: Exception, state: str | None, bound: float) -> str:
+    if state == process.GONE:
+        return "process gone"
+    if state == process.ZOMBIE:
+        return "process exited"
+    cause = exc.__context__ or exc
+    if state == process.STOPPED:
+        return f"stopped (SIGSTOP): no answer within {bound:g} s"
+    if isinstance(cause, ConnectionRefusedError) or "refused" in str(exc).lower():
+        return "connection refused"
+    if isinstance(cause, (TimeoutError, asyncio.TimeoutError)) or "timeout" in str(exc).lower():
+        return f"timeout: no answer within {bound:g} s"
+    if isinstance(cause, HandshakeError):
+        return f"refused the handshake: {cause}"
+    return str(exc)
+
+
+def members(rows: list[dict]) -> list[dict]:
+    """The rows of nodes that are still part of the cluster (not left)."""
+    return [r for r in rows if r["state"] != "left"]
+
+
+def table(rows: list[dict], bound: float = BOUND_S) -> str:
+    head = "  ".join(_cell(h, w, right) for h, w, right, _ in COLUMNS).rstrip()
+    lines = [head] + ["  ".join(_cell(f(r), w, right) for _, w, right, f in COLUMNS).rstrip() for r in rows]
+    kept = members(rows)
+    answered = [r for r in kept if r.get("role")]
+    leaders = sorted({r["leader"] for r in answered if r.get("leader") is not None})
+    left = len(rows) - len(kept)
+    lines.append(f"{len(answered)}/{len(kept)} nodes answered within {bound:g} s"
+                 + (f"; {left} left the cluster" if left else "")
+                 + (f"; leader {', '.join(map(str, leaders))}" if leaders else "; no leader known"))
+    return "\n".join(lines)
+
+
+def dumps(rows: list[dict]) -> str:
+    return json.dumps(rows, indent=2)
+
+
+def _cell(text: str, width: int, right: bool) -> str:
+    return text.rjust(width) if right else text.ljust(width)
+
+
+def _dash(value) -> str:
+    return "-" if value is None else str(value)
