@@ -66,9 +66,10 @@ def leadership(events: list[report.Event]) -> list[tuple[int, int, int]]:
             if e.type == "leader" and e.frame is not None and e.term is not None]
 
 
-def picks(frames: np.ndarray, must: set[int], limit: int = MAX_FRAMES) -> list[int]:
-    """Row indexes to draw: evenly spaced, at most `limit`, always the first,
-    the last and those of the frames in `must`."""
+def picks(frames: np.ndarray, must: set[int], limit: int | None = None) -> list[int]:
+    """Row indexes to draw: evenly spaced, at most `limit` (MAX_FRAMES) of
+    them, plus always the first, the last and those of the frames in `must`."""
+    limit = limit or MAX_FRAMES
     n = len(frames)
     step = max(1, math.ceil(n / limit))
     rows = set(range(0, n, step)) | {n - 1}

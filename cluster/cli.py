@@ -219,7 +219,7 @@ CONTROL_TIMEOUT_S = 60.0
 
 def _control(run: RunDir, request: dict, timeout: float = CONTROL_TIMEOUT_S) -> dict:
     if run.supervisor_pid() is None:
-        raise CliError(_no_supervisor(run))
+        raise Failed(_no_supervisor(run))
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.settimeout(timeout)

@@ -45,3 +45,96 @@ def test_every_nodes_view_can_be_drawn_in_panel_a(run):
 def test_a_run_without_frames_draws_nothing(tmp_path):
     run, _, _ = build_run(tmp_path / "run", frames=0, nodes=0)
     assert plots.draw_all(run) == []
+
+
+# --- issue 11, item 14: figures people would rather look at -------------------------------------
+
+
+def _panels(data):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12.8, 9.6), layout="constrained")
+    axes = fig.subplots(2, 2).flat
+    for ax, panel in zip(axes, plots.PANELS.values()):
+        plots._draw(panel, data, ax, False)
+    fig.canvas.draw() if hasattr(fig.canvas, "draw") else None
+    return fig, fig.axes
+
+
+def test_panels_a_and_b_keep_one_scale_for_x_and_y(run):
+    fig, (a, b, c, d) = _panels(plots.load(run))
+    for ax in (a, b):
+        assert ax.get_aspect() == 1.0 and ax.get_adjustable() == "box"
+
+
+def test_the_goal_marker_lies_beneath_the_agents_dots(run):
+    _, (a, *_) = _panels(plots.load(run))
+    goal = next(line for line in a.get_lines() if line.get_label() == "goal")
+    agents = [line for line in a.get_lines() if line.get_label().startswith("agent ")]
+    assert agents and all(line.get_zorder() > goal.get_zorder() for line in agents)
+    assert goal.get_markersize() > max(line.get_markersize() for line in agents)  # the dot sits inside its cross
+
+
+def test_the_legends_over_time_sit_outside_the_axes(run):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig, (_, _, c, d) = _panels(plots.load(run))
+    FigureCanvasAgg(fig).draw()
+    for ax in (c, d):
+        box = ax.get_legend().get_window_extent()
+        assert box.x0 >= ax.get_window_extent().x1  # right of the axes: it covers no curve
+
+
+def test_the_title_names_the_scenario_and_counts_the_agents_in_the_formation(run):
+    with open(run.config_file, "a") as f:
+        f.write('\n[scenario]\nname = "F"\nframes = 80\n')
+    assert plots.load(run).title.startswith("Scenario F: 3 agents in the formation")
+
+
+def test_an_agent_that_left_is_not_counted_in_the_title(tmp_path):
+    import math
+
+    run, positions, _ = build_run(tmp_path / "run", agents=3, frames=20)
+    rows = [r for f in sorted(positions) for r in positions[f]]
+    last = max(positions)
+    # agent 2 out of the formation in the last frame: no goal (NaN), as a node that left is written
+    rows = [r if not (r[0] == last and r[1] == 2) else (r[0], r[1], r[2], r[3], math.nan, math.nan, math.nan)
+            for r in rows]
+    from tests.cluster.synthetic import write_positions
+    for node in range(3):
+        write_positions(run, node, rows)
+    assert "2 agents in the formation" in plots.load(run).title
+
+
+# --- item 15: the formation as a film -------------------------------------------------------------
+
+
+def test_animate_writes_a_gif_with_the_leader_the_events_and_the_frame(run, monkeypatch):
+    from PIL import Image
+
+    from cluster import animate
+
+    monkeypatch.setattr(animate, "MAX_FRAMES", 12)  # a short film is enough to see the code path
+    marks = animate.happenings(report.collect_events(run))
+    assert [(h.frame, h.node, h.down) for h in marks] == [(35, 0, True), (50, 0, False)]
+    data = plots.load(run)
+    rows = animate.picks(data.frames, {35, 50})
+    assert len(rows) <= 14 and {int(data.frames[r]) for r in rows} >= {0, 35, 50, 80}
+    written = animate.write(run, data)
+    gif = run.figures / "formation.gif"
+    assert written[0] == gif and gif.stat().st_size < 2_000_000
+    with Image.open(gif) as im:
+        assert len(rows) <= im.n_frames <= len(rows) + 1  # one picture a sampled frame (+ the initial draw)
+        im.seek(0)
+        first = im.convert("RGB").copy()
+        im.seek(im.n_frames - 1)
+        assert first.tobytes() != im.convert("RGB").tobytes()  # the agents moved
+
+
+def test_plot_animate_from_the_command_line(run, capsys, monkeypatch):
+    from cluster import animate
+    from cluster.cli import main
+
+    monkeypatch.setattr(animate, "MAX_FRAMES", 6)
+    assert main(["plot", str(run.path), "--animate"]) == 0
+    assert "formation.gif" in capsys.readouterr().out
