@@ -515,7 +515,9 @@ def cmd_chaos(args) -> int:
     if run.supervisor_pid() is None:
         raise CliError(_no_supervisor(run) + "; chaos needs a running cluster (`rafting-cluster up --detach`)")
     rng = random.Random(args.seed)
-    agents = len(run.node_ids())
+    info = _control(run, {"verb": "info"})
+    members = sorted(int(n) for n, v in info["nodes"].items() if not v.get("left"))  # a node that left is gone
+    agents = len(members)
     down: list[int] = []
     paused: list[int] = []
     injected = failed = 0
@@ -524,7 +526,7 @@ def cmd_chaos(args) -> int:
         time.sleep(rng.uniform(0.2, 1.0) / args.rate)
         if run.supervisor_pid() is None:
             raise Failed(f"the supervisor of {run.path} is gone; chaos stops after {injected} fault(s)")
-        live = [n for n in run.node_ids() if n not in down and n not in paused]
+        live = [n for n in members if n not in down and n not in paused]
         choices = ["restart"] * bool(down) + ["resume"] * bool(paused)
         if len(live) - 1 > agents // 2:
             choices += ["kill-leader", "kill-follower", "pause"]

@@ -273,3 +273,61 @@ def test_the_election_expectation_reads_in_plain_words(tmp_path):
                             expect={"elections_only_after_faults": True})
     lines = [line for _, line in scenario.judge(scn, run) if "election" in line]
     assert lines == ["1 election, at most 1 allowed: the first, and one per leader loss or hand-over (0)"]
+
+
+# --- item 6: a node that left is not counted -------------------------------------------------------
+
+
+def test_the_live_line_does_not_count_a_node_that_left(capsys, tmp_path):
+    from cluster.supervisor import NodeProc, Supervisor
+
+    run, _, _ = build_run(tmp_path / "run", agents=3, frames=5)
+    (run.path / "token").write_text("t\n")
+
+    class Running:
+        pid = 1
+
+        def poll(self):
+            return None
+
+    class Exited(Running):
+        def poll(self):
+            return 0
+
+    sup = Supervisor(run, run.settings(), live=True)
+    sup.nodes = {0: NodeProc(0, Running()), 1: NodeProc(1, Running()), 2: NodeProc(2, Exited()),
+                 3: NodeProc(3, Exited(), left=True)}
+    sup._print_status()
+    assert "nodes up 2/3" in capsys.readouterr().out  # node 2 is down and counted, node 3 left and is not
+    sup.events.close()
+
+
+# --- item 5: why a node does not answer, within a stated bound ---------------------------------------
+
+
+def test_status_says_why_a_node_does_not_answer_and_asks_all_at_once(capsys, tmp_path):
+    import socket
+
+    run_dir = tmp_path / "manual"
+    (run_dir / "nodes").mkdir(parents=True)
+    (run_dir / "token").write_text("t\n")
+    base = free_base_port("127.0.0.1", 4)
+    mute = []
+    for n in range(3):  # listening, never answering: the kernel accepts, nobody reads (as for SIGSTOP)
+        s = socket.socket()
+        s.bind(("127.0.0.1", base + n))
+        s.listen()
+        mute.append(s)
+    for n in range(4):  # node 3: nothing listens on its port
+        (run_dir / "nodes" / str(n)).mkdir()
+        (run_dir / "nodes" / str(n) / "address").write_text(f"127.0.0.1:{base + n}\n")
+    try:
+        began = time.monotonic()
+        code, out, _ = call(capsys, "status", "--run-dir", run_dir, "--bound", 1.0, "--json")
+        took = time.monotonic() - began
+    finally:
+        for s in mute:
+            s.close()
+    rows = json.loads(out)
+    assert code == 0 and [r["why"] for r in rows] == ["timeout: no answer within 1 s"] * 3 + ["connection refused"]
+    assert took < 2.9  # three nodes hanging for 1 s each, asked at once: not 3 s
