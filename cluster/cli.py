@@ -143,6 +143,10 @@ def _exit_code(supervisor: Supervisor) -> int:
     return 1 if supervisor.errors else 0
 
 
+DETACH_BOUND_S = 60.0
+"""How long `up --detach` waits for a leader (a busy machine starts Python slowly)."""
+
+
 def _detach(run: RunDir, args) -> int:
     cmd = [sys.executable, "-m", "cluster.cli", "_supervise", "--run-dir", str(run.path)]
     if args.duration:
@@ -150,7 +154,7 @@ def _detach(run: RunDir, args) -> int:
     with open(run.path / "supervisor.log", "ab") as out:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                 start_new_session=True)
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + DETACH_BOUND_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise CliError(f"the supervisor exited with status {proc.returncode}; see {run.path / 'supervisor.log'}")
@@ -163,7 +167,7 @@ def _detach(run: RunDir, args) -> int:
         except CliError:
             pass
         time.sleep(0.1)
-    raise CliError(f"no leader within 20 s; see {run.path / 'supervisor.log'} (stop with `rafting-cluster down`)")
+    raise CliError(f"no leader within {DETACH_BOUND_S:g} s; see {run.path / 'supervisor.log'} (stop with `rafting-cluster down`)")
 
 
 def cmd_supervise(args) -> int:

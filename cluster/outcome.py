@@ -59,11 +59,11 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         return reply | {"done": f"node {node_id} (pid {pid}) is gone: {how}"}
     if action.do == "restart":
         while time.monotonic() < deadline and node.running:
-            await sup._status(node)
-            if node.status:
+            st = await sup._admin(node_id, {"op": "status"})  # its own connection: the poller has one too
+            if "error" not in st:
                 return reply | {"done": f"restarted {node_id} (pid {pid}): it answers, "
-                                        f"{node.status.get('role')} in term {node.status.get('term')}"}
-            await asyncio.sleep(0.05)
+                                        f"{st.get('role')} in term {st.get('term')}"}
+            await asyncio.sleep(0.1)
         why = "it exited" if not node.running else "it does not answer"
         raise ActionError(f"node {node_id} (pid {pid}) was started but {why} after {bound:g} s; "
                           f"see {sup.run_dir.node_dir(node_id) / 'node.log'}")

@@ -92,6 +92,8 @@ class Supervisor:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self._on_signal, sig)
+        log.info("supervisor pid %d: starting %d agents on %s:%d.. in %s", os.getpid(), s.agents, s.host,
+                 s.base_port, self.run_dir.path)
         try:
             for node_id in range(s.agents):
                 self._start(node_id)

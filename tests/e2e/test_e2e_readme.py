@@ -54,7 +54,10 @@ def shell(tmp_path_factory):
     env = os.environ | {"PATH": f"{bin_dir}:{os.environ['PATH']}", "PYTHONPATH": str(REPO)}
     started: list[int] = []
     yield home, env, started
-    for pid in started:  # whatever a failed test left: by pid
+    for run in (home / "runs").glob("*/cluster.toml"):  # whatever a failed test left running
+        subprocess.run([sys.executable, "-m", "cluster.cli", "down", "--run-dir", run.parent], env=env,
+                       capture_output=True, timeout=120)
+    for pid in started:  # by pid
         if alive(pid):
             os.kill(pid, signal.SIGKILL)
 
@@ -126,7 +129,9 @@ def test_from_any_other_shell_while_it_runs(shell):
         for line in lines[1:]:
             command = line.partition("#")[0].strip()
             if command in ("rafting-cluster status --watch", "rafting-cluster logs -f"):
-                code, out = interrupted(shell, line, 4)
+                enough = ((lambda t: t.count("rafting-cluster status --run-dir") >= 2) if "watch" in command else
+                          (lambda t: "supervisor |" in t and "node 0 " in t))
+                code, out = interrupted(shell, line, 60, ready=enough)
                 assert code == 130, out
                 if "watch" in command:
                     assert out.count("rafting-cluster status --run-dir") >= 2  # refreshed, not printed once
