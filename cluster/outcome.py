@@ -17,6 +17,7 @@ import time
 
 from cluster import process
 from cluster.actions import Action, ActionError
+from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
             "leave": 15.0}
@@ -59,8 +60,8 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         return reply | {"done": f"node {node_id} (pid {pid}) is gone: {how}"}
     if action.do == "restart":
         while time.monotonic() < deadline and node.running:
-            st = await sup._admin(node_id, {"op": "status"})  # its own connection: the poller has one too
-            if "error" not in st:
+            st = await _ask(sup, node_id)  # its own connection: the poller has one too
+            if st is not None:
                 return reply | {"done": f"restarted {node_id} (pid {pid}): it answers, "
                                         f"{st.get('role')} in term {st.get('term')}"}
             await asyncio.sleep(0.1)
@@ -89,6 +90,17 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
             return reply | {"done": f"node {node_id} joined: a voter and in the formation"}
         return reply | {"done": f"node {node_id} left the formation and the cluster, and stopped"}
     return reply
+
+
+async def _ask(sup, node_id: int) -> dict | None:
+    """The node's status, or None while it does not answer (quietly: it is starting)."""
+    client = AdminClient(sup._addr(node_id), sup.settings.cluster.cluster_id, sup.token, timeout=1.0)
+    try:
+        return await client.request({"op": "status"})
+    except Exception:  # noqa: BLE001 - not up yet
+        return None
+    finally:
+        await client.close()
 
 
 async def _task_result(task, deadline: float, default=None):

@@ -140,7 +140,7 @@ def test_from_any_other_shell_while_it_runs(shell):
                     assert re.search(r"^node 0 +\| \d{4}-\d\d-\d\d ", out, re.M)
                     assert re.search(r"^supervisor +\| \d{4}-", out, re.M)
                 continue
-            done = run_line(shell, line)
+            done = run_line(shell, line, timeout=600 if "plot" in line else 120)  # a long run draws slowly
             assert done.returncode == expected_exit(line), f"{line}\n{done.stdout}\n{done.stderr}"
             _check_output(command, done, run)
     finally:
