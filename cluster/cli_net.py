@@ -24,7 +24,7 @@ from cluster.rundir import RunDir, RunDirError, alive
 from rafting import cluster_file
 from rafting.settings import Settings
 
-__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups", "FileView", "add_status_options"]
+__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups", "FileView"]
 
 
 def plan(settings: Settings) -> netns.Network:
@@ -148,9 +148,3 @@ class FileView:
 
     def address(self, node_id: int, settings=None) -> tuple[str, int]:
         return self.nodes[node_id].address
-
-
-def add_status_options(status) -> None:
-    status.add_argument("--cluster", metavar="FILE", help="a deployment's cluster file: ask the nodes it names "
-                        "(instead of a run directory)")
-    status.add_argument("--token-file", help="the cluster token, with --cluster (else $RAFTING_TOKEN)")

@@ -49,7 +49,7 @@ class RunDir:
             while path.exists():
                 n += 1
                 path = root / f"{stamp}-{n}"
-        path = Path(path)
+        path = Path(path).resolve()  # a run's path is absolute, whoever started it
         sup = cls(path).supervisor_pid()
         if sup is not None:
             raise RunDirError(f"{path} is in use by a running supervisor (pid {sup})")
@@ -70,10 +70,23 @@ class RunDir:
 
     @classmethod
     def open(cls, path: Path | None) -> "RunDir":
-        path = Path(path) if path is not None else DEFAULT_ROOT / "latest"
-        if not (path / "cluster.toml").is_file():
-            raise RunDirError(f"no run directory at {path} (no cluster.toml); start one with `rafting-cluster up`")
-        return cls(path.resolve())
+        """A run directory made by `up`/`run`, or one of nodes started by hand
+        (nodes/<id>/ data directories and a token, no cluster.toml: its
+        settings are the defaults, as the nodes' own were)."""
+        given = path is not None
+        path = Path(path) if given else DEFAULT_ROOT / "latest"
+        if (path / "cluster.toml").is_file() or _hand_started(path):
+            return cls(path.resolve())
+        where = (f"{path.absolute()}" if given else
+                 f"{path.absolute()} (runs are looked for in ./runs/latest of the current directory, "
+                 f"{Path.cwd()}; give --run-dir DIR for another)")
+        raise RunDirError(f"no run directory at {where}: no cluster.toml and no nodes/<id>/ "
+                          f"with a token; start a cluster with `rafting-cluster up`")
+
+    @property
+    def hand_started(self) -> bool:
+        """Nodes started by hand (README, "One node by hand"): no cluster.toml."""
+        return not self.config_file.is_file()
 
     # --- paths -----------------------------------------------------------------------
 
@@ -134,8 +147,17 @@ class RunDir:
             raise RunDirError(f"cannot read the cluster token: {exc}") from None
 
     def settings(self) -> Settings:
+        """The run's cluster.toml; for nodes started by hand, the settings the
+        lowest-numbered node wrote into its data directory (or the defaults)."""
+        path = self.config_file
+        if self.hand_started:
+            written = [self.node_dir(n) / "settings.toml" for n in self.node_ids()]
+            written = [p for p in written if p.is_file()]
+            if not written:
+                return Settings()
+            path = written[0]
         try:
-            return Settings.from_file(self.config_file)
+            return Settings.from_file(path)
         except SettingsError as exc:
             raise RunDirError(str(exc)) from None
 
@@ -164,6 +186,10 @@ class RunDir:
         if not (pid and alive(pid)):
             return None
         return pid if pids.is_supervisor(pid, self.path, self.supervisor_pid_file) else None
+
+
+def _hand_started(path: Path) -> bool:
+    return (path / "token").is_file() and any(p.name.isdigit() for p in (path / "nodes").glob("*"))
 
 
 def _read_int(path: Path) -> int | None:

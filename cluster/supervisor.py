@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 from cluster import netns
 from cluster.actions import Action, ActionError
+from cluster import outcome
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir
 from cluster.voters import VoterKeeper
@@ -54,6 +55,8 @@ class NodeProc:
     status: dict = field(default_factory=dict)
     client: AdminClient | None = None
     stopped: bool = False  # we stopped it on purpose (leave / down)
+    paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
+    left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
 
     @property
     def running(self) -> bool:
@@ -74,6 +77,7 @@ class Supervisor:
         self.events = EventLog(run.events_file)
         self.started = time.monotonic()
         self.stop_requested = asyncio.Event()
+        self.signalled: int | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if any
         self.leader: int | None = None
         self.term = 0
         self.frame = 0
@@ -101,7 +105,9 @@ class Supervisor:
         server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, self.stop_requested.set)
+            loop.add_signal_handler(sig, self._on_signal, sig)
+        log.info("supervisor pid %d: starting %d agents on %s:%d.. in %s", os.getpid(), s.agents, s.host,
+                 s.base_port, self.run_dir.path)
         try:
             if s.netns:
                 self._make_network()
@@ -120,6 +126,10 @@ class Supervisor:
             if self.live and sys.stdout.isatty():
                 print()
         return 0
+
+    def _on_signal(self, sig: int) -> None:
+        self.signalled = sig
+        self.stop_requested.set()
 
     async def _main_loop(self) -> None:
         while not self.stop_requested.is_set():
@@ -178,7 +188,7 @@ class Supervisor:
             check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
             node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id),
                                    zygote=self._zygote())
-        node.status, node.stopped = {}, False
+        node.status, node.stopped, node.paused = {}, False, False
         self.nodes[node_id] = node
         return node
 
@@ -319,9 +329,10 @@ class Supervisor:
             return
         self._last_line = now
         err = "-" if self.max_error is None else f"{self.max_error:.4f}"
-        up = sum(1 for n in self.nodes.values() if n.running)
+        members = [n for n in self.nodes.values() if not n.left]  # a node that left is not counted
+        up = sum(1 for n in members if n.running)
         line = (f"leader {self.leader if self.leader is not None else '-'}  term {self.term}  "
-                f"frame {self.frame}  max error {err}  nodes up {up}/{len(self.nodes)}")
+                f"frame {self.frame}  max error {err}  nodes up {up}/{len(members)}")
         print(f"\r{line:<78}" if tty else line, end="" if tty else "\n", flush=True)
 
     def _record(self, kind: str, node: int | None, detail: str = "") -> None:
@@ -341,7 +352,7 @@ class Supervisor:
                 log.error("%s: %s", action.describe(), exc)
 
     def resolve(self, target) -> int:
-        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped)
+        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped and not n.paused)
         if isinstance(target, int):
             if target not in self.nodes and target >= self.settings.cluster.agents:
                 raise ActionError(f"no node {target} in this cluster")
@@ -366,12 +377,13 @@ class Supervisor:
         """Carry out one action now; says what was done, and to whom."""
         do = action.do
         if do == "join":
+            joins = []
             for _ in range(action.count):
                 new_id = max(self.nodes) + 1
                 self._start(new_id, join=True)
                 self._record("join", new_id, "process started outside the cluster")
-                self._spawn(self._join(new_id))
-            return {"done": f"joining {action.count} node(s)", "node": new_id}
+                joins.append(self._spawn(self._join(new_id)))
+            return {"done": f"joining {action.count} node(s)", "node": new_id, "_task": self._spawn(_first_error(joins))}
         if do in ("partition", "isolate", "heal"):
             try:
                 return self._network_fault(action)
@@ -382,6 +394,9 @@ class Supervisor:
                     self.network.save(self.run_dir.path)
         node_id = self.resolve(action.node)
         node = self.nodes.get(node_id)
+        if node is not None and node.left:
+            raise ActionError(f"node {node_id} left the cluster: a node that left is gone "
+                              f"(`join` brings a new one)")
         if do == "restart":
             if node is not None and node.running:
                 raise ActionError(f"node {node_id} is running; kill it first")
@@ -394,32 +409,45 @@ class Supervisor:
             sig = signal.SIGSTOP if do == "pause" else getattr(signal, f"SIG{action.signal}")
             if sig == signal.SIGCONT:
                 self._record("simulate recovery", node_id, "SIGCONT")
+            elif sig == signal.SIGSTOP:
+                node.paused = True
+                self._record("simulate failure", node_id, "SIGSTOP")
             else:
                 self._record("simulate failure", node_id, signal.Signals(sig).name)
             if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
                 self.last_killed = node_id
+            node.paused = sig == signal.SIGSTOP or (node.paused and sig != signal.SIGCONT)
             _signal(node.proc, sig)
             return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
         if do == "resume":
+            node.paused = False
             _signal(node.proc, signal.SIGCONT)
             self._record("simulate recovery", node_id, "SIGCONT")
             return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":
             if self.leader is None or self.leader == node_id:
                 raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
-            self._spawn(self._admin(self.leader, {"op": "transfer", "target": node_id}))
-            self._record("transfer", node_id, f"leadership from {self.leader}")
-            return {"done": f"transferring leadership to {node_id}", "node": node_id}
+            if node.paused:
+                raise ActionError(f"cannot transfer to {node_id}: it is paused (SIGSTOP); resume it first")
+            task = self._spawn(self._transfer(self.leader, node_id))
+            return {"done": f"transferring leadership to {node_id}", "node": node_id, "_task": task}
         if do == "leave":
             self._record("leave", node_id, "leaving the formation and the cluster")
-            self._spawn(self._leave(node_id))
-            return {"done": f"node {node_id} leaving", "node": node_id}
+            return {"done": f"node {node_id} leaving", "node": node_id, "_task": self._spawn(self._leave(node_id))}
         raise ActionError(f"cannot {do}")
 
-    def _spawn(self, coro) -> None:
+    def _spawn(self, coro) -> asyncio.Task:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return task
+
+    async def _transfer(self, leader: int, target: int) -> dict:
+        """Ask the leader to hand over; the `transfer` row is written only when it agreed."""
+        answer = await self._admin(leader, {"op": "transfer", "target": target})
+        if "error" not in answer:
+            self._record("transfer", target, f"leadership from {leader}")
+        return answer
 
     async def _admin(self, node_id: int, request: dict) -> dict:
         client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)
@@ -447,7 +475,9 @@ class Supervisor:
             await asyncio.sleep(0.05)
         raise ActionError(f"{request['op']} failed: {answer.get('error')}")
 
-    async def _join(self, node_id: int) -> None:
+    async def _join(self, node_id: int) -> str | None:
+        """Returns None once node_id is in the formation and the configuration
+        (a voter, or a learner while the voting set is full), else why not."""
         self.keeper.joining.add(node_id)
         try:
             # The formation grows at once (the leader moves the new agent from
@@ -470,20 +500,32 @@ class Supervisor:
         except ActionError as exc:
             self.errors.append(f"join {node_id}: {exc}")
             log.error("join %d: %s", node_id, exc)
+            return str(exc)
         finally:
             self.keeper.joining.discard(node_id)
+        return None
 
-    async def _leave(self, node_id: int) -> None:
+    async def _leave(self, node_id: int) -> str | None:
+        """Returns None once node_id is out of the configuration and stopped, else why not."""
+        error = None
+        node = self.nodes[node_id]
         try:
             await self._on_leader({"op": "leave_formation", "id": node_id})
             await self._on_leader({"op": "remove", "id": node_id})
+            node.left = True  # out of the configuration: gone for good
+            (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
         except ActionError as exc:
             self.errors.append(f"leave {node_id}: {exc}")
-        node = self.nodes[node_id]
+            error = str(exc)
         await asyncio.sleep(0.5)  # let it learn that its removal is committed
         if node.running:
             node.stopped = True
+            _signal(node.proc, signal.SIGCONT)
             _signal(node.proc, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        while node.running and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        return error or (f"node {node_id} did not stop on SIGTERM" if node.running else None)
 
     # --- the control socket ------------------------------------------------------------------
 
@@ -493,6 +535,8 @@ class Supervisor:
                 try:
                     request = json.loads(line)
                     answer = self._control(request)
+                    if asyncio.iscoroutine(answer):
+                        answer = await answer
                 except (ValueError, ActionError, LaunchError) as exc:
                     answer = {"error": str(exc)}
                 writer.write(json.dumps(answer).encode() + b"\n")
@@ -510,10 +554,21 @@ class Supervisor:
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
                     "network": "netns " + self.network.prefix if self.network is not None else "loopback",
-                    "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running}
+                    "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
+                                          "paused": n.paused, "left": n.left}
                               for n in self.nodes.values()}}
-        action = Action.from_dict({k: v for k, v in request.items() if k != "verb"} | {"do": verb}, "request")
-        return {"ok": True} | self.perform(action)
+        action = Action.from_dict({k: v for k, v in request.items() if k not in ("verb", "wait")} | {"do": verb},
+                                  "request")
+        reply = {"ok": True} | self.perform(action)
+        if not request.get("wait", True):
+            reply.pop("_task", None)
+            return reply
+        return outcome.outcome(self, action, reply)  # answered once it happened (or not)
+
+
+async def _first_error(tasks: list) -> str | None:
+    errors = [e for e in await asyncio.gather(*tasks) if e]
+    return "; ".join(errors) or None
 
 
 def _signal(proc, sig: int) -> None:
