@@ -6,8 +6,10 @@ number it holds may belong to somebody else's process (pids are reused), and
 `cluster/` signals a pid read from a file before `ours()` says the process is
 a rafting process of *this* run:
 
-- a node: its command line runs `rafting.node_cli` (or `rafting-node`) and
-  names a path inside this run's directory (its `--data-dir`, `--config`);
+- a node: its command line runs `rafting.node_cli` (or `rafting-node`, or
+  `cluster.zygote`, whose command line a forked node keeps) and names a path
+  inside this run's directory (its `--data-dir`, `--config`; the zygote's
+  run directory);
   relative paths are resolved against the process's own working directory;
 - the supervisor: its command line runs `cluster.cli` (or `rafting-cluster`),
   and either names this run's directory or -- a foreground `up` need not
@@ -27,7 +29,7 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-NODE_MARKERS = ("rafting.node_cli", "rafting-node")
+NODE_MARKERS = ("rafting.node_cli", "rafting-node", "cluster.zygote")  # a forked node keeps the zygote's
 SUPERVISOR_MARKERS = ("cluster.cli", "rafting-cluster")
 _START_SLACK = 2.0  # s: /proc/stat's boot time is whole seconds
 

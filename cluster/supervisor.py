@@ -201,7 +201,7 @@ class Supervisor:
         if self.zygote is None and self.use_zygote:
             self.use_zygote = False  # try once
             try:
-                self.zygote = Zygote()
+                self.zygote = Zygote(self.run_dir.path)
             except OSError as exc:
                 log.warning("cannot start the zygote (%s); starting nodes as subprocesses", exc)
         return self.zygote

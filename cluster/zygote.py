@@ -164,9 +164,11 @@ class ForkedProc:
 
 
 class Zygote:
-    def __init__(self) -> None:
+    def __init__(self, run_path: Path) -> None:
         env = dict(os.environ)
-        self.proc = subprocess.Popen([sys.executable, "-m", "cluster.zygote", str(os.getpid())],
+        # A forked node keeps the zygote's command line (/proc/<pid>/cmdline), so
+        # it names the run: cluster/pids.py knows the run's nodes by it.
+        self.proc = subprocess.Popen([sys.executable, "-m", "cluster.zygote", str(os.getpid()), str(run_path)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                      start_new_session=True)
         self._exits: dict[int, int] = {}
@@ -230,7 +232,7 @@ class Zygote:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    return serve(int(argv[0]))
+    return serve(int(argv[0]))  # argv[1], the run directory, is there for /proc/<pid>/cmdline
 
 
 if __name__ == "__main__":

@@ -7,14 +7,15 @@ import signal
 import pytest
 
 from cluster.launch import free_base_port
+from cluster.pids import is_node
 from cluster.rundir import alive
 from cluster.zygote import Zygote
 from tests.e2e.procs import wait_for
 
 
 @pytest.fixture
-def zygote():
-    z = Zygote()
+def zygote(tmp_path):
+    z = Zygote(tmp_path)
     yield z
     z.close()
 
@@ -47,3 +48,22 @@ def test_a_forked_node_is_killed_by_pid_and_stops_with_the_zygote(zygote, tmp_pa
     finally:
         if alive(second.pid):
             os.kill(second.pid, signal.SIGKILL)
+
+
+def test_a_forked_node_is_known_by_its_run_so_down_and_kill_may_signal_it(zygote, tmp_path):
+    """A forked node keeps the zygote's command line, which names the run:
+    the pid-reuse check (cluster/pids.py) must take it for this run's node,
+    and for no other run's."""
+    port = free_base_port("127.0.0.1", 1)
+    (tmp_path / "token").write_text("t" * 32 + "\n")
+    proc = zygote.spawn(_node_argv(0, port, tmp_path, zygote.pid), tmp_path / "n0.log")
+    try:
+        wait_for(lambda: "listening" in (tmp_path / "n0.log").read_text(), "node 0 to listen", timeout=20)
+        assert is_node(proc.pid, tmp_path)
+        other = tmp_path.parent / (tmp_path.name + "-other")
+        other.mkdir()
+        assert not is_node(proc.pid, other)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            wait_for(lambda: proc.poll() is not None, "the node to exit")
