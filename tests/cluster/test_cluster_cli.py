@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "cluster.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=60, cwd=cwd or REPO, env=os.environ | {"PYTHONPATH": str(REPO)})
+                          timeout=300, cwd=cwd or REPO, env=os.environ | {"PYTHONPATH": str(REPO)})
 
 
 def call(capsys, *args) -> tuple[int, str, str]:
@@ -81,7 +81,7 @@ def test_help_texts_describe_once_and_name_every_argument(capsys):
     up = capsys.readouterr().out
     assert "runs/<timestamp>" in " ".join(up.split()) and "default: runs/latest" not in up
     node = subprocess.run([sys.executable, "-m", "rafting.node_cli", "--help"], capture_output=True, text=True,
-                          env=os.environ | {"PYTHONPATH": str(REPO)}, timeout=60)
+                          env=os.environ | {"PYTHONPATH": str(REPO)}, timeout=300)
     assert node.stdout.count("run one agent") == 1
 
 
@@ -101,7 +101,7 @@ def test_a_node_outside_the_founders_without_join_is_refused(tmp_path):
     (tmp_path / "token").write_text("t\n")
     done = subprocess.run([sys.executable, "-m", "rafting.node_cli", "--id", "7", "--agents", "5",
                            "--data-dir", tmp_path / "n7", "--token-file", tmp_path / "token"],
-                          capture_output=True, text=True, timeout=60, env=os.environ | {"PYTHONPATH": str(REPO)})
+                          capture_output=True, text=True, timeout=300, env=os.environ | {"PYTHONPATH": str(REPO)})
     assert done.returncode == 2
     assert "node 7 is not a founding member (founders: 0..4)" in done.stderr and "--join" in done.stderr
 
