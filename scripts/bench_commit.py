@@ -3,6 +3,7 @@
 
     python scripts/bench_commit.py [--agents 5] [--count 1000] [--fsync always never]
                                    [--payload 100] [--clients 4] [--window 64] [--per-client 2000]
+                                   [--seconds S] [--json FILE]
 
 For each fsync policy: start a cluster in a temporary directory, wait for a
 leader, then
@@ -18,7 +19,9 @@ leader, then
                proposals in flight (--per-client in all) and ending with one
                wait=True proposal, which the leader answers once every entry
                before it is applied: entries/s from the first send to the
-               last answer.
+               last answer.  With --seconds S the connections keep proposing
+               for S seconds instead of --per-client each (the figure
+               BENCHMARKS.md sets beside PySyncObj's: many proposers, 10 s).
 
 The formation is stopped after one frame (--frames) so that only the
 benchmark's entries are in the log.  Every process is stopped at the end.
@@ -31,7 +34,6 @@ import argparse
 import asyncio
 import contextlib
 import os
-import shlex
 import statistics
 import sys
 import tempfile
@@ -44,12 +46,8 @@ from rafting.net.admin import AdminClient  # noqa: E402
 from rafting.net.connection import dial  # noqa: E402
 from rafting.net.handshake import ROLE_ADMIN  # noqa: E402
 from rafting.net.packing import pack_map, unpack_map  # noqa: E402
+from scripts.benchlib import command_line, machine, percentile, write_json  # noqa: E402
 from tests.e2e.procs import Cluster  # noqa: E402
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(len(ordered) * q))]
 
 
 async def sequential(c: Cluster, leader: int, count: int, payload: int, warmup: int = 50) -> dict:
@@ -65,8 +63,9 @@ async def sequential(c: Cluster, leader: int, count: int, payload: int, warmup: 
             if n >= warmup:
                 inside.append(answer["latency_ms"])
                 outside.append(took)
-    return {"leader_p50": statistics.median(inside), "leader_p99": percentile(inside, 0.99),
-            "client_p50": statistics.median(outside), "client_p99": percentile(outside, 0.99)}
+    return {"count": count, "leader_p50": statistics.median(inside), "leader_p90": percentile(inside, 0.9),
+            "leader_p99": percentile(inside, 0.99), "client_p50": statistics.median(outside),
+            "client_p90": percentile(outside, 0.9), "client_p99": percentile(outside, 0.99)}
 
 
 async def concurrent(c: Cluster, leader: int, clients: int, per_client: int, payload: int) -> float:
@@ -82,18 +81,30 @@ async def concurrent(c: Cluster, leader: int, clients: int, per_client: int, pay
     return clients * per_client / (time.perf_counter() - began)
 
 
-async def pipelined(c: Cluster, leader: int, clients: int, window: int, per_client: int, payload: int) -> float:
+async def pipelined(c: Cluster, leader: int, clients: int, window: int, per_client: int, payload: int,
+                    seconds: float | None = None) -> float:
+    """Entries/s with `window` proposals in flight on each connection: `per_client`
+    of them each, or as many as fit in `seconds`, the last one waited for."""
+    end = time.perf_counter() + seconds if seconds else None
+    total = 0
+
     async def one() -> None:
+        nonlocal total
         conn, _ = await dial(c.address(leader), cluster_id=c.settings.cluster.cluster_id, token=c.token,
                              role=ROLE_ADMIN, node_id=None)
+        last = {"op": "propose", "data": os.urandom(payload), "wait": True, "timeout": 60.0}
         try:
-            requests = [{"op": "propose", "data": os.urandom(payload)} for _ in range(per_client - 1)]
-            requests.append({"op": "propose", "data": os.urandom(payload), "wait": True, "timeout": 60.0})
+            pool = max(1, min(per_client, 4096) - 1)
+            requests = [{"op": "propose", "data": os.urandom(payload)} for _ in range(pool)]
+            count = per_client if end is None else None
             sent = answered = 0
-            while answered < len(requests):
-                while sent < len(requests) and sent - answered < window:
-                    conn.write_frame(pack_map(requests[sent]))
+            closed = False
+            while not closed or answered < sent:
+                while not closed and sent - answered < window:
+                    done = sent == count - 1 if count is not None else time.perf_counter() >= end
+                    conn.write_frame(pack_map(last if done else requests[sent % len(requests)]))
                     sent += 1
+                    closed = done
                 await conn.drain()
                 frame = await conn.read_frame()
                 if frame is None:
@@ -102,12 +113,13 @@ async def pipelined(c: Cluster, leader: int, clients: int, window: int, per_clie
                 if "error" in answer:
                     raise RuntimeError(f"propose failed: {answer}")
                 answered += 1
+            total += answered
         finally:
             conn.abort()
 
     began = time.perf_counter()
     await asyncio.gather(*(one() for _ in range(clients)))
-    return clients * per_client / (time.perf_counter() - began)
+    return total / (time.perf_counter() - began)
 
 
 def workdir(keep: Path | None, name: str):
@@ -123,10 +135,10 @@ def bench(fsync: str, args: argparse.Namespace) -> dict:
         leader = c.wait_leader(timeout=20)
         c.wait_until(lambda: c.status(leader)["frame"] >= args.frames, "the formation to settle", 20)
         out = asyncio.run(sequential(c, leader, args.count, args.payload))
-        out["concurrent"] = asyncio.run(concurrent(c, leader, args.clients, max(1, args.count // args.clients),
-                                                   args.payload))
+        out["concurrent"] = None if args.no_concurrent else asyncio.run(
+            concurrent(c, leader, args.clients, max(1, args.count // args.clients), args.payload))
         out["pipelined"] = asyncio.run(pipelined(c, leader, args.clients, args.window, args.per_client,
-                                                 args.payload))
+                                                 args.payload, args.seconds))
         st = c.statuses()
         out["terms"] = sorted({s["term"] for s in st.values()})
         out["leader_kept"] = all(s["leader"] == leader for s in st.values())
@@ -143,10 +155,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", type=int, default=4, help="concurrent admin connections")
     parser.add_argument("--window", type=int, default=64, help="pipelined proposals in flight per connection")
     parser.add_argument("--per-client", type=int, default=2000, help="pipelined proposals per connection")
+    parser.add_argument("--seconds", type=float, help="pipelined: propose for this long instead of --per-client each")
+    parser.add_argument("--no-concurrent", action="store_true", help="skip the concurrent wait=True measurement")
     parser.add_argument("--frames", type=int, default=1, help="frames the formation runs before it stops")
+    parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
     args = parser.parse_args(argv)
-    print("command: python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]))
+    cmdline = command_line(argv)
+    print(f"command: {cmdline}")
     print(f"{args.agents} nodes on 127.0.0.1, {args.payload}-byte proposals, {os.cpu_count()} cores")
     rows = {fsync: bench(fsync, args) for fsync in args.fsync}
     print()
@@ -156,8 +172,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{f'{args.clients}x{args.window} /s':>14}")
     for fsync, r in rows.items():
         print(f"{fsync:<8}{r['leader_p50']:>12.3f}{r['leader_p99']:>12.3f}{r['client_p50']:>12.3f}"
-              f"{r['client_p99']:>12.3f}{r['concurrent']:>14,.0f}{r['pipelined']:>14,.0f}  {r['terms']}"
+              f"{r['client_p99']:>12.3f}{r['concurrent'] or 0:>14,.0f}{r['pipelined']:>14,.0f}  {r['terms']}"
               f"{'' if r['leader_kept'] else '  (leader changed!)'}")
+    write_json(args.json, {"command": cmdline, "machine": machine(), "agents": args.agents, "payload": args.payload,
+                           "clients": args.clients, "window": args.window, "seconds": args.seconds, "fsync": rows})
     return 0
 
 

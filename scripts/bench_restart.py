@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Restart and failover times of a loopback cluster of real agent processes.
 
-    python scripts/bench_restart.py [--agents 5] [--repeat 10] [--poll-ms 2]
+    python scripts/bench_restart.py [--agents 5] [--repeat 10] [--restarts N] [--signals KILL STOP]
+                                    [--poll-ms 2] [--fsync always] [--json FILE]
 
 restart    kill -9 a follower, start it again at once, and time
            (a) from just before the Popen to the node's `first-append` event
@@ -10,11 +11,11 @@ restart    kill -9 a follower, start it again at once, and time
                (interpreter, imports, recovery, listen) and the rest;
            (b) the node's own "ms after start" in that event's detail (from
                its Agent being made, so without the interpreter's start-up).
-failover   kill -9 the leader and time until another node reports role
-           leader (polled, and the `leader` event's own time stamp) and until
-           the frame advances past the last frame at the kill (polled: the
-           next committed frame).  The killed node is restarted and caught up
-           before the next round.
+failover   kill -9 (or SIGSTOP, --signals) the leader and time until another
+           node reports role leader (polled, and the `leader` event's own time
+           stamp) and until the frame advances past the last frame at the kill
+           (polled: the next committed frame).  A killed node is restarted, a
+           stopped one continued, and all caught up before the next round.
 
 The formation runs at its default 10 Hz throughout.  At the end the run's
 events are checked for elections nobody caused: every `leader` term beyond
@@ -29,9 +30,7 @@ import asyncio
 import contextlib
 import os
 import re
-import shlex
 import signal
-import statistics
 import sys
 import tempfile
 import time
@@ -41,12 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rafting.net.admin import AdminClient  # noqa: E402
 from rafting.net.errors import NetError  # noqa: E402
+from scripts.benchlib import command_line, machine, spread, spread_line, write_json  # noqa: E402
 from tests.e2e.procs import Cluster  # noqa: E402
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(len(ordered) * q))]
 
 
 def events(c: Cluster, node: int, kind: str, after: float) -> list[dict]:
@@ -106,43 +101,56 @@ async def watch_failover(c: Cluster, survivors: list[int], old_term: int, frame:
     return t_leader, t_frame
 
 
-def failover_round(c: Cluster, poll: float) -> dict:
+def failover_round(c: Cluster, poll: float, sig: int = signal.SIGKILL) -> dict:
     leader = c.wait_leader(timeout=10)
     c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
     st = c.status(leader)
     survivors = [i for i in c.ids if i != leader]
     wall = time.time()
-    c.kill(leader, signal.SIGKILL)
+    c.kill(leader, sig)
     t_leader, t_frame = asyncio.run(watch_failover(c, survivors, st["term"], st["frame"], poll))
-    c.procs[leader].wait(5)
     elected = [float(r["time_s"]) for i in survivors for r in events(c, i, "leader", wall)]
     out = {"killed": leader, "leader_polled": t_leader and t_leader * 1000, "frame": t_frame and t_frame * 1000,
            "leader_event": (min(elected) - wall) * 1000 if elected else None}
-    c.start_node(leader)
+    if sig == signal.SIGKILL:
+        c.procs[leader].wait(5)
+        c.start_node(leader)
+        what = "the restarted node to catch up"
+    else:
+        c.kill(leader, signal.SIGCONT)
+        what = "the continued node to catch up"
     new = c.wait_leader(survivors, timeout=10)
-    c.wait_until(lambda: caught_up(c, new), "the restarted node to catch up", 20)
+    c.wait_until(lambda: caught_up(c, new), what, 20)
     return out
 
 
-def summary(name: str, values: list[float | None], unit: str = "ms") -> str:
-    got = [v for v in values if v is not None]
-    missing = len(values) - len(got)
-    if not got:
-        return f"{name:<44} no samples"
-    text = (f"{name:<44} median {statistics.median(got):8.1f}  p99 {percentile(got, 0.99):8.1f}  "
-            f"max {max(got):8.1f} {unit}  (n={len(got)})")
-    return text + (f"  {missing} timed out" if missing else "")
+def leader_terms(c: Cluster) -> tuple[dict[int, set[int]], int]:
+    """term -> nodes that reported leading in it, and the candidate events, from every events.csv."""
+    terms: dict[int, set[int]] = {}
+    candidates = 0
+    for i in c.ids:
+        for r in c.rows(i, "events.csv"):
+            if r["type"] == "leader":
+                terms.setdefault(int(r["term"]), set()).add(int(r["node"]))
+            candidates += r["type"] == "candidate"
+    return terms, candidates
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agents", type=int, default=5)
-    parser.add_argument("--repeat", type=int, default=10, help="rounds of each measurement")
+    parser.add_argument("--repeat", type=int, default=10, help="failover rounds per signal")
+    parser.add_argument("--restarts", type=int, help="follower restart rounds (default: --repeat)")
+    parser.add_argument("--signals", nargs="+", default=["KILL"], choices=["KILL", "STOP"],
+                        help="how the leader is failed (default: KILL)")
     parser.add_argument("--poll-ms", type=float, default=2.0, help="pause between status polls in a failover")
     parser.add_argument("--fsync", default="always", choices=["always", "never"])
+    parser.add_argument("--json", type=Path, help="write every round's figures here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
     args = parser.parse_args(argv)
-    print("command: python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]))
+    restarts = args.repeat if args.restarts is None else args.restarts
+    cmdline = command_line(argv)
+    print(f"command: {cmdline}")
     print(f"{args.agents} nodes on 127.0.0.1, fsync {args.fsync}, default timing, {os.cpu_count()} cores")
 
     keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-restart-")
@@ -152,41 +160,47 @@ def main(argv: list[str] | None = None) -> int:
         leader = c.wait_leader(timeout=20)
         c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
 
-        restarts = []
-        for n in range(args.repeat):
+        rounds = []
+        for n in range(restarts):
             followers = [i for i in c.ids if i != leader]
-            restarts.append(restart_round(c, followers[n % len(followers)]))
+            rounds.append(restart_round(c, followers[n % len(followers)]))
             c.wait_until(lambda: caught_up(c, leader), "the restarted node to catch up", 20)
         restart_terms = sorted({int(r["term"]) for i in c.ids for r in events(c, i, "leader", began)})
 
-        failovers = [failover_round(c, args.poll_ms / 1000) for _ in range(args.repeat)]
-
-        terms: dict[int, set[int]] = {}
-        candidates = 0
-        for i in c.ids:
-            for r in c.rows(i, "events.csv"):
-                if r["type"] == "leader":
-                    terms.setdefault(int(r["term"]), set()).add(int(r["node"]))
-                candidates += r["type"] == "candidate"
+        failovers = {name: [failover_round(c, args.poll_ms / 1000, getattr(signal, f"SIG{name}"))
+                            for _ in range(args.repeat)] for name in args.signals}
+        terms, candidates = leader_terms(c)
         c.stop()
 
-    print()
-    print("follower kill -9 + restart")
-    print(summary("(a) Popen -> first-append event", [r["to_first_append"] for r in restarts]))
-    print(summary("    of which Popen -> start event", [r["to_start_event"] for r in restarts]))
-    print(summary("(b) node's own 'ms after start'", [r["own"] for r in restarts]))
-    print(f"    leader terms while restarting followers: {restart_terms} (one term: no election)")
-    print()
-    print("leader kill -9 (failover)")
-    print(summary("kill -> another node polled as leader", [f["leader_polled"] for f in failovers]))
-    print(summary("kill -> its `leader` event", [f["leader_event"] for f in failovers]))
-    print(summary("kill -> next committed frame (polled)", [f["frame"] for f in failovers]))
-    print(f"    leaders killed: {[f['killed'] for f in failovers]}")
-    extra = len(terms) - 1 - len(failovers)
-    print(f"    terms with a leader: {len(terms)} for {len(failovers)} failovers "
+    if rounds:
+        print()
+        print("follower kill -9 + restart")
+        print(spread_line("(a) Popen -> first-append event", [r["to_first_append"] for r in rounds]))
+        print(spread_line("    of which Popen -> start event", [r["to_start_event"] for r in rounds]))
+        print(spread_line("(b) node's own 'ms after start'", [r["own"] for r in rounds]))
+        print(f"    leader terms while restarting followers: {restart_terms} (one term: no election)")
+    injected = sum(len(v) for v in failovers.values())
+    for name, rows in failovers.items():
+        print()
+        print(f"leader SIG{name} (failover)")
+        print(spread_line("kill -> another node polled as leader", [f["leader_polled"] for f in rows]))
+        print(spread_line("kill -> its `leader` event", [f["leader_event"] for f in rows]))
+        print(spread_line("kill -> next committed frame (polled)", [f["frame"] for f in rows]))
+        print(f"    leaders failed: {[f['killed'] for f in rows]}")
+    extra = len(terms) - 1 - injected
+    two = sorted(t for t, who in terms.items() if len(who) > 1)
+    print(f"    terms with a leader: {len(terms)} for {injected} failovers "
           f"({'no' if extra <= 0 else extra} unprovoked election{'s' if extra != 1 else ''}); "
-          f"candidate events: {candidates}; two leaders in a term: "
-          f"{sorted(t for t, who in terms.items() if len(who) > 1) or 'never'}")
+          f"candidate events: {candidates}; two leaders in a term: {two or 'never'}")
+    write_json(args.json, {
+        "command": cmdline, "machine": machine(), "agents": args.agents, "fsync": args.fsync,
+        "restarts": rounds, "restart_terms": restart_terms,
+        "failover": {name: {"trials": rows, "to_leader_ms": spread([f["leader_polled"] for f in rows]),
+                            "to_leader_event_ms": spread([f["leader_event"] for f in rows]),
+                            "to_next_frame_ms": spread([f["frame"] for f in rows])}
+                     for name, rows in failovers.items()},
+        "terms_with_leader": len(terms), "unprovoked_elections": max(0, extra), "candidate_events": candidates,
+        "two_leader_terms": two})
     return 0
 
 
