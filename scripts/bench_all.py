@@ -41,15 +41,17 @@ from scripts.benchlib import ROOT, command_line, machine, pid_alive  # noqa: E40
 
 MODES = {
     #            failover trials, our sequential count, peer unbatched / batched count, throughput s,
-    #            scale sizes, scale frames, fsync policies of bench_commit
-    "full": dict(trials=30, count=1000, peer_count=500, peer_batched=100, seconds=10.0,
+    #            proposals in flight per proposer (the same for both systems), scale sizes, scale frames,
+    #            fsync policies of bench_commit
+    "full": dict(trials=30, count=1000, peer_count=500, peer_batched=100, seconds=10.0, window=256,
                  sizes=[5, 25, 50, 100, 150, 200], frames=300, fsync=["always", "never"]),
-    "quick": dict(trials=10, count=300, peer_count=200, peer_batched=30, seconds=3.0,
+    "quick": dict(trials=10, count=300, peer_count=200, peer_batched=30, seconds=3.0, window=256,
                   sizes=[5, 25, 50], frames=100, fsync=["always", "never"]),
-    "smoke": dict(trials=1, count=20, peer_count=20, peer_batched=3, seconds=0.5,
-                  sizes=[3], frames=10, fsync=["always"]),
+    "smoke": dict(trials=1, count=20, peer_count=20, peer_batched=3, seconds=0.5, window=16,
+                  sizes=[3], frames=10, fsync=["always"], scale_timeout=120),
 }
-PROPOSERS, WINDOW = 4, 256  # many proposers, the same for both systems
+PROPOSERS = 4  # many proposers, the same for both systems
+SCRIPTS = {"restart": "bench_restart", "pysyncobj": "bench_pysyncobj", "commit": "bench_commit", "scale": "bench_scale"}
 
 ETCD_REFERENCE = [
     ("failover (SIGKILL of the leader -> next commit), median", "218 ms"),
@@ -103,17 +105,18 @@ def measure(args, mode: dict, results: Path) -> dict:
         runs["pysyncobj"] = run_script("bench_pysyncobj", [
             "--trials", str(mode["trials"]), "--count", str(mode["peer_count"]),
             "--batched-count", str(mode["peer_batched"]), "--seconds", str(mode["seconds"]),
-            "--proposers", str(PROPOSERS), "--window", str(WINDOW), "--json", rel(results / "pysyncobj.json")],
+            "--proposers", str(PROPOSERS), "--window", str(mode["window"]), "--json", rel(results / "pysyncobj.json")],
             results)
     runs["commit"] = run_script("bench_commit", [
         "--fsync", *mode["fsync"], "--count", str(mode["count"]), "--clients", str(PROPOSERS),
-        "--window", str(WINDOW), "--seconds", str(mode["seconds"]), "--json", rel(results / "commit.json")],
+        "--window", str(mode["window"]), "--seconds", str(mode["seconds"]), "--json", rel(results / "commit.json")],
         results)
     if not args.skip_scale:
         runs["scale"] = run_script("bench_scale", [
             "--agents-list", *map(str, mode["sizes"]), "--frames", str(mode["frames"]),
-            "--json", rel(results / "scale.json"), "--plot", rel(results / "scale.png")], results)
-    return {k: {"exit": code, "command": shown} for k, (code, shown) in runs.items()}
+            "--json", rel(results / "scale.json"), "--plot", rel(results / "scale.png"),
+            *(["--timeout", str(mode["scale_timeout"])] if mode.get("scale_timeout") else [])], results)
+    return {k: {"exit": code, "command": shown, "log": f"{SCRIPTS[k]}.log"} for k, (code, shown) in runs.items()}
 
 
 # --- the report ------------------------------------------------------------------------
@@ -180,6 +183,14 @@ def render(results: Path, meta: dict) -> str:
     out += failover_section(restart, peer)
     out += commit_section(commit, peer)
     out += scale_section(scale, results, meta)
+    failed = [(k, r) for k, r in (meta.get("runs") or {}).items() if r["exit"] not in (0, 3)]
+    if failed:
+        out += ["## Scripts that failed in this run", ""]
+        here = Path(meta.get("out_dir", ROOT)).resolve()
+        out += [f"- `{r['command']}` exited with status {r['exit']}; its output is in "
+                f"`{os.path.relpath((results / r.get('log', SCRIPTS[k] + '.log')).resolve(), here)}`; what it measured before that, "
+                "if anything, is in the tables above." for k, r in failed]
+        out += [""]
     out += ["## References measured elsewhere", "",
             "Not measured in this run. etcd 3.4 on the same kind of machine (2 cores, 5 members on loopback, "
             "heartbeat 50 ms, election timeout 150–300 ms), as quoted in DESIGN.md (\"Targets\"), from etcd's "
@@ -196,7 +207,8 @@ def render(results: Path, meta: dict) -> str:
             "- Sequential commit latency: ours is measured inside the leader (propose -> applied there, over a "
             "kept-open admin connection; the client's own figure, one loopback round trip more, is beside it). "
             "PySyncObj's is measured inside its leader's process (`sync=True`), which spares it that round trip.",
-            f"- Throughput: {PROPOSERS} proposers with {WINDOW} proposals in flight each for the stated time, "
+            f"- Throughput: {PROPOSERS} proposers with the stated number of proposals in flight each for the "
+            "stated time, "
             "committed entries per second up to the last answer. Ours come over TCP admin connections from a "
             "separate client process; PySyncObj's proposers are threads inside its leader's process (it has "
             "no client protocol), sharing that process's GIL with its Raft loop.",
@@ -259,8 +271,8 @@ def targets(restart, peer, commit, scale) -> list[str]:
     out = ["## Targets (issue 8, DESIGN.md)", "", "| target | ours, this run | peer, this run | verdict |",
            "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {verdict(ok)} |" for a, b, c, ok in rows]
-    missed = [a for a, _, _, ok in rows if ok is False]
-    out += ["", f"{len(missed)} target(s) missed in this run." if missed else "No target missed in this run.", ""]
+    met, missed = sum(ok is True for *_, ok in rows), sum(ok is False for *_, ok in rows)
+    out += ["", f"{met} met, {missed} missed, {len(rows) - met - missed} not measured in this run.", ""]
     return out
 
 
@@ -269,6 +281,7 @@ def failover_section(restart, peer) -> list[str]:
            "Times in ms from the signal to the leader.", "",
            "| system | signal | measured until | median | p90 | p99 | max | trials |",
            "|---|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
     for who, data in (("rafting (ours)", restart), ("PySyncObj " + str((peer or {}).get("version", "")), peer)):
         if not data or "failover" not in data:
             reason = (peer or {}).get("skipped", "not run") if data is peer else "not run"
@@ -277,6 +290,10 @@ def failover_section(restart, peer) -> list[str]:
         for sig, f in data["failover"].items():
             out.append(f"| {who} | SIG{sig} | next committed frame | {spread_cells(f.get('to_next_frame_ms'))} |")
             out.append(f"| {who} | SIG{sig} | a survivor polled as leader | {spread_cells(f.get('to_leader_ms'))} |")
+            if f.get("aborted"):
+                notes.append(f"{who}, SIG{sig}: **{f['aborted']}**")
+    if notes:
+        out += [""] + [f"- {n}" for n in notes]
     if restart:
         out += ["", f"Ours: {restart.get('terms_with_leader')} terms with a leader, "
                     f"{restart.get('unprovoked_elections')} unprovoked election(s), "
@@ -289,6 +306,8 @@ def commit_section(commit, peer) -> list[str]:
     out = ["## Commit latency and throughput (5 nodes, 100-byte entries)", "",
            "| system | setting | sequential p50 ms | p90 ms | p99 ms | n | throughput, entries/s |",
            "|---|---|---|---|---|---|---|"]
+    for fsync, error in ((commit or {}).get("errors") or {}).items():
+        out.append(f"| rafting | fsync {fsync} | **failed**: {error} | | | | |")
     for fsync, r in ((commit or {}).get("fsync") or {}).items():
         out.append(f"| rafting, inside the leader | fsync {fsync} | {ms(r['leader_p50'], 3)} | "
                    f"{ms(r['leader_p90'], 3)} | {ms(r['leader_p99'], 3)} | {r.get('count', '–')} | "
@@ -302,6 +321,9 @@ def commit_section(commit, peer) -> list[str]:
                    f"{ms(r['p99'], 3)} | {r['count']} | {ms(t['entries_per_s'], 0)}{note} |")
     if peer and peer.get("skipped"):
         out.append(f"| PySyncObj | – | {peer['skipped']} | | | | |")
+    for error in (peer or {}).get("errors") or []:
+        if not error.startswith("SIG"):
+            out += ["", f"PySyncObj {error.split(':')[0]}: **failed**: {error.split(':', 1)[1].strip()}"]
     if commit:
         out += ["", f"Throughput: {commit.get('clients')} proposers x {commit.get('window')} in flight for "
                     f"{commit.get('seconds')} s each."]

@@ -132,7 +132,7 @@ def bench(fsync: str, args: argparse.Namespace) -> dict:
     with workdir(args.keep, fsync) as tmp, \
             Cluster(Path(tmp), args.agents, cluster={"fsync": fsync, "frames": args.frames}) as c:
         c.start()
-        leader = c.wait_leader(timeout=20)
+        leader = c.wait_leader(timeout=60)
         c.wait_until(lambda: c.status(leader)["frame"] >= args.frames, "the formation to settle", 20)
         out = asyncio.run(sequential(c, leader, args.count, args.payload))
         out["concurrent"] = None if args.no_concurrent else asyncio.run(
@@ -164,7 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     cmdline = command_line(argv)
     print(f"command: {cmdline}")
     print(f"{args.agents} nodes on 127.0.0.1, {args.payload}-byte proposals, {os.cpu_count()} cores")
-    rows = {fsync: bench(fsync, args) for fsync in args.fsync}
+    rows, errors = {}, {}
+    for fsync in args.fsync:
+        try:
+            rows[fsync] = bench(fsync, args)
+        except (RuntimeError, AssertionError) as exc:  # a failed proposal (the leader changed), procs.Timeout
+            errors[fsync] = f"{type(exc).__name__}: {exc}"
+            print(f"fsync {fsync}: FAILED: {errors[fsync]}")
     print()
     print(f"{'fsync':<8}{'leader p50':>12}{'leader p99':>12}{'client p50':>12}{'client p99':>12}"
           f"{'concurrent':>14}{'pipelined':>14}  terms")
@@ -175,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['client_p99']:>12.3f}{r['concurrent'] or 0:>14,.0f}{r['pipelined']:>14,.0f}  {r['terms']}"
               f"{'' if r['leader_kept'] else '  (leader changed!)'}")
     write_json(args.json, {"command": cmdline, "machine": machine(), "agents": args.agents, "payload": args.payload,
-                           "clients": args.clients, "window": args.window, "seconds": args.seconds, "fsync": rows})
-    return 0
+                           "clients": args.clients, "window": args.window, "seconds": args.seconds, "fsync": rows,
+                           "errors": errors})
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":

@@ -205,12 +205,19 @@ def failover(trials: int, signals: list[str], poll: float) -> dict:
     out = {}
     with PeerCluster(batch=True, frames=True).start() as c:
         c.wait_caught_up(60)
+        aborted = None
         for name in signals:
-            rounds = [failover_trial(c, getattr(signal, f"SIG{name}"), poll) for _ in range(trials)]
-            out[name] = {"signal": name, "trials": rounds,
+            rounds = []
+            try:
+                for _ in range(trials):
+                    rounds.append(failover_trial(c, getattr(signal, f"SIG{name}"), poll))
+            except TimeoutError as exc:  # the cluster did not settle before a trial
+                aborted = f"stopped after {len(rounds)} of {trials} rounds: {exc}"
+            out[name] = {"signal": name, "trials": rounds, "aborted": aborted,
                          "to_leader_ms": spread([r["leader_polled"] for r in rounds]),
                          "to_next_frame_ms": spread([r["frame"] for r in rounds])}
-        c.wait_caught_up()
+            if aborted:
+                break
         out["final_terms"] = sorted({s["term"] for s in c.statuses().values()})
     return out
 
@@ -256,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     print(f"PySyncObj {version}, {NODES} processes on {HOST}, raftMinTimeout 0.151 raftMaxTimeout 0.3 "
           f"appendEntriesPeriod 0.05", flush=True)
-    result = {"command": cmdline, "version": version, "machine": machine(), "failover": {}, "commit": {}}
+    result = {"command": cmdline, "version": version, "machine": machine(), "failover": {}, "commit": {},
+              "proposers": args.proposers, "window": args.window, "seconds": args.seconds, "errors": []}
     if args.signals:
         found = failover(args.trials, args.signals, args.poll_ms / 1000)
         result["final_terms"] = found.pop("final_terms")
@@ -265,19 +273,28 @@ def main(argv: list[str] | None = None) -> int:
             print(spread_line(f"SIG{name} leader -> survivor polled as leader",
                               [r["leader_polled"] for r in f["trials"]]))
             print(spread_line(f"SIG{name} leader -> next committed frame", [r["frame"] for r in f["trials"]]))
+            if f["aborted"]:
+                print(f"  ABORTED: {f['aborted']}")
         print(f"terms at the end: {result['final_terms']} ({len(args.signals) * args.trials} failovers)", flush=True)
+        result["errors"] += [f"SIG{k}: {f['aborted']}" for k, f in found.items() if f["aborted"]]
+        write_json(args.json, result)
     if not args.no_commit:
         for batch in (False, True):
             n = args.batched_count if batch else args.count
-            r = result["commit"]["batched" if batch else "unbatched"] = commit(
-                batch, n, args.seconds, args.proposers, args.window, args.payload)
+            key = "batched" if batch else "unbatched"
+            try:
+                r = result["commit"][key] = commit(batch, n, args.seconds, args.proposers, args.window, args.payload)
+            except (RuntimeError, TimeoutError, Unavailable) as exc:
+                print(f"{key}: FAILED: {exc}", flush=True)
+                result["errors"].append(f"{key}: {exc}")
+                continue
             t = r["throughput"]
             print(f"{'batched' if batch else 'unbatched':<10} sequential p50 {r['p50']:7.2f} p90 {r['p90']:7.2f} "
                   f"p99 {r['p99']:7.2f} ms (n={r['count']});  throughput {t['entries_per_s']:9,.0f} entries/s "
                   f"({args.proposers} x {args.window} in flight, {t['seconds']:.1f} s, {t['failed']} failed)",
                   flush=True)
     write_json(args.json, result)
-    return 0
+    return 1 if result["errors"] else 0
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ async def watch_failover(c: Cluster, survivors: list[int], old_term: int, frame:
 
 def failover_round(c: Cluster, poll: float, sig: int = signal.SIGKILL) -> dict:
     leader = c.wait_leader(timeout=10)
-    c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
+    c.wait_until(lambda: caught_up(c, leader), "every node caught up", 60)
     st = c.status(leader)
     survivors = [i for i in c.ids if i != leader]
     wall = time.time()
@@ -119,9 +119,32 @@ def failover_round(c: Cluster, poll: float, sig: int = signal.SIGKILL) -> dict:
     else:
         c.kill(leader, signal.SIGCONT)
         what = "the continued node to catch up"
-    new = c.wait_leader(survivors, timeout=10)
-    c.wait_until(lambda: caught_up(c, new), what, 20)
+    try:
+        new = c.wait_leader(survivors, timeout=30)
+        c.wait_until(lambda: caught_up(c, new), what, 60)
+    except AssertionError as exc:  # procs.Timeout
+        raise Unrecovered(out, str(exc)) from None
     return out
+
+
+class Unrecovered(Exception):
+    """The cluster did not settle after a failover (its figures are kept)."""
+
+    def __init__(self, measured: dict, why: str) -> None:
+        super().__init__(why)
+        self.measured = measured
+
+
+def failover_rounds(c: Cluster, sig: int, rounds: int, poll: float) -> tuple[list[dict], str | None]:
+    """Up to `rounds` failovers; stops early, saying why, if the cluster does not settle after one."""
+    out = []
+    for _ in range(rounds):
+        try:
+            out.append(failover_round(c, poll, sig))
+        except Unrecovered as exc:
+            out.append(exc.measured)
+            return out, f"stopped after {len(out)} of {rounds} rounds: {exc}"
+    return out, None
 
 
 def leader_terms(c: Cluster) -> tuple[dict[int, set[int]], int]:
@@ -157,8 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     with keep as tmp, Cluster(Path(tmp), args.agents, cluster={"fsync": args.fsync}) as c:
         c.start()
         began = time.time()
-        leader = c.wait_leader(timeout=20)
-        c.wait_until(lambda: caught_up(c, leader), "every node caught up", 20)
+        leader = c.wait_leader(timeout=60)
+        c.wait_until(lambda: caught_up(c, leader), "every node caught up", 60)
 
         rounds = []
         for n in range(restarts):
@@ -167,8 +190,12 @@ def main(argv: list[str] | None = None) -> int:
             c.wait_until(lambda: caught_up(c, leader), "the restarted node to catch up", 20)
         restart_terms = sorted({int(r["term"]) for i in c.ids for r in events(c, i, "leader", began)})
 
-        failovers = {name: [failover_round(c, args.poll_ms / 1000, getattr(signal, f"SIG{name}"))
-                            for _ in range(args.repeat)] for name in args.signals}
+        failovers, aborted = {}, {}
+        for name in args.signals:
+            failovers[name], why = failover_rounds(c, getattr(signal, f"SIG{name}"), args.repeat, args.poll_ms / 1000)
+            if why:
+                aborted[name] = why
+                break  # the cluster is not in a state to measure anything else
         terms, candidates = leader_terms(c)
         c.stop()
 
@@ -187,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
         print(spread_line("kill -> its `leader` event", [f["leader_event"] for f in rows]))
         print(spread_line("kill -> next committed frame (polled)", [f["frame"] for f in rows]))
         print(f"    leaders failed: {[f['killed'] for f in rows]}")
+        if name in aborted:
+            print(f"    ABORTED: {aborted[name]}")
     extra = len(terms) - 1 - injected
     two = sorted(t for t, who in terms.items() if len(who) > 1)
     print(f"    terms with a leader: {len(terms)} for {injected} failovers "
@@ -197,11 +226,11 @@ def main(argv: list[str] | None = None) -> int:
         "restarts": rounds, "restart_terms": restart_terms,
         "failover": {name: {"trials": rows, "to_leader_ms": spread([f["leader_polled"] for f in rows]),
                             "to_leader_event_ms": spread([f["leader_event"] for f in rows]),
-                            "to_next_frame_ms": spread([f["frame"] for f in rows])}
+                            "to_next_frame_ms": spread([f["frame"] for f in rows]), "aborted": aborted.get(name)}
                      for name, rows in failovers.items()},
         "terms_with_leader": len(terms), "unprovoked_elections": max(0, extra), "candidate_events": candidates,
         "two_leader_terms": two})
-    return 0
+    return 1 if aborted else 0
 
 
 if __name__ == "__main__":

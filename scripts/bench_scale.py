@@ -23,6 +23,8 @@ and while it runs this script samples, without talking to any node:
 The rest comes from what the run directory records once `up` has finished
 (summary.json, written by cluster/report.py): elections, candidate events,
 commit latency p50/p99 (propose -> applied at the leader), frames reached.
+Once summary.json is there `up` is stopped before it draws the run's figures
+(they take longer than the run at 3 agents), unless --figures.
 
 `--voters` is passed only when `up --help` lists it; otherwise every agent is a
 voter, and the output says so.  A size that does not finish within its
@@ -165,7 +167,7 @@ def node_pids(run_dir: Path) -> dict[int, int]:
 
 
 def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeout: float, stall: float,
-             started: list[int]) -> dict:
+             started: list[int], figures: bool = False) -> dict:
     base = free_base_port(HOST, agents)
     run_dir = workdir / f"agents-{agents}"
     cmd = [sys.executable, "-m", "cluster.cli", "up", "--agents", str(agents), "--frames", str(frames),
@@ -210,6 +212,9 @@ def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeou
                 outcome = f"finished, but `up` had not written its report {FINISH_S:.0f} s later"
             if outcome != "finished":
                 signal_up(up)
+                break
+            if not figures and reached_at is not None and (run_dir / "summary.json").exists():
+                signal_up(up)  # the report is written (atomically); its figures are not needed here
                 break
             time.sleep(FRAME_POLL_S)
         try:
@@ -346,14 +351,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents-list", type=int, nargs="+", default=DEFAULT_SIZES, metavar="N")
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--voters", type=int, default=5, help="voters when `up` has the setting (default 5)")
-    parser.add_argument("--timeout", type=float, help="seconds per size (default: 60 + 3 x the 10 Hz time)")
+    parser.add_argument("--timeout", type=float, help="seconds per size (default: 30 + 2 x the 10 Hz time)")
     parser.add_argument("--stall", type=float, default=20.0, help="collapsed after this long without a new frame")
     parser.add_argument("--json", type=Path, help="write the rows and the machine here")
     parser.add_argument("--table", type=Path, help="write the markdown table here")
     parser.add_argument("--plot", type=Path, help="write the PNG plot here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the run directories in DIR")
+    parser.add_argument("--figures", action="store_true",
+                        help="let each `up` draw its run's figures (by default it is stopped once summary.json "
+                             "is written)")
     args = parser.parse_args(argv)
-    timeout = args.timeout or 60 + 3 * args.frames / 10
+    timeout = args.timeout or 30 + 2 * args.frames / 10
     cmdline = command_line(argv)
     print(f"command: {cmdline}", flush=True)
     has_voters = voters_supported()
@@ -370,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
             for n in args.agents_list:
                 voters = voters_for(n, args.voters) if has_voters else None
                 print(f"{n} agents ({voters or n} voters), {args.frames} frames ...", flush=True)
-                row = run_size(n, args.frames, voters, workdir, timeout, args.stall, started)
+                row = run_size(n, args.frames, voters, workdir, timeout, args.stall, started, args.figures)
                 rows.append(row)
                 print(f"  {row['outcome']}: {fmt(row['frames_per_s'], '.2f')} frames/s, commit p50 "
                       f"{fmt(row['commit_p50_ms'], '.2f')} ms, {row['elections']} election(s), "
