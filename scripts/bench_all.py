@@ -37,7 +37,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from scripts.benchlib import ROOT, command_line, machine, pid_alive  # noqa: E402
+from scripts.benchlib import ROOT, command_line, interruptible, machine, pid_alive  # noqa: E402
 
 MODES = {
     #            failover trials, our sequential count, peer unbatched / batched count, throughput s,
@@ -187,9 +187,9 @@ def render(results: Path, meta: dict) -> str:
     if failed:
         out += ["## Scripts that failed in this run", ""]
         here = Path(meta.get("out_dir", ROOT)).resolve()
-        out += [f"- `{r['command']}` exited with status {r['exit']}; its output is in "
-                f"`{os.path.relpath((results / r.get('log', SCRIPTS[k] + '.log')).resolve(), here)}`; what it measured before that, "
-                "if anything, is in the tables above." for k, r in failed]
+        logs = {k: os.path.relpath((results / r.get("log", SCRIPTS[k] + ".log")).resolve(), here) for k, r in failed}
+        out += [f"- `{r['command']}` exited with status {r['exit']}; its output is in `{logs[k]}`; what it "
+                "measured before that, if anything, is in the tables above." for k, r in failed]
         out += [""]
     out += ["## References measured elsewhere", "",
             "Not measured in this run. etcd 3.4 on the same kind of machine (2 cores, 5 members on loopback, "
@@ -368,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--note", help="a line for the top of BENCHMARKS.md (e.g. 'the machine was shared')")
     parser.add_argument("--render-only", action="store_true", help="rewrite --out from the JSON in --results")
     args = parser.parse_args(argv)
+    interruptible()
     name = "smoke" if args.smoke else "quick" if args.quick else "full"
     mode = dict(MODES[name])
     for key in ("sizes", "frames", "trials"):

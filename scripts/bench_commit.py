@@ -46,7 +46,7 @@ from rafting.net.admin import AdminClient  # noqa: E402
 from rafting.net.connection import dial  # noqa: E402
 from rafting.net.handshake import ROLE_ADMIN  # noqa: E402
 from rafting.net.packing import pack_map, unpack_map  # noqa: E402
-from scripts.benchlib import command_line, machine, percentile, write_json  # noqa: E402
+from scripts.benchlib import command_line, interruptible, machine, percentile, write_json  # noqa: E402
 from tests.e2e.procs import Cluster  # noqa: E402
 
 
@@ -161,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
     args = parser.parse_args(argv)
+    interruptible()
     cmdline = command_line(argv)
     print(f"command: {cmdline}")
     print(f"{args.agents} nodes on 127.0.0.1, {args.payload}-byte proposals, {os.cpu_count()} cores")

@@ -43,8 +43,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cluster.launch import free_base_port  # noqa: E402
-from scripts.benchlib import command_line, machine, package_versions, percentile, spread, spread_line, stop_pids, \
-    write_json  # noqa: E402
+from scripts.benchlib import (  # noqa: E402
+    command_line, interruptible, machine, package_versions, percentile, spread, spread_line, stop_pids, write_json,
+)
 
 HOST = "127.0.0.1"
 NODE = Path(__file__).resolve().parent / "pysyncobj_node.py"
@@ -120,7 +121,7 @@ class PeerCluster:
     def stop(self) -> list[int]:
         for c in self.controls.values():
             c.close()
-        return stop_pids([p.pid for p in self.all], procs=self.all)
+        return stop_pids(procs=self.all)
 
     def __enter__(self) -> "PeerCluster":
         return self
@@ -254,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-commit", action="store_true", help="failover only")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
+    interruptible()
     cmdline = command_line(argv)
     print(f"command: {cmdline}", flush=True)
     version = package_versions()["pysyncobj"]

@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rafting.net.admin import AdminClient  # noqa: E402
 from rafting.net.errors import NetError  # noqa: E402
-from scripts.benchlib import command_line, machine, spread, spread_line, write_json  # noqa: E402
+from scripts.benchlib import command_line, interruptible, machine, spread, spread_line, write_json  # noqa: E402
 from tests.e2e.procs import Cluster  # noqa: E402
 
 
@@ -171,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write every round's figures here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
     args = parser.parse_args(argv)
+    interruptible()
     restarts = args.repeat if args.restarts is None else args.restarts
     cmdline = command_line(argv)
     print(f"command: {cmdline}")

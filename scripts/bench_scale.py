@@ -51,7 +51,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cluster.launch import free_base_port  # noqa: E402
-from scripts.benchlib import command_line, machine, percentile, stop_pids, write_json  # noqa: E402
+from scripts.benchlib import command_line, interruptible, machine, percentile, stop_pids, write_json  # noqa: E402
 
 HOST = "127.0.0.1"
 FRAME_POLL_S = 0.005
@@ -222,7 +222,7 @@ def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeou
         except subprocess.TimeoutExpired:
             outcome += "; `up` did not stop within 60 s of SIGTERM"
     finally:
-        stop_pids([up.pid, *pids.values()], procs=[up])
+        stop_pids(list(pids.values()), procs=[up], marker=str(run_dir))
     wall = time.monotonic() - began
     watch.poll(time.monotonic())
     return describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began, began_wall, wall, cmd,
@@ -361,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="let each `up` draw its run's figures (by default it is stopped once summary.json "
                              "is written)")
     args = parser.parse_args(argv)
+    interruptible()
     timeout = args.timeout or 30 + 2 * args.frames / 10
     cmdline = command_line(argv)
     print(f"command: {cmdline}", flush=True)
@@ -370,10 +371,11 @@ def main(argv: list[str] | None = None) -> int:
     print(note, flush=True)
     rows: list[dict] = []
     started: list[int] = []
+    workdir = None
     keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-scale-")
     try:
         with keep as tmp:
-            workdir = Path(tmp)
+            workdir = Path(tmp).resolve()
             workdir.mkdir(parents=True, exist_ok=True)
             for n in args.agents_list:
                 voters = voters_for(n, args.voters) if has_voters else None
@@ -384,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{fmt(row['commit_p50_ms'], '.2f')} ms, {row['elections']} election(s), "
                       f"start-up {fmt(row['startup_to_first_frame_s'])} s, {row['wall_s']:.0f} s", flush=True)
     finally:
-        left = stop_pids(started)
+        left = stop_pids(started, marker=str(workdir)) if workdir else []
         if left:
             print(f"killed {len(left)} process(es) left running: {left}", file=sys.stderr)
     text = table(rows)

@@ -113,6 +113,18 @@ def machine() -> dict:
 # --- processes ------------------------------------------------------------------------
 
 
+def interruptible() -> None:
+    """Ctrl-C and SIGTERM both raise KeyboardInterrupt, so that the script's
+    `finally` stops what it started -- also when it was started in the
+    background, where the shell leaves SIGINT ignored."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def signal_pid(pid: int, sig: int) -> bool:
     try:
         os.kill(pid, sig)
@@ -130,18 +142,34 @@ def pid_alive(pid: int) -> bool:
         return False
 
 
-def stop_pids(pids: list[int], grace: float = 5.0, procs: list[subprocess.Popen] = ()) -> list[int]:
-    """SIGCONT + SIGTERM each pid, SIGKILL those alive after `grace` s; reap
-    the Popen objects given.  Returns the pids that needed SIGKILL."""
-    pids = [p for p in dict.fromkeys(pids) if p and pid_alive(p)]
-    for pid in pids:
+def cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def stop_pids(pids: list[int] = (), grace: float = 5.0, procs: list[subprocess.Popen] = (),
+              marker: str | None = None) -> list[int]:
+    """SIGCONT + SIGTERM, then SIGKILL after `grace` s, each process still
+    running of: the Popen objects given (our children, reaped here), and the
+    pids given whose command line holds `marker` (required for pids that are
+    not our children: once such a process is gone its pid may be another's).
+    Returns the pids that needed SIGKILL."""
+    mine = [p.pid for p in procs if p.poll() is None]
+    if pids and marker is None:
+        raise ValueError("stopping pids that are not our children needs a marker")
+    mine += [pid for pid in pids if pid not in mine and pid_alive(pid) and marker in cmdline(pid)]
+    mine = list(dict.fromkeys(mine))
+    for pid in mine:
         signal_pid(pid, signal.SIGCONT)  # a stopped process cannot act on SIGTERM
         signal_pid(pid, signal.SIGTERM)
     deadline = time.monotonic() + grace
-    while any(pid_alive(p) for p in pids) and time.monotonic() < deadline:
+    while any(pid_alive(p) for p in mine) and time.monotonic() < deadline:
         _reap(procs)
         time.sleep(0.02)
-    killed = [p for p in pids if pid_alive(p)]
+    killed = [p for p in mine if pid_alive(p)]
     for pid in killed:
         signal_pid(pid, signal.SIGKILL)
     deadline = time.monotonic() + 5.0
