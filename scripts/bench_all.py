@@ -328,6 +328,10 @@ def commit_section(commit, peer) -> list[str]:
         out += ["", f"Throughput: {commit.get('clients')} proposers x {commit.get('window')} in flight for "
                     f"{commit.get('seconds')} s each."]
         for fsync, r in (commit.get("fsync") or {}).items():
+            if r.get("leader_changes"):
+                out.append(f"Ours, fsync {fsync}: **the leadership moved {len(r['leader_changes'])} time(s) during "
+                           "the measurements** (no fault injected); each interrupted one was measured again on the "
+                           "new leader.")
             if r.get("concurrent"):
                 out.append(f"Ours, fsync {fsync}: {r['concurrent']:,.0f} entries/s with {commit.get('clients')} "
                            "clients each waiting for every answer (no pipelining).")

@@ -128,20 +128,40 @@ def workdir(keep: Path | None, name: str):
     return contextlib.nullcontext(keep / name)
 
 
+LEADER_CHANGES = 3  # a measurement interrupted by an election is started again on the new leader, this often
+
+
+def on_leader(c: Cluster, measure, changes: list[str]):
+    """measure(leader) on the current leader; when the leadership moves under
+    it (a proposal refused: not the leader), note it and measure again."""
+    while True:
+        leader = c.wait_leader(timeout=60)
+        try:
+            return measure(leader)
+        except RuntimeError as exc:
+            if "not the leader" not in str(exc) or len(changes) >= LEADER_CHANGES:
+                raise
+            changes.append(f"leader {leader} lost its leadership during a measurement: {exc}")
+            print(f"  (measuring again: {changes[-1]})")
+
+
 def bench(fsync: str, args: argparse.Namespace) -> dict:
     with workdir(args.keep, fsync) as tmp, \
             Cluster(Path(tmp), args.agents, cluster={"fsync": fsync, "frames": args.frames}) as c:
         c.start()
         leader = c.wait_leader(timeout=60)
         c.wait_until(lambda: c.status(leader)["frame"] >= args.frames, "the formation to settle", 20)
-        out = asyncio.run(sequential(c, leader, args.count, args.payload))
-        out["concurrent"] = None if args.no_concurrent else asyncio.run(
-            concurrent(c, leader, args.clients, max(1, args.count // args.clients), args.payload))
-        out["pipelined"] = asyncio.run(pipelined(c, leader, args.clients, args.window, args.per_client,
-                                                 args.payload, args.seconds))
+        changes: list[str] = []
+        out = on_leader(c, lambda ld: asyncio.run(sequential(c, ld, args.count, args.payload)), changes)
+        out["concurrent"] = None if args.no_concurrent else on_leader(c, lambda ld: asyncio.run(
+            concurrent(c, ld, args.clients, max(1, args.count // args.clients), args.payload)), changes)
+        out["pipelined"] = on_leader(c, lambda ld: asyncio.run(
+            pipelined(c, ld, args.clients, args.window, args.per_client, args.payload, args.seconds)), changes)
+        leader = c.wait_leader(timeout=60)
         st = c.statuses()
         out["terms"] = sorted({s["term"] for s in st.values()})
-        out["leader_kept"] = all(s["leader"] == leader for s in st.values())
+        out["leader_kept"] = not changes and all(s["leader"] == leader for s in st.values())
+        out["leader_changes"] = changes
         c.stop()
     return out
 
