@@ -155,7 +155,7 @@ def render(results: Path, meta: dict) -> str:
     restart, peer, commit, scale = (load(results, n) for n in ("restart", "pysyncobj", "commit", "scale"))
     m = meta.get("machine") or machine()
     out = ["# Benchmarks", ""]
-    out += [f"Written by `{meta.get('command', 'python scripts/bench_all.py')}` on {m['date_utc']} "
+    out += [f"Written by `python scripts/bench_all.py` (the exact command is under Commands) on {m['date_utc']} "
             f"({meta.get('mode', '?')} mode, {meta.get('wall_s', 0) / 60:.1f} minutes); every figure below was "
             "measured in that one run, ours beside its peer. Rerun it to replace this file.", ""]
     load_start, load_end = meta.get("load_start"), meta.get("load_end")
@@ -226,23 +226,30 @@ def targets(restart, peer, commit, scale) -> list[str]:
             return None, "not measured"
         ok = (not r["collapsed"] and (r["frames_per_s"] or 0) >= 9.5 and r["elections"] == 1
               and r["voters"] == 5 and (r["frames"] or 0) >= r["frames_asked"])
-        return ok, (f"{ms(r['frames_per_s'], 2)} frames/s, {r['elections']} election(s), {r['frames']} frames, "
-                    f"{r['voters']} voters{'' if r['voters_setting'] else ' (no voters setting: all vote)'}")
+        return ok, (f"{ms(r['frames_per_s'], 2)} frames/s, {r['elections']} election(s), {r['frames'] or 0} of "
+                    f"{r['frames_asked']} frames, {r['voters']} voters"
+                    f"{'' if r['voters_setting'] else ' (no voters setting: all vote)'}"
+                    f"{'; ' + r['outcome'] if r['collapsed'] else ''}")
+
+    def at_100(key: str, bound: float, unit: str, text=None):
+        """A figure of the 100-agent row: a row without it (no frame committed) misses the target."""
+        if r100 is None:
+            return "not measured", None
+        value = r100[key]
+        if value is None:
+            return f"none: {r100['outcome']}", False
+        return (text(value) if text else f"{ms(value, 2)} {unit}"), value <= bound
 
     for label, r in (("100 agents (5 voters) hold >= 9.5 frames/s over 300 frames, exactly one election", r100),
                      ("stretch: the same at 200 agents", r200)):
         ok, text = hold(r)
         rows.append((label, text, "", ok))
-    p50 = r100 and r100["commit_p50_ms"]
-    rows.append(("commit p50 <= 5 ms at 100 agents", f"{ms(p50, 2)} ms" if p50 else "not measured", "",
-                 None if not p50 else p50 <= 5))
-    st = r100 and r100["startup_to_first_frame_s"]
-    rows.append(("`up --agents 100` reaches its first committed frame within 10 s", f"{ms(st)} s" if st else
-                 "not measured", "", None if not st else st <= 10))
-    rss = r100 and r100["rss_mib_max"]
-    rows.append(("RSS per node <= 40 MiB (100 agents; peak of any node)",
-                 f"peak {ms(rss)} MiB, mean {ms(r100['rss_mib_mean'])} MiB" if rss else "not measured", "",
-                 None if not rss else rss <= 40))
+    text, ok = at_100("commit_p50_ms", 5, "ms")
+    rows.append(("commit p50 <= 5 ms at 100 agents", text, "", ok))
+    text, ok = at_100("startup_to_first_frame_s", 10, "s")
+    rows.append(("`up --agents 100` reaches its first committed frame within 10 s", text, "", ok))
+    text, ok = at_100("rss_mib_max", 40, "MiB", lambda v: f"peak {ms(v)} MiB, mean {ms(r100['rss_mib_mean'])} MiB")
+    rows.append(("RSS per node <= 40 MiB (100 agents; peak of any node)", text, "", ok))
     fo = (restart or {}).get("failover", {})
     pf = (peer or {}).get("failover", {})
     for sig, bound in (("KILL", 60), ("STOP", 200)):
