@@ -131,7 +131,7 @@ def workdir(keep: Path | None, name: str):
 LEADER_CHANGES = 3  # a measurement interrupted by an election is started again on the new leader, this often
 
 
-def on_leader(c: Cluster, measure, changes: list[str]):
+def on_leader(c: Cluster, what: str, measure, changes: list[str]):
     """measure(leader) on the current leader; when the leadership moves under
     it (a proposal refused: not the leader), note it and measure again."""
     while True:
@@ -141,8 +141,8 @@ def on_leader(c: Cluster, measure, changes: list[str]):
         except RuntimeError as exc:
             if "not the leader" not in str(exc) or len(changes) >= LEADER_CHANGES:
                 raise
-            changes.append(f"leader {leader} lost its leadership during a measurement: {exc}")
-            print(f"  (measuring again: {changes[-1]})")
+            changes.append(f"leader {leader} lost its leadership during the {what} measurement: {exc}")
+            print(f"  (measuring again: {changes[-1]})", flush=True)
 
 
 def bench(fsync: str, args: argparse.Namespace) -> dict:
@@ -152,10 +152,10 @@ def bench(fsync: str, args: argparse.Namespace) -> dict:
         leader = c.wait_leader(timeout=60)
         c.wait_until(lambda: c.status(leader)["frame"] >= args.frames, "the formation to settle", 20)
         changes: list[str] = []
-        out = on_leader(c, lambda ld: asyncio.run(sequential(c, ld, args.count, args.payload)), changes)
-        out["concurrent"] = None if args.no_concurrent else on_leader(c, lambda ld: asyncio.run(
+        out = on_leader(c, "sequential", lambda ld: asyncio.run(sequential(c, ld, args.count, args.payload)), changes)
+        out["concurrent"] = None if args.no_concurrent else on_leader(c, "concurrent", lambda ld: asyncio.run(
             concurrent(c, ld, args.clients, max(1, args.count // args.clients), args.payload)), changes)
-        out["pipelined"] = on_leader(c, lambda ld: asyncio.run(
+        out["pipelined"] = on_leader(c, "pipelined", lambda ld: asyncio.run(
             pipelined(c, ld, args.clients, args.window, args.per_client, args.payload, args.seconds)), changes)
         leader = c.wait_leader(timeout=60)
         st = c.statuses()
