@@ -136,7 +136,7 @@ def completeness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> Non
 
 
 def _final_members(run: RunDir, nodes: dict[int, _Node]) -> set[int] | None:
-    configs = sorted((e.time_s, e.detail) for n in nodes.values() for e in n.events if e.type == "config")
+    configs = sorted((e.wall_time, e.detail) for n in nodes.values() for e in n.events if e.type == "config")
     for _, detail in reversed(configs):
         m = _CONFIG.search(detail)
         if m:
@@ -150,13 +150,13 @@ def _final_members(run: RunDir, nodes: dict[int, _Node]) -> set[int] | None:
 def liveness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
     nodes = read_nodes(run) if nodes is None else nodes
     with_rows = [n for n in nodes.values() if n.applied]
-    stops = {n.id: n.events[-1].time_s for n in nodes.values() if n.events and n.events[-1].type == "stop"}
+    stops = {n.id: n.events[-1].wall_time for n in nodes.values() if n.events and n.events[-1].type == "stop"}
     what = "every member running at the end applied what was committed"
     if not with_rows or not stops:
         out.skipped(f"{what}: no node's applied.csv and stop event to judge by")
         return
     commit = max(max(n.applied) for n in with_rows)
-    starts = [e.time_s for n in nodes.values() for e in n.events if e.type == "start"]
+    starts = [e.wall_time for n in nodes.values() for e in n.events if e.type == "start"]
     end = max(stops.values())
     length = max(end - min(starts, default=end), 1.0)
     bound = int(LAG_S * commit / length) + LAG_ENTRIES
@@ -204,7 +204,7 @@ def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
     out: dict[int, str] = {}
     state: dict[int, str] = {}
     partition: tuple[set[int], set[int]] | None = None
-    for e in sorted((e for e in _supervisor_events(run) if e.source is None), key=lambda e: e.time_s):
+    for e in sorted((e for e in _supervisor_events(run) if e.source is None), key=lambda e: e.wall_time):
         if e.type == "simulate failure" and e.node is not None:
             state[e.node] = "paused" if "SIGSTOP" in e.detail else "down"
         elif e.type == "simulate recovery" and e.node is not None:
@@ -229,16 +229,16 @@ def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
 def _settle_points(run: RunDir, nodes: dict[int, _Node]) -> dict[int, list[float]]:
     """When each node last began to run unhindered: its starts, its resumes
     after SIGSTOP, and every heal of a partition (which may have cut it off)."""
-    points: dict[int, list[float]] = {n: [e.time_s for e in node.events if e.type == "start"]
+    points: dict[int, list[float]] = {n: [e.wall_time for e in node.events if e.type == "start"]
                                       for n, node in nodes.items()}
     for e in _supervisor_events(run):
         if e.type == "simulate recovery" and e.node in points and "SIGCONT" in e.detail:
-            points[e.node].append(e.time_s)
+            points[e.node].append(e.wall_time)
         elif e.type == "heal":
             for times in points.values():
-                times.append(e.time_s)
+                times.append(e.wall_time)
     for node in nodes.values():  # a node's own record of a heal or a partition ending
         for e in node.events:
             if e.type == "heal":
-                points[node.id].append(e.time_s)
+                points[node.id].append(e.wall_time)
     return points

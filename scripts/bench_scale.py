@@ -243,7 +243,7 @@ def describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began,
     if events.is_file():
         from cluster.report import read_events
 
-        times = [e.time_s for e in read_events(events) if e.type == "leader"]
+        times = [e.wall_time for e in read_events(events) if e.type == "leader"]
         first_leader = min(times) - began_wall if times else None
     seen = watch.seen
     fps = None

@@ -62,6 +62,11 @@ def test_down_spares_an_unrelated_process_named_by_a_stale_pid_file(tmp_path, pr
 def test_kill_refuses_a_pid_that_is_not_this_runs_node(tmp_path, procs):
     other = _sleeper(procs, ["sleep", "60"])
     run = _stale_run(tmp_path, other.pid)
+    # Without a supervisor `kill` signals by pid only in a hand-started run
+    # (no cluster.toml): there the pid file is all it has to go by.
+    run.config_file.unlink()
+    run.supervisor_pid_file.unlink()
+    run.token_file.write_text("a-secret-token\n")
     done = _cli("kill", "0", "--run-dir", run.path)
     time.sleep(0.2)
     assert other.poll() is None, "`kill` signalled an unrelated process"
