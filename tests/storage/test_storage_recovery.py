@@ -79,6 +79,11 @@ def test_a_log_cut_at_every_byte_offset_recovers_the_whole_records_before_the_cu
         warnings = torn_warnings(caplog)
         if cut not in ends:
             assert any(str(victim) in w and f"offset {ends[whole]}" in w for w in warnings), warnings
+        elif 0 < cut < len(final):
+            # Whole records, but short of what was synced (issue 9 item 1):
+            # the store says so, and will not let the node vote.
+            assert len(warnings) == 1 and "before the" in warnings[0] and "synced" in warnings[0], warnings
+            assert store.lost_synced
         elif cut > 0:
             assert warnings == []
         # The torn bytes are gone for good: new appends land after the cut.
