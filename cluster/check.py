@@ -108,8 +108,9 @@ def _nodes_equal_run(out: _Lines, run_view: report.NodeView, views: dict[int, re
             mine, theirs = view.frames[frame], run_view.frames[frame]
             if mine == theirs:
                 continue
-            if frame == view.last_frame and set(mine) < set(theirs) and all(mine[a] == theirs[a] for a in mine):
-                continue  # this node's file ends part-way through its last frame
+            partial = set(mine) < set(theirs) and all(mine[a] == theirs[a] for a in mine)
+            if partial and (frame == view.last_frame or set(mine) == {node}):
+                continue  # its file ends part-way through its last frame, or a learner's own row
             bad.append(frame)
         own_dupes = [d for d in view.duplicates if not d[2]]
         what = f"node {node}'s positions.csv equals the run's on the {len(shared)} frames they share"

@@ -321,6 +321,8 @@ def _compare(frame: int, node: int, rows: dict[int, Values], other: int, view: N
             continue
         if yours is None and frame == view.last_frame:
             continue  # that node's file ends in the middle of this frame (killed while writing)
+        if yours is None and set(theirs) == {other}:
+            continue  # a learner writes its own agent's row alone
         what = ("agent missing" if yours is None or mine is None else
                 "differs in " + ", ".join(f for f, a, b in zip(VALUE_FIELDS, mine, yours) if a != b))
         out.append({"frame": frame, "agent": agent, "node": node, "other": other, "what": what,

@@ -352,7 +352,12 @@ class Agent:
         frame = self.swarm.frame
         if self._frame_written is not None and frame <= self._frame_written:
             return  # written before a restart
-        self.positions_csv.write_many(self.swarm.rows())
+        # A voter writes the whole swarm; a learner -- most nodes of a large
+        # swarm -- only its own agent (applied.csv's digests still compare whole
+        # states): writing every agent on every node made the CSV the largest
+        # cost per frame, N^2 rows a frame for the machine.
+        own = not self.raft.is_voter and self.id in self.swarm.agents
+        self.positions_csv.write_many(self.swarm.rows(only=self.id if own else None))
         self._frame_written = frame
         self._wake_frames.set()  # agent control: our input for the next frame is due
         if self._proposed_frame == frame and self.raft.role is Role.LEADER:

@@ -315,13 +315,19 @@ class Swarm:
         """Agent control: close the next frame with whatever inputs have arrived."""
         return cmds.close_command(self._frame + 1, self._epoch)
 
-    def rows(self) -> list[tuple]:
-        """positions.csv rows for the current frame (ROW_FIELDS), one per agent."""
+    def rows(self, only: int | None = None) -> list[tuple]:
+        """positions.csv rows for the current frame (ROW_FIELDS), one per
+        agent -- or only agent `only`'s, with the same bits as its row among
+        all (the same array operations, on its slice), at the cost of one."""
         g = self.goals()
-        e = self.errors()
+        agents, x = self._agents, self._positions
+        if only is not None:
+            i = self._index(only)
+            agents, x, g = (only,), x[i:i + 1], g[i:i + 1]
+        e = np.linalg.norm(x - g, axis=1)  # errors(), row by row
         return [
-            (self._frame, a, float(x[0]), float(x[1]), float(gi[0]), float(gi[1]), float(ei))
-            for a, x, gi, ei in zip(self._agents, self._positions, g, e)
+            (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei)
+            for a, xi, gi, ei in zip(agents, x.tolist(), g.tolist(), e.tolist())
         ]
 
     def _index(self, agent: int) -> int:
@@ -332,7 +338,8 @@ class Swarm:
 
     def _formation_rows(self) -> list[int]:
         # Formation and agents are both ascending, so rows come in rank order.
-        return [self._agents.index(a) for a in self._formation]
+        row = {a: i for i, a in enumerate(self._agents)}  # linear, not a search per agent
+        return [row[a] for a in self._formation]
 
     # ---- snapshots ------------------------------------------------------------
 

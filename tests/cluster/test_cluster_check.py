@@ -109,3 +109,21 @@ def test_a_converged_swarm_off_its_polygon_fails(run):
         write_positions(run, node, rows)
     ok, lines = check(run)
     assert not ok and "circumradius off" in line(lines, "final polygon")
+
+
+def test_a_learner_that_wrote_its_own_agents_rows_alone_passes_and_is_still_compared(run):
+    """A learner writes only its own agent's row of each frame (rafting/agent.py
+    `_write_frame`); those rows are still held to the run's."""
+    rows = rows_of(run.node_dir(2) / "positions.csv")
+    write_positions(run, 2, [r for r in rows if r[1] == "2"])
+    report.finish(run)
+    ok, lines = check(run, expected_order=3)
+    assert ok, "\n".join(lines)
+    assert report.summary(run, write=False)["disagreements"] == 0
+
+    own = [r for r in rows if r[1] == "2"]
+    own[40][3] = "0.25"  # its own y at frame 40
+    write_positions(run, 2, own)
+    report.finish(run)
+    ok, lines = check(run)
+    assert not ok and "1 frame(s) differ (40)" in line(lines, "node 2's")
