@@ -87,7 +87,10 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         if error:
             raise ActionError(f"{action.do} {node_id}: {error}")
         if action.do == "join":
-            return reply | {"done": f"node {node_id} joined the cluster and the formation"}
+            leader = sup.nodes.get(sup.leader) if sup.leader is not None else None
+            voter = node_id in ((leader.status if leader else {}).get("voters") or ())
+            member = "a voter" if voter else "a learner (the voting set is full)"
+            return reply | {"done": f"node {node_id} joined the cluster as {member}, and the formation"}
         return reply | {"done": f"node {node_id} left the formation and the cluster, and stopped"}
     return reply
 

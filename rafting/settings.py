@@ -74,17 +74,17 @@ class ClusterSettings:
             # An even voting set tolerates no more failures than the odd one below it
             # and needs a larger quorum (thesis §4: majorities of the voters).
             raise SettingsError(f"voters must be odd, got {self.voters}")
+        # An AppendEntries carrying the largest entry must fit a frame at any index.
+        raft = RaftSettings(max_entry_bytes=max(1, self.max_entry_bytes))
+        worst = max_append_entries_size(raft.max_entries_per_message, raft.max_message_data)
+        if self.max_entry_bytes < 1 or worst > DEFAULT_MAX_FRAME_SIZE:
+            raise SettingsError(f"max_entry_bytes must be in [1, {self.max_entry_limit()}], got {self.max_entry_bytes}")
 
     def voting_set(self) -> int:
         """How many voters the cluster keeps.  The default is every agent up
         to 5: with 2 or 4 agents that is an even set, kept so because every
         agent of a small swarm voted before learners existed."""
         return self.voters or min(self.agents, 5)
-        # An AppendEntries carrying the largest entry must fit a frame at any index.
-        raft = RaftSettings(max_entry_bytes=max(1, self.max_entry_bytes))
-        worst = max_append_entries_size(raft.max_entries_per_message, raft.max_message_data)
-        if self.max_entry_bytes < 1 or worst > DEFAULT_MAX_FRAME_SIZE:
-            raise SettingsError(f"max_entry_bytes must be in [1, {self.max_entry_limit()}], got {self.max_entry_bytes}")
 
     @staticmethod
     def max_entry_limit() -> int:

@@ -254,7 +254,7 @@ def describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began,
     rss = [statistics.mean(p.rss_kib) / 1024 for p in procs.values() if p.rss_kib]
     hwm = [p.hwm_kib / 1024 for p in procs.values() if p.hwm_kib]
     counts = summary.get("event_counts") or {}
-    reached = summary.get("frames")
+    reached = summary.get("last_frame", summary.get("frames"))  # summary's "frames" is a count
     if reached is None and seen:
         reached = seen[-1][1]
     if outcome == "finished" and (reached or 0) < frames:

@@ -175,7 +175,7 @@ def _check_output(command: str, done: subprocess.CompletedProcess, run: Path) ->
     elif command == "rafting-cluster transfer 3":
         assert "leadership moved to 3" in out
     elif command == "rafting-cluster join":
-        assert "node 5 joined: a voter and in the formation" in out
+        assert "node 5 joined the cluster as a learner (the voting set is full), and the formation" in out
     elif command == "rafting-cluster leave 4":
         assert "node 4 left" in out
         status = subprocess.run([sys.executable, "-m", "cluster.cli", "status", "--run-dir", run],

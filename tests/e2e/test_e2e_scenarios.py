@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cluster import scenario
+from cluster import netns, scenario
 from cluster.launch import free_base_port
 
 REPO = Path(__file__).resolve().parents[2]
@@ -17,12 +17,14 @@ SCENARIOS = sorted((REPO / "scenarios").glob("*.toml"))
 
 
 def test_the_papers_seven_scenarios_are_there():
-    assert [p.stem for p in SCENARIOS] == list("ABCDEFG")
+    assert [p.stem for p in SCENARIOS][:7] == list("ABCDEFG")  # and ours after them (H: an isolated leader)
 
 
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
 def test_scenario_passes_its_own_expectations(path, tmp_path):
+    if scenario.load(path).settings.cluster.netns and netns.unavailable():
+        pytest.skip(f"scenario {path.stem} runs in network namespaces: {netns.unavailable()}")
     # Same file, other ports: the file's own cluster table is kept otherwise.
     text = path.read_text().replace("[cluster]\n", f"[cluster]\nbase_port = {free_base_port('127.0.0.1', 8)}\n", 1)
     copy = tmp_path / path.name

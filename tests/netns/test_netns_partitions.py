@@ -97,14 +97,16 @@ def test_a_node_joins_from_a_new_host_and_is_reached_at_the_address_its_config_e
     nodes = c.run.settings().address  # the founders' cluster file knows nodes 0..4 only
     assert "[nodes]" in c.run.config_file.read_text() and '5 = ' not in c.run.config_file.read_text()
     out = cli("join", "--run-dir", c.path).stdout
-    assert "joining" in out, out
+    assert "node 5 joined the cluster as" in out, out
     host, port = c.address(5)
     assert host.startswith("198.1") and (host, port) != nodes(5)
-    wait_for(lambda: 5 in (c.leader() or {}).get("voters", []), "node 5 to become a voter", timeout=40)
+    # With five voters already it stays a learner (the voting set is full): still a member the leader feeds.
+    wait_for(lambda: 5 in (c.leader() or {}).get("learners", []) + (c.leader() or {}).get("voters", []),
+             "node 5 to become a member", timeout=40)
     lead = c.leader()
     wait_for(lambda: c.status(5)["applied"] >= lead["commit"], "node 5 to catch up", timeout=20)
     assert c.status(5)["address"] == f"{host}:{port}"
-    # It is a voter the leader replicates to: only its configuration entry told the others where it is.
+    # It is a member the leader replicates to: only its configuration entry told the others where it is.
     target = c.leader()["commit"] + 10
     wait_for(lambda: committed_beyond(c, [5], target), "node 5 to keep up", timeout=20)
     # Restarted from its data directory, it comes back at its own address (given again: it is in no file).
