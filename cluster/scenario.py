@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +36,7 @@ from cluster import check, report
 from cluster.actions import Action, ActionError
 from cluster.rundir import RunDir
 from rafting.records import read_rows
-from rafting.settings import Settings, SettingsError
+from rafting.settings import Settings, SettingsError, read_toml
 
 EXPECTATIONS = {
     "polygon_order": (int, "agents in the formation at the end, sitting on a regular polygon"),
@@ -69,14 +68,7 @@ class Scenario:
 
 def load(path: Path) -> Scenario:
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as exc:
-        raise ScenarioError(f"{path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse(data, str(path), path)
+    return parse(read_toml(path, ScenarioError, "the scenario file"), str(path), path)
 
 
 def parse(data: dict, where: str, path: Path | None = None) -> Scenario:

@@ -287,17 +287,7 @@ class Agent:
                 rd = raft.ready()
                 for dst, message in rd.early_messages:  # replicate while we write
                     self.transport.send(dst, wire.encode(message))
-                st = self.storage
-                if rd.snapshot is not None:
-                    st.save_snapshot(rd.snapshot)
-                if rd.truncate_from is not None:
-                    st.truncate_from(rd.truncate_from)
-                if rd.entries:
-                    st.append(rd.entries)
-                if rd.hard_state is not None:
-                    st.save_hard_state(rd.hard_state)
-                if rd.entries or rd.truncate_from is not None:
-                    st.sync()
+                self.storage.persist(rd)
                 for dst, message in rd.messages:
                     self.transport.send(dst, wire.encode(message))
                     if self._first_append is None and type(message) is AppendEntriesResponse and message.success:

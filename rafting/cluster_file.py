@@ -23,12 +23,11 @@ Errors name the file, the key and the reason; nothing is guessed.
 from __future__ import annotations
 
 import ipaddress
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from rafting.settings import SettingsError
+from rafting.settings import SettingsError, read_toml
 
 NODE_KEYS = {"address", "data_dir"}
 
@@ -113,14 +112,7 @@ def parse(data: dict, where: str) -> dict[int, NodeEntry]:
 
 def load(path: str | Path) -> dict[int, NodeEntry]:
     """The nodes of a cluster file, by id."""
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as exc:
-        raise ClusterFileError(f"{path}: cannot read the cluster file: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ClusterFileError(f"{path}: not TOML: {exc}") from None
-    return parse(data, str(path))
+    return parse(read_toml(path, ClusterFileError, "the cluster file"), str(path))
 
 
 @lru_cache(maxsize=8)

@@ -164,11 +164,7 @@ class Settings:
     def from_file(cls, path) -> "Settings":
         """The settings tables of a TOML file (a run's cluster.toml also holds
         other tables, e.g. [scenario], which are not settings)."""
-        try:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise SettingsError(f"{path}: {exc}") from None
+        data = read_toml(path, SettingsError)
         return cls.from_dict({k: v for k, v in data.items() if k in PARTS}, str(path))
 
     @classmethod
@@ -186,6 +182,19 @@ class Settings:
 
 
 PARTS = {"cluster": ClusterSettings, "timing": TimingSettings, "formation": FormationSettings}
+
+
+def read_toml(path, error: type[Exception] | None = None, what: str = "the file") -> dict[str, Any]:
+    """A TOML file's tables; an unreadable or invalid file raises `error`
+    (SettingsError by default) naming the file, `what` it is and the reason."""
+    error = error or SettingsError
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not TOML: {what} is not valid TOML ({exc})") from None
 
 
 def dump_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:

@@ -276,6 +276,21 @@ class DiskStorage:
         with self._writing("sync"):
             self._log.sync()
 
+    def persist(self, ready) -> None:
+        """Step 1 of the core's Ready contract (rafting/raft/node.py): the
+        snapshot, the truncation, the entries and the hard state, in that
+        order, then one fsync for the log (group commit)."""
+        if ready.snapshot is not None:
+            self.save_snapshot(ready.snapshot)
+        if ready.truncate_from is not None:
+            self.truncate_from(ready.truncate_from)
+        if ready.entries:
+            self.append(ready.entries)
+        if ready.hard_state is not None:
+            self.save_hard_state(ready.hard_state)
+        if ready.entries or ready.truncate_from is not None:
+            self.sync()
+
     def close(self) -> None:
         """Sync what is pending (unless a write failed), release the files."""
         if self._closed:

@@ -13,19 +13,6 @@ from rafting.storage import DiskStorage
 from tests.raft.harness import CONFIG, entries_of
 
 
-def _persist(store: DiskStorage, rd) -> None:
-    """The agent's order: snapshot, truncate, append, hard state, sync."""
-    if rd.snapshot is not None:
-        store.save_snapshot(rd.snapshot)
-    if rd.truncate_from is not None:
-        store.truncate_from(rd.truncate_from)
-    if rd.entries:
-        store.append(rd.entries)
-    if rd.hard_state is not None:
-        store.save_hard_state(rd.hard_state)
-    store.sync()
-
-
 def test_truncation_and_snapshot_in_one_ready_do_not_contradict(tmp_path):
     # Follower 1 holds entries 2..6 of term 1, durable; leader 2 of term 2 has
     # a different suffix from index 4 and a snapshot through index 7.
@@ -44,14 +31,14 @@ def test_truncation_and_snapshot_in_one_ready_do_not_contradict(tmp_path):
         assert rd.truncate_from > rd.snapshot.meta.last_included_index, (
             f"the Ready truncates at {rd.truncate_from}, inside the snapshot through "
             f"{rd.snapshot.meta.last_included_index} it also hands out")
-    _persist(store, rd)  # raised ValueError before the fix
+    store.persist(rd)  # raised ValueError before the fix
     node.advance(rd)
     assert store.snapshot.meta.last_included_index == 7
     assert store.last_index == 7 and node.log.last_index == 7
     # The next batch follows the log, in memory and on disk alike.
     node.step(2, AppendEntries(2, 2, 7, 2, (Entry(8, 2, data=b"8@2"),), 7))
     rd = node.ready()
-    _persist(store, rd)
+    store.persist(rd)
     node.advance(rd)
     assert store.last_index == node.log.last_index == 8
     store.close()
@@ -70,7 +57,7 @@ def test_snapshot_matching_the_new_suffix_keeps_it_after_a_truncation(tmp_path):
     node.step(2, AppendEntries(2, 2, 3, 1, new, 0))  # truncates at 4, appends 4..8
     node.step(2, InstallSnapshot(2, 2, 6, 2, CONFIG, 0, b"state@6", True))
     rd = node.ready()
-    _persist(store, rd)
+    store.persist(rd)
     node.advance(rd)
     assert [e.index for e in store.entries] == [7, 8] == [e.index for e in node.log.entries]
     assert [e.term for e in store.entries] == [2, 2]
