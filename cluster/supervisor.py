@@ -37,6 +37,7 @@ from cluster.launch import LaunchError, check_ports, start_node
 from cluster.rundir import RunDir
 from cluster.voters import VoterKeeper
 from cluster.zygote import Zygote
+from rafting.aio import wait_set
 from rafting.net import AdminClient
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -144,10 +145,7 @@ class Supervisor:
                 break
             if self.duration and time.monotonic() - self.started >= self.duration:
                 break
-            try:
-                await asyncio.wait_for(self.stop_requested.wait(), POLL_S)
-            except asyncio.TimeoutError:
-                pass
+            await wait_set(self.stop_requested, POLL_S)
 
     async def _stop_all(self) -> None:
         for task in list(self._tasks):

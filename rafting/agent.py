@@ -27,6 +27,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+from rafting.aio import wait_set
 from rafting.cluster_file import format_address, parse_address
 from rafting.formation import (
     Swarm, add_agent_command, draw_position, formation_command, init_command, remove_agent_command,
@@ -447,10 +448,7 @@ class Agent:
             if self.raft.role is Role.LEADER:
                 await asyncio.sleep(period / 10)
             else:
-                try:
-                    await asyncio.wait_for(self._wake_frames.wait(), period / 2)
-                except asyncio.TimeoutError:
-                    pass
+                await wait_set(self._wake_frames, period / 2)
                 self._wake_frames.clear()
             try:
                 self._drive_frame(period)
@@ -463,7 +461,7 @@ class Agent:
         limit = self.settings.cluster.frames
         if self.settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents:
             self._send_own_input()
-        if raft.role is not Role.LEADER or raft.log.term_at(raft.commit_index) != raft.term:
+        if not raft.term_started:
             return  # only a leader whose term has begun (its no-op committed) drives
         if not swarm.initialized:
             if self._init_proposed_term != raft.term:
@@ -558,15 +556,7 @@ class Agent:
 
     def _admin_transfer(self, request: dict) -> dict:
         target = request.get("target")
-        raft = self.raft
-        if raft.role is not Role.LEADER:
-            raise NotLeader(raft.leader_id)
-        if target is None:
-            candidates = [p for p in raft.config.voters if p != self.id]
-            if not candidates:
-                raise ValueError("no other voter to transfer to")
-            target = max(candidates, key=lambda p: raft.progress[p].match)
-        raft.transfer_leadership(int(target))
+        target = self.raft.transfer_leadership(None if target is None else int(target))
         self._event("transfer", f"leadership to {target}")
         return {"ok": True, "target": target}
 
@@ -638,10 +628,11 @@ class Agent:
         waiter = self._waiters.expect(index, term)
         self._schedule()
         try:
-            await asyncio.wait_for(waiter, timeout=timeout)
+            async with asyncio.timeout(timeout):  # not wait_for: see rafting.aio
+                await waiter
         except ProposalLost as exc:
             return {"error": str(exc), "outcome": exc.outcome, "index": index, "term": term}
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return {"error": f"not applied here within {timeout:g} s; outcome unknown (index {index}, term {term})",
                     "outcome": "unknown", "index": index, "term": term}
         finally:

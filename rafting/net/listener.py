@@ -34,6 +34,7 @@ import logging
 import socket
 from typing import Awaitable, Callable
 
+from rafting.aio import wait_set
 from rafting.net.config import NetConfig
 from rafting.net.limits import RESOURCE_ERRNOS, headroom, nofile_limit
 
@@ -170,10 +171,7 @@ class Listener:
                     return
                 self._note("paused_for_descriptors", f"{cfg.fd_reserve} descriptors kept for storage")
             self._slot.clear()
-            try:
-                await asyncio.wait_for(self._slot.wait(), _POLL)
-            except asyncio.TimeoutError:
-                pass
+            await wait_set(self._slot, _POLL)
 
     async def _accept_loop(self, lsock: socket.socket) -> None:
         loop = asyncio.get_running_loop()

@@ -50,6 +50,7 @@ from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any, Awaitable, Callable, Iterable, Mapping
 
+from rafting.aio import wait_set
 from rafting.net.admin import AdminHandler, serve_admin
 from rafting.net.config import NetConfig
 from rafting.net.connection import Address, Connection, dial, format_address, set_nodelay
@@ -135,10 +136,7 @@ class _PeerLink:
 
     async def _pause(self, seconds: float) -> None:
         self._poked.clear()
-        try:
-            await asyncio.wait_for(self._poked.wait(), seconds)
-        except asyncio.TimeoutError:
-            pass
+        await wait_set(self._poked, seconds)
 
     def stop(self) -> asyncio.Task:
         self.task.cancel()

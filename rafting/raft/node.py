@@ -404,14 +404,27 @@ class RaftNode:
             raise ConfigChangeRefused("cannot remove the last voter")
         return self._change_config(config.changed(config.voters - {node_id}, config.learners - {node_id}))
 
-    def transfer_leadership(self, target: int) -> None:
+    @property
+    def term_started(self) -> bool:
+        """A leader whose term has begun: an entry of its own term (the
+        no-op it appends on election) is committed, so its commit index is
+        final and proposals made now follow everything committed before."""
+        return self.role is Role.LEADER and self.log.term_at(self.commit_index) == self.term
+
+    def transfer_leadership(self, target: int | None = None) -> int:
         """Thesis §3.10: bring `target` up to date, then tell it to start an
         election at once.  Proposals are refused meanwhile; the transfer is
-        abandoned after an election timeout."""
+        abandoned after an election timeout.  With no target, the most
+        caught-up other voter is chosen.  Returns the target."""
         if self.role is not Role.LEADER:
             raise NotLeader(self.leader_id)
+        if target is None:
+            others = sorted(p for p in self.config.voters if p != self.id)
+            if not others:
+                raise ValueError("no other voter to transfer to")
+            target = max(others, key=lambda p: self.progress[p].match)
         if target == self.id:
-            return
+            return target
         if target not in self.config.voters:
             raise ValueError(f"node {target} is not a voter")
         self.transfer_target = target
@@ -420,6 +433,7 @@ class RaftNode:
             self._send(target, TimeoutNow(self.term, self.id))
         else:
             self._send_append(target)
+        return target
 
     def leader_unreachable(self) -> None:
         """The transport saw the leader's connection drop (its process died):

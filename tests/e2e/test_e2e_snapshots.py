@@ -17,7 +17,9 @@ def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
     c.wait_until(lambda: frame_of(c, leader) >= 5, "frame 5", timeout=20)
     c.kill(follower, signal.SIGKILL)
     c.wait_exit(follower)
-    down_at = c.status(leader)["applied"]
+    # The leader's last index bounds what the dead follower can hold (its
+    # applied index does not: under load entries wait between append and apply).
+    down_at = c.status(leader)["last_index"]
     c.wait_until(lambda: c.status(leader)["snapshot_index"] > down_at + 5, "the leader to compact past it", 20)
 
     c.start_node(follower)

@@ -106,3 +106,31 @@ def test_transfer_only_from_the_leader():
     with pytest.raises(NotLeader) as refused:
         net.nodes[2].transfer_leadership(3)
     assert refused.value.leader_hint == 1
+
+
+def test_with_no_target_the_most_caught_up_other_voter_is_chosen():
+    """`transfer` without a node: the leader picks the voter that needs the
+    least catching up (node 3 missed what node 2 has), and says which."""
+    net = Network()
+    leader = net.elect(1)
+    net.isolate(3)
+    leader.propose(b"only 1 and 2 have it")
+    net.flush()
+    net.deliver_all()
+    net.heal()
+    assert leader.progress[2].match > leader.progress[3].match
+    assert leader.transfer_leadership() == 2
+    net.flush()
+    net.deliver_all()
+    assert net.leaders() == [2]
+
+
+def test_a_leader_term_begins_when_an_entry_of_its_own_term_commits():
+    """The agent drives frames only once the new leader's no-op committed
+    (§5.4.2: only then is everything before it known to be committed)."""
+    net = Network()
+    leader = net.elect(1, replicate=False)
+    assert not leader.term_started
+    net.deliver_all()
+    assert leader.term_started
+    assert not any(n.term_started for n in net.nodes.values() if n is not leader)
