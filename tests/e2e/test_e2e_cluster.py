@@ -51,7 +51,11 @@ class Up:
         self.args = ["up", "--agents", agents, "--base-port", self.base, "--run-dir", self.run, "--detach", *extra]
 
     def __enter__(self) -> "Up":
-        cli(*self.args)
+        try:
+            cli(*self.args)
+        except BaseException:  # `up` failed (no leader in time, say): its processes still go
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
