@@ -150,19 +150,28 @@ class Supervisor:
     async def _stop_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
+        leader = self.nodes.get(self.leader) if self.leader is not None else None
+        if leader is not None and leader.running and not leader.status:
+            await self._status(leader, timeout=2.0)  # its last word holds the run's commit latency
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
             if node.status:
                 (self.run_dir.node_dir(node.id) / "status.json").write_text(json.dumps(node.status, indent=1))
         for node in self.nodes.values():
             if node.client is not None:
                 await node.client.close()
-            if node.running:
-                node.stopped = True
-                _signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
-                _signal(node.proc, signal.SIGTERM)
+        # The leader goes last: stopped first, it would leave the other voters
+        # to elect a successor that only sees the end -- an election the run
+        # never needed, counted in its summary.
+        leaders = [n for n in self.nodes.values() if n is leader or (n.status or {}).get("role") == "leader"]
         deadline = time.monotonic() + 5.0
-        while any(n.running for n in self.nodes.values()) and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
+        for wave in ([n for n in self.nodes.values() if n not in leaders], leaders):
+            for node in wave:
+                if node.running:
+                    node.stopped = True
+                    _signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
+                    _signal(node.proc, signal.SIGTERM)
+            while any(n.running for n in wave) and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
         for node in self.nodes.values():
             if node.running:
                 log.warning("node %d did not stop on SIGTERM; killing it", node.id)
@@ -243,10 +252,11 @@ class Supervisor:
         else:
             self.leader = None  # look at everyone next round
 
-    async def _status(self, node: NodeProc) -> None:
+    async def _status(self, node: NodeProc, timeout: float = 0.5) -> None:
         try:
             if node.client is None:
-                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token, timeout=0.5)
+                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token,
+                                          timeout=timeout)
             node.status = await node.client.request({"op": "status"})
         except Exception:
             node.status = {}

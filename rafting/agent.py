@@ -45,7 +45,7 @@ from rafting.waiters import ProposalLost, Waiters
 log = logging.getLogger(__name__)
 
 LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
-LEARNER_NICE = 10  # how much lower a learner's CPU priority is (see _set_priority)
+LEARNER_NICE = 19  # how much lower a learner's CPU priority is (see _set_priority)
 LATE_TICKS = 2  # how far a late loop turn may move a follower's election timer
 EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
 
@@ -260,7 +260,7 @@ class Agent:
                 # them run.  Then the election timer moves at most LATE_TICKS: our
                 # own lateness is not the leader's silence (no storms under load).
                 await asyncio.sleep(0)
-                late = min(late, 10 if self.raft.role is Role.LEADER else LATE_TICKS)
+                late = min(late, LATE_TICKS)
             for _ in range(min(late, 10)):
                 self.raft.tick()
             if due - done > self.raft.settings.election_ticks_min:

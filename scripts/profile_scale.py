@@ -177,7 +177,7 @@ def main() -> int:
         "first_frame_s": first_frame_s,
         "frames": summary.get("frames"),
         "frames_per_second": summary.get("frames_per_second"),
-        "commit_latency_ms": {k: summary.get("commit_latency_ms", {}).get(k) for k in ("p50", "p99")},
+        "commit_latency_ms": {k: (summary.get("commit_latency_ms") or {}).get(k) for k in ("p50", "p99")},
         "elections": summary.get("elections"),
         "candidate_events": events.get("candidate"),
         "cpu_ms_per_frame_per_node": (1000 * sum(steady.values()) / len(steady) / frames_between)
