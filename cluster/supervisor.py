@@ -80,6 +80,7 @@ class Supervisor:
         self.stop_requested = asyncio.Event()
         self.signalled: int | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if any
         self.leader: int | None = None
+        self.last_leader: int | None = None  # kept while a round finds no leader (a busy one misses its poll)
         self.term = 0
         self.frame = 0
         self.max_error: float | None = None
@@ -150,7 +151,7 @@ class Supervisor:
     async def _stop_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
-        leader = self.nodes.get(self.leader) if self.leader is not None else None
+        leader = self.nodes.get(self.last_leader) if self.last_leader is not None else None
         if leader is not None and leader.running and not leader.status:
             await self._status(leader, timeout=2.0)  # its last word holds the run's commit latency
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
@@ -246,6 +247,7 @@ class Supervisor:
         if leaders:
             best = max(leaders, key=lambda st: st["term"])
             self.leader, self.term = best["id"], best["term"]
+            self.last_leader = self.leader
             self._voters = set(best.get("voters", self._voters))
             self.frame = max(self.frame, best.get("frame", 0))
             self.max_error = best.get("max_error")
