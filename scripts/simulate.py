@@ -16,13 +16,10 @@ import argparse
 import logging
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from rafting.raft.node import CANARIES  # noqa: E402
-from tests.sim.checks import Violation  # noqa: E402
-from tests.sim.faults import SimOptions, run_seed  # noqa: E402
+from rafting.raft.node import CANARIES
+from rafting.sim.checks import Violation
+from rafting.sim.faults import SimOptions, run_seed
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,7 +4,7 @@ bounded voting set of a large swarm replaces dead voters this way)."""
 
 from rafting.raft import ConfigChangeRefused, Role
 from tests.sim.test_6_membership import SETTINGS, change, leader_of, run_until
-from tests.sim.world import World
+from rafting.sim.world import World
 
 
 def test_promote_then_demote_keeps_the_voting_set_and_the_demoted_node_keeps_applying():

@@ -4,7 +4,7 @@ with every safety check of the simulator running throughout."""
 import pytest
 
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftSettings, Role
-from tests.sim.world import World
+from rafting.sim.world import World
 
 SETTINGS = RaftSettings(heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20,
                         max_entries_per_message=4, max_inflight=2, snapshot_chunk_bytes=16)

@@ -4,8 +4,8 @@ checks can fail.  `python scripts/simulate.py --seeds N` runs more seeds."""
 import pytest
 
 from rafting.raft.node import CANARIES
-from tests.sim.checks import Violation
-from tests.sim.faults import SimOptions, run_seed
+from rafting.sim.checks import Violation
+from rafting.sim.faults import SimOptions, run_seed
 
 # 1,000 seeds in the default run, in chunks so a failure names its range.
 CHUNK = 100

@@ -21,8 +21,8 @@ from pathlib import Path
 from dataclasses import dataclass, field
 
 from rafting.raft import ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
-from tests.sim.checks import Violation
-from tests.sim.world import World
+from rafting.sim.checks import Violation
+from rafting.sim.world import World
 
 MAX_NODES = 7
 

@@ -8,7 +8,7 @@ keeps what a real one keeps: the hard state and snapshot are written
 atomically and durably, appended entries only once synced, so a crash in
 the middle of persisting a Ready may lose an unsynced suffix; it refuses
 what DiskStorage refuses.  With `disk_root`, nodes use the real DiskStorage
-instead (tests/sim/real_disk.py).  Several messages may be stepped before a
+instead (rafting/sim/real_disk.py).  Several messages may be stepped before a
 Ready is taken, as the agent does with what one read brought.
 
 The driver follows the core's contract (rafting/raft/node.py): apply the
@@ -26,8 +26,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
-from tests.sim.checks import Checker
-from tests.sim.real_disk import RealDisk
+from rafting.sim.checks import Checker
+from rafting.sim.real_disk import RealDisk
 
 
 @dataclass
