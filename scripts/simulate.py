@@ -17,7 +17,7 @@ import logging
 import sys
 import time
 
-from rafting.raft.node import CANARIES
+from rafting.sim.canaries import CANARIES
 from rafting.sim.checks import Violation
 from rafting.sim.faults import SimOptions, run_seed
 

@@ -96,23 +96,6 @@ class ConfigChangeRefused(Exception):
     """A membership change that cannot be made now, and why."""
 
 
-# Deliberate bugs the test harness switches on to prove that the simulator's
-# checks can fail.  Nothing outside tests may pass them.
-CANARIES = frozenset(
-    {
-        "vote_without_log_check",
-        "commit_previous_term_by_counting",
-        "vote_not_persisted",
-        "apply_before_durable",
-        "keep_conflicting_entries",
-        "config_on_commit",
-        "snapshot_forgets_config",
-        "vote_despite_lost_tail",
-        "ignore_lost_tail",
-    }
-)
-
-
 @dataclass
 class Ready:
     hard_state: HardState | None = None
@@ -146,17 +129,14 @@ class RaftNode:
         hard_state: HardState = HardState(),
         snapshot: Snapshot | None = None,
         entries: list[Entry] = (),
-        _canaries: frozenset[str] = frozenset(),
     ) -> None:
         """Start (or restart) from what storage recovered.  `initial_config`
         is the bootstrap configuration, used when there is no snapshot: the
         founding members agree on it; a node that will join later starts
         with an empty one and learns its membership from the leader."""
-        assert _canaries <= CANARIES, _canaries - CANARIES
         self.id = node_id
         self.settings = settings
         self.rng = rng
-        self._bugs = _canaries
         meta = snapshot.meta if snapshot else SnapshotMeta(0, 0, ClusterConfig(frozenset()))
         self.log = RaftLog(meta, list(entries), codec.decode_config_bytes)
         bootstrap = snapshot is None and not entries and hard_state.term == 0 and initial_config.voters
@@ -173,7 +153,6 @@ class RaftNode:
         self.commit_index = meta.last_included_index
         self.applied_index = meta.last_included_index
         self.stable_index = 0 if bootstrap else self.log.last_index
-        self._committed_config_index = meta.last_included_index  # config_on_commit canary only
         self.election_elapsed = 0
         self.heartbeat_elapsed = 0
         self._timeout = 0
@@ -201,8 +180,6 @@ class RaftNode:
 
     @property
     def config(self) -> ClusterConfig:
-        if "config_on_commit" in self._bugs:
-            return self.log.config_at(self._committed_config_index)
         return self.log.config
 
     @property
@@ -230,7 +207,7 @@ class RaftNode:
         sent.  The price: while a node abstains, the others must form a
         quorum without it -- at most a minority may abstain at once.  A torn
         write of records never synced sets nothing (nobody saw them)."""
-        return self.lost_tail_term > 0 and "vote_despite_lost_tail" not in self._bugs
+        return self.lost_tail_term > 0
 
     def _may_campaign(self) -> bool:
         """A voter campaigns; so does a node whose own removal is appended
@@ -309,8 +286,7 @@ class RaftNode:
                 self._send_append(peer)
         hard_state = None
         if self._hs_dirty:
-            vote = None if "vote_not_persisted" in self._bugs else self.voted_for
-            hard_state = HardState(self.term, vote, self.lost_tail_term)
+            hard_state = HardState(self.term, self.voted_for, self.lost_tail_term)
         rd = Ready(
             hard_state=hard_state,
             snapshot=self._out_snapshot,
@@ -353,10 +329,6 @@ class RaftNode:
         if not self.log.snapshot_index < index <= self.applied_index:
             raise ValueError(f"can only snapshot applied entries beyond the last snapshot, not {index}")
         config = self.log.config_at(index)
-        if "snapshot_forgets_config" in self._bugs:
-            config = self.log.config_at(self.log.snapshot_index)
-            if self.log.snapshot_index == 0 and self._snapshot is None:
-                config = self.log._configs[0][1]
         meta = SnapshotMeta(index, self.log.term_at(index), config)
         self._snapshot = Snapshot(meta, data)
         self.log.compact(meta)
@@ -646,7 +618,7 @@ class RaftNode:
         candidate = matches[self.config.quorum() - 1]
         if candidate <= self.commit_index:
             return
-        if self.log.term_at(candidate) != self.term and "commit_previous_term_by_counting" not in self._bugs:
+        if self.log.term_at(candidate) != self.term:
             return
         self._set_commit(candidate)
         self._commit_news = True
@@ -659,12 +631,8 @@ class RaftNode:
 
     def _set_commit(self, index: int) -> None:
         self.commit_index = index
-        if "config_on_commit" in self._bugs:
-            self._committed_config_index = max(self._committed_config_index, min(index, self.log.config_index))
 
     def _next_committed_index(self) -> int:
-        if "apply_before_durable" in self._bugs:
-            return self.commit_index
         return min(self.commit_index, self.stable_index)
 
     def _send(self, peer: int, message: Message) -> None:
@@ -768,8 +736,7 @@ class RaftNode:
             return
         if pr.mode is Mode.SNAPSHOT:
             return
-        if (msg.conflict_term == 0 and msg.conflict_index - 1 < pr.match <= msg.match_index
-                and "ignore_lost_tail" not in self._bugs):
+        if msg.conflict_term == 0 and msg.conflict_index - 1 < pr.match <= msg.match_index:
             # Its log ends below what it acknowledged, answering a message
             # sent at or above that: it lost its tail (storage repaired a
             # damaged record, or a power cut took unsynced writes).  Believe
@@ -818,8 +785,6 @@ class RaftNode:
         date as ours (§5.4.1).  A pre-vote is answered as the vote would be
         (for the term asked), but changes nothing here."""
         log_ok = self.log.is_up_to_date(msg.last_log_index, msg.last_log_term)
-        if "vote_without_log_check" in self._bugs:
-            log_ok = True
         if msg.pre_vote:
             grant = log_ok and msg.term > self.term and not self._in_lease() and not self._abstaining()
             self._send(sender, RequestVoteResponse(msg.term if grant else self.term, grant, True))
@@ -878,8 +843,6 @@ class RaftNode:
             if existing == entry.term:
                 continue
             if existing is not None:
-                if "keep_conflicting_entries" in self._bugs:
-                    continue
                 self._truncate(entry.index)
             for new in entries[n:]:
                 if new.index == self.log.last_index + 1:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
+from rafting.sim.canaries import node_class
 from rafting.sim.checks import Checker
 from rafting.sim.real_disk import RealDisk
 
@@ -194,10 +195,10 @@ class World:
         if hasattr(node.disk, "reopen"):
             node.disk.reopen()  # the real DiskStorage recovers its directory
         rng = random.Random(self.rng.getrandbits(64))
-        node.raft = RaftNode(
+        node.raft = node_class(self.canaries)(
             node.id, self.settings, rng, initial_config=node.initial_config,
             hard_state=node.disk.hard_state, snapshot=node.disk.snapshot,
-            entries=list(node.disk.entries), _canaries=self.canaries,
+            entries=list(node.disk.entries),
         )
         node.sm = StateMachine(node.disk.snapshot)
         node.paused = False

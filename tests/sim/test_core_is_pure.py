@@ -45,3 +45,17 @@ def test_the_guard_itself_sees_an_offence(tmp_path):
     tree = ast.parse(bad)
     assert ("time", None) in list(_imports(tree))
     assert any(isinstance(n, ast.Attribute) and n.attr == "choice" for n in ast.walk(tree))
+
+
+def test_the_core_carries_no_canary_switches():
+    """The deliberate bugs the simulator must catch live in rafting/sim/canaries.py
+    as subclasses of RaftNode; the core names none of them and takes no switch."""
+    import inspect
+
+    from rafting.raft import RaftNode
+    from rafting.sim.canaries import CANARIES
+
+    mentions = [f"{path.name} names {name}" for path in sorted(CORE.rglob("*.py"))
+                for name in CANARIES if name in path.read_text()]
+    assert mentions == []
+    assert [p for p in inspect.signature(RaftNode).parameters if p.startswith("_")] == []

@@ -3,7 +3,7 @@ checks can fail.  `python scripts/simulate.py --seeds N` runs more seeds."""
 
 import pytest
 
-from rafting.raft.node import CANARIES
+from rafting.sim.canaries import CANARIES
 from rafting.sim.checks import Violation
 from rafting.sim.faults import SimOptions, run_seed
 
@@ -48,3 +48,16 @@ def test_the_same_seed_without_faults_elects_once():
 def test_soak_many_more_seeds():
     for seed in range(1000, 21000):
         run_seed(seed)
+
+
+def test_canaries_stack_over_the_real_core():
+    from rafting.raft import RaftNode
+    from rafting.sim.canaries import node_class
+
+    assert node_class() is RaftNode
+    every = node_class(frozenset(CANARIES))
+    assert all(issubclass(every, cls) for cls in CANARIES.values())
+    with pytest.raises(ValueError, match="unknown canaries"):
+        node_class(frozenset({"no_such_bug"}))
+    with pytest.raises(Violation):
+        run_seed(0, SimOptions(canaries=frozenset({"vote_not_persisted", "apply_before_durable"})))
