@@ -8,7 +8,8 @@ from rafting.net.errors import (AdminError, BindError, FrameError, HandshakeErro
                                 ProtocolError)
 from rafting.net.framing import DEFAULT_MAX_FRAME_SIZE, FrameDecoder, encode_frame
 from rafting.net.handshake import PROTOCOL_VERSION
-from rafting.net.transport import PeerStats, Transport
+from rafting.net.peer_link import PeerStats
+from rafting.net.transport import Transport
 
 __all__ = [
     "AdminClient", "AdminError", "BindError", "DEFAULT_MAX_FRAME_SIZE", "FrameDecoder",

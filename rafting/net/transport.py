@@ -11,21 +11,10 @@ which is why Raft messages carry no sender field.  Any node that proves the
 cluster token is heard, known peer or not (a joining node, a removed one):
 what to make of its messages is Raft's decision, not the transport's.
 
-Loss instead of backpressure.  `send()` never blocks: it appends to a
-bounded per-peer queue (bounded in messages and in bytes) that a per-peer
-task drains into the socket.  When the queue is full the *oldest* message is
-dropped and counted -- Raft tolerates lost messages (§5.3: "if followers
-crash or run slowly, or if network packets are lost, the leader retries"),
-and the newest ones are those worth delivering to a peer that comes back.  A
-paused (SIGSTOPped) peer therefore costs at most one queue plus the socket's
-write buffer, never unbounded memory.
-
-Failure detection.  The outgoing connection is also watched for EOF: a
-crashed peer's kernel closes its sockets at once, and `on_peer_down(peer)`
-lets a follower that just lost its leader's process pre-vote immediately
-instead of waiting out an election timeout.  The link then reconnects with a
-short capped backoff (`NetConfig`), so a restarted peer is reachable again
-within about `backoff_max`.
+Sending is the business of one link per peer (rafting/net/peer_link.py):
+it never blocks, drops the oldest message when its queue is full, and
+reports a peer whose process is gone (`on_peer_down`) as soon as its
+kernel closes the connection.
 
 Chaos.  `block(peers)` silently drops all traffic to and from those peers
 while keeping the connections open, as a network partition does (a
@@ -46,203 +35,26 @@ from __future__ import annotations
 import asyncio
 import inspect
 import logging
-from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any, Awaitable, Callable, Iterable, Mapping
 
-from rafting.aio import wait_set
 from rafting.net.admin import AdminHandler, serve_admin
 from rafting.net.config import NetConfig
-from rafting.net.connection import Address, Connection, dial, format_address, set_nodelay
-from rafting.net.errors import BindError, FrameError, HandshakeError, NetError, ProtocolError
-from rafting.net.framing import HEADER
-from rafting.net.handshake import ROLE_ADMIN, ROLE_PEER, server_handshake
+from rafting.net.connection import Address, Connection, format_address, set_nodelay
+from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
+from rafting.net.handshake import ROLE_ADMIN, server_handshake
 from rafting.net.listener import Admission, Listener
+from rafting.net.peer_link import PeerLink
 
 log = logging.getLogger(__name__)
-
-# A connection lost sooner than this after it was made counts as flapping.
-_FLAPPING = 1.0  # s
 
 MessageHandler = Callable[[int, bytes], Awaitable[None] | None]
 PeerDownHandler = Callable[[int], Awaitable[None] | None]
 
 
-@dataclass(slots=True)
-class PeerStats:
-    sent: int = 0  # messages written to the socket
-    dropped: int = 0  # discarded because the queue was full
-    blocked: int = 0  # discarded by block()
-    connects: int = 0  # outgoing connections established
-    queued: int = 0  # messages waiting now
-    connected: bool = False
-
-
 def _address(addr: Address) -> Address:
     host, port = addr
     return (str(host), int(port))
-
-
-class _PeerLink:
-    """The outgoing side towards one peer: its queue and the task that
-    connects, writes, watches for EOF and reconnects."""
-
-    def __init__(self, transport: Transport, peer_id: int, addr: Address):
-        self.t = transport
-        self.peer_id = peer_id
-        self.addr = addr
-        self.where = f"node {peer_id} at {format_address(addr)}"
-        self.queue: deque[bytes] = deque()
-        self.queued_bytes = 0
-        self.wakeup = asyncio.Event()
-        self.stats = PeerStats()
-        self.conn: Connection | None = None
-        self._refusal: str | None = None
-        self._poked = asyncio.Event()
-        self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
-
-    def enqueue(self, payload: bytes) -> bool:
-        cfg = self.t.config
-        n = len(payload)
-        if n > cfg.queue_bytes:
-            self.stats.dropped += 1
-            return False
-        q = self.queue
-        conn = self.conn
-        if not q and conn is not None:
-            # Fast path: nothing waiting and the socket keeps up -- write now
-            # instead of waking the pump a turn of the loop later.
-            transport = conn.writer.transport
-            if not transport.is_closing() and transport.get_write_buffer_size() + n <= cfg.batch_bytes:
-                conn.writer.write(HEADER.pack(n) + payload)
-                self.stats.sent += 1
-                return True
-        while q and (len(q) >= cfg.queue_messages or self.queued_bytes + n > cfg.queue_bytes):
-            self.queued_bytes -= len(q.popleft())
-            self.stats.dropped += 1
-        q.append(payload)
-        self.queued_bytes += n
-        self.wakeup.set()
-        return True
-
-    def discard_queue(self) -> None:
-        self.stats.blocked += len(self.queue)
-        self.queue.clear()
-        self.queued_bytes = 0
-
-    def poke(self) -> None:
-        """The peer just dialled us, so it is up: stop waiting out a backoff."""
-        self._poked.set()
-
-    async def _pause(self, seconds: float) -> None:
-        self._poked.clear()
-        await wait_set(self._poked, seconds)
-
-    def stop(self) -> asyncio.Task:
-        self.task.cancel()
-        if self.conn is not None:
-            self.conn.abort()
-        return self.task
-
-    async def _run(self) -> None:
-        cfg = self.t.config
-        backoff = cfg.backoff_min
-        while True:
-            try:
-                conn, _ = await dial(self.addr, cluster_id=self.t.cluster_id, token=self.t.token,
-                                     role=ROLE_PEER, node_id=self.t.node_id,
-                                     expect_node=self.peer_id, config=cfg)
-            except HandshakeError as e:
-                # Misconfiguration, not a restart: say so once, retry slowly.
-                level = logging.WARNING if e.reason != self._refusal else logging.DEBUG
-                log.log(level, "cannot connect to %s: %s", self.where, e.reason)
-                self._refusal = e.reason
-                await asyncio.sleep(cfg.refused_backoff)
-                continue
-            except (OSError, TimeoutError, NetError, MemoryError) as e:
-                # Out of descriptors (EMFILE) or memory is as transient here as a refused connect.
-                log.debug("cannot connect to %s: %s", self.where, e or type(e).__name__)
-                await self._pause(backoff)
-                backoff = min(backoff * 2, cfg.backoff_max)
-                continue
-            if self._refusal is not None:
-                log.info("connected to %s after refusals", self.where)
-            self._refusal = None
-            connected_at = asyncio.get_running_loop().time()
-            self.conn = conn
-            self.stats.connects += 1
-            self.stats.connected = True
-            log.debug("connected to %s", self.where)
-            try:
-                reason = await self._pump(conn)
-            except MemoryError:
-                reason = "out of memory"
-            finally:
-                self.conn = None
-                self.stats.connected = False
-                conn.abort()
-            log.info("lost connection to %s: %s", self.where, reason)
-            self.t._peer_down(self.peer_id)
-            if asyncio.get_running_loop().time() - connected_at < _FLAPPING:
-                # Accepted, then dropped at once: back off rather than spin.
-                await asyncio.sleep(backoff)
-                backoff = min(backoff * 2, cfg.backoff_max)
-            else:
-                # Reconnect at once: a restarted peer may already be back.
-                backoff = cfg.backoff_min
-
-    async def _pump(self, conn: Connection) -> str:
-        """Write queued messages until the connection is lost; say why."""
-        watch = asyncio.create_task(self._watch(conn))
-
-        def lost(_: asyncio.Task) -> None:
-            conn.abort()
-            self.wakeup.set()
-
-        watch.add_done_callback(lost)
-        batch_bytes = self.t.config.batch_bytes
-        q = self.queue
-        pack = HEADER.pack
-        try:
-            while not watch.done():
-                if not q:
-                    self.wakeup.clear()
-                    await self.wakeup.wait()
-                    continue
-                chunks: list[bytes] = []
-                size = 0
-                while q and size < batch_bytes:
-                    p = q.popleft()
-                    chunks.append(pack(len(p)))
-                    chunks.append(p)
-                    size += len(p)
-                self.queued_bytes -= size
-                conn.writer.write(b"".join(chunks))
-                self.stats.sent += len(chunks) // 2
-                await conn.drain()
-        except OSError as e:
-            if not watch.done():
-                return f"write failed: {e or type(e).__name__}"
-        finally:
-            watch.remove_done_callback(lost)
-            watch.cancel()
-        try:
-            return watch.result()
-        except asyncio.CancelledError:
-            return "cancelled"
-
-    async def _watch(self, conn: Connection) -> str:
-        """Nothing is ever sent back on an outgoing connection after the
-        handshake, so a read returns only at EOF -- the peer is gone."""
-        try:
-            frame = await conn.read_frame()
-        except FrameError as e:
-            return f"bad frame from peer: {e}"
-        except OSError as e:
-            return f"{e or type(e).__name__}"
-        if frame is None:
-            return "closed by peer"
-        return "peer sent data on a send-only connection"
 
 
 class Transport:
@@ -267,7 +79,7 @@ class Transport:
         self._on_admin = on_admin
         self._on_peer_down = on_peer_down
         self._peers: dict[int, Address] = {}
-        self._links: dict[int, _PeerLink] = {}
+        self._links: dict[int, PeerLink] = {}
         self._incoming: dict[int, Connection] = {}
         self._background: set[asyncio.Task] = set()
         self._blocked: set[int] = set()
@@ -293,7 +105,7 @@ class Transport:
         self.address = _address(bound)
         log.info("node %d listening on %s", self.node_id, format_address(self.address))
         for peer_id, addr in self._peers.items():
-            self._links[peer_id] = _PeerLink(self, peer_id, addr)
+            self._links[peer_id] = PeerLink(self, peer_id, addr)
 
     async def close(self) -> None:
         if self._closed:
@@ -367,7 +179,7 @@ class Transport:
             self.remove_peer(peer_id)
         self._peers[peer_id] = addr
         if self._started:
-            self._links[peer_id] = _PeerLink(self, peer_id, addr)
+            self._links[peer_id] = PeerLink(self, peer_id, addr)
 
     def remove_peer(self, peer_id: int) -> None:
         """Stop sending to `peer_id` and drop its queue.  Its messages are

@@ -75,7 +75,7 @@ def test_misconfigured_peer_refused_and_logged_while_correct_peer_works(caplog, 
     assert len(server_side) >= 3  # one line per refused attempt
     reason = "wrong cluster token" if "token" in wrong else "wrong cluster id 'other-cluster'"
     assert all(reason in m for m in server_side)
-    client_side = [m for m in warnings_of(caplog) if m.startswith("cannot connect to node 2")]
+    client_side = [m for m in warnings_of(caplog, "rafting.net.peer_link") if m.startswith("cannot connect to node 2")]
     assert len(client_side) == 1 and reason in client_side[0]  # said once, not per retry
 
 
