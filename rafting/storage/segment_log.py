@@ -1,10 +1,8 @@
 """The Raft log on disk: append-only segment files of framed entry records.
 
-The log lives in a directory of segments, each named by the index of its
-first entry (`00000000000000000001.seg`) and holding one framed record
-(`framing`) per entry, in index order, with no gaps:
-
-    payload = index u64 | term u64 | kind u8 | data...     (little-endian)
+The log lives in a directory of segment files, each named by the index of
+its first entry and holding one framed record per entry, in index order
+(the format, and what recovery makes of damage: rafting/storage/segment_file.py).
 
 Appends go to the last segment; once it reaches `segment_bytes` the next
 entry starts a new one, so that compaction after a snapshot (§7) is the
@@ -12,22 +10,11 @@ removal of whole files and never a rewrite.  Writes are plain pwrite(2)s into
 the page cache and `sync()` makes all of them durable with one fsync (group
 commit), so a batch of entries costs one disk flush however many it holds.
 
-Recovery reads every segment and trusts nothing it has not checked: each
-record's CRCs, that each record holds the index after the previous one, and
-that each segment starts where the one before ended.  In the last segment,
-the synced length (`synced`, kept after every sync) says what damage means:
-  - beyond it: an unsynced batch, torn or with pages that reached the disk
-    out of order (a hole, then data) -- nobody was told of those entries,
-    so they are cut off with a warning;
-  - within it, reaching to the end of the sound data: synced records lost
-    (decay, a bad sector) -- cut off too, but the node may have acknowledged
-    them, so `lost_synced` is set (and `before_losing_synced` called before
-    anything is cut) and the node abstains from elections until it has
-    caught up (rafting/raft/node.py, `_abstaining`);
-  - within it, followed by sound records: a hole in durable data; refused
-    with `CorruptLogError`, as is damage in any earlier segment.
-A store without a readable marker (written before it existed) falls back to
-the old rule: damage at the very end is a torn write, anything else refused.
+Recovery reads every segment and trusts nothing it has not checked; in the
+last segment the synced length (`synced`, kept after every sync) tells an
+unsynced torn batch (cut off) from lost synced records (cut off, and
+`lost_synced` set so the node abstains until caught up) from a hole in
+durable data (refused with `CorruptLogError`).
 
 To keep that distinction sound across a power cut, the log never lets bytes
 become durable out of order: a segment is fsynced before the next one is
@@ -45,123 +32,17 @@ from __future__ import annotations
 
 import logging
 import os
-import re
-import struct
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from rafting.raft.messages import Entry, EntryKind
+from rafting.raft.messages import Entry
 
 from .atomic import fsync_dir, write_all
 from .errors import CorruptLogError
-from .framing import HEADER_SIZE, Outcome, frame, read_frame
-from .synced import SyncedMarker, sound_record_after
+from .segment_file import SEGMENT_NAME, Segment, encode_entry, scan_segment, segment_name
+from .synced import SyncedMarker
 
 log = logging.getLogger(__name__)
-
-SEGMENT_SUFFIX = ".seg"
-_SEGMENT_NAME = re.compile(r"^(\d{20})\.seg$")
-_ENTRY = struct.Struct("<QQB")
-
-
-def segment_name(first_index: int) -> str:
-    return f"{first_index:020d}{SEGMENT_SUFFIX}"
-
-
-def encode_entry(entry: Entry) -> bytes:
-    try:
-        head = _ENTRY.pack(entry.index, entry.term, int(entry.kind))
-    except struct.error as exc:
-        raise ValueError(f"entry {entry.index} (term {entry.term}) cannot be stored: {exc}") from None
-    return frame(head + bytes(entry.data))
-
-
-@dataclass
-class _Segment:
-    first_index: int
-    path: Path
-    offsets: list[int] = field(default_factory=list)  # offsets[i]: record of first_index + i
-    size: int = 0  # bytes of complete records
-
-    @property
-    def last_index(self) -> int:
-        return self.first_index + len(self.offsets) - 1
-
-
-def _is_torn(outcome: Outcome, data: bytes, offset: int, end: int) -> bool:
-    """Could this damage be an unfinished final write rather than decay?"""
-    if outcome in (Outcome.SHORT_HEADER, Outcome.SHORT_PAYLOAD):
-        return True  # the file ends inside the record
-    if outcome is Outcome.BAD_PAYLOAD:
-        return end == len(data)  # the last record, and nothing after it
-    # A header that fails its CRC cannot tell us where the record ends; it is
-    # an unfinished write only if nothing but zeros (unwritten blocks) follows.
-    rest = offset + HEADER_SIZE
-    return data.count(0, rest) == len(data) - rest
-
-
-def _scan(path: Path, data: bytes, first_index: int, is_last: bool,
-          synced: int | None = None) -> tuple[list[Entry], list[int], int, bool]:
-    """The entries of one segment, their offsets, where the sound records
-    end, and whether the damage cut off there lay in synced bytes.  `synced`
-    is the last segment's synced length (None: unknown)."""
-    view = memoryview(data)
-    entries: list[Entry] = []
-    offsets: list[int] = []
-    offset, index = 0, first_index
-    while offset < len(data):
-        outcome, payload, end = read_frame(view, offset)
-        if outcome is Outcome.OK:
-            assert payload is not None
-            if len(payload) < _ENTRY.size:
-                reason = f"record of {len(payload)} bytes is too short for an entry"
-                raise CorruptLogError(path, offset, reason)
-            got, term, kind = _ENTRY.unpack_from(payload)
-            if got != index:
-                raise CorruptLogError(path, offset, f"record holds index {got}, expected {index}")
-            try:
-                kind = EntryKind(kind)
-            except ValueError:
-                raise CorruptLogError(path, offset, f"unknown entry kind {kind}") from None
-            entries.append(Entry(got, term, kind, bytes(payload[_ENTRY.size :])))
-            offsets.append(offset)
-            offset, index = end, index + 1
-            continue
-        if is_last and synced is not None:
-            if synced >= 0 and offset >= synced:
-                log.warning(
-                    "%s: damaged record at byte offset %d (%s) lies past the %d synced bytes: an "
-                    "unfinished batch nobody was told of; truncating %d bytes",
-                    path, offset, outcome.value, synced, len(data) - offset,
-                )
-                return entries, offsets, offset, False
-            limit = len(data) if synced < 0 else min(synced, len(data))
-            later = sound_record_after(data, offset, limit, index)
-            if later is not None:
-                raise CorruptLogError(
-                    path, offset, f"{outcome.value} in synced data, followed by a sound record at "
-                    f"byte offset {later}: durable entries are damaged")
-            log.warning(
-                "%s: synced records damaged from byte offset %d (%s, entry %d on); truncating %d "
-                "bytes -- this node may have acknowledged them and will not vote until caught up",
-                path, offset, outcome.value, index, len(data) - offset,
-            )
-            return entries, offsets, offset, True
-        if is_last and _is_torn(outcome, data, offset, end):
-            log.warning(
-                "%s: torn final record at byte offset %d (%s); truncating %d bytes",
-                path, offset, outcome.value, len(data) - offset,
-            )
-            break
-        where = "followed by further data" if is_last else "in a segment that is not the last"
-        raise CorruptLogError(path, offset, f"{outcome.value}, {where}")
-    if is_last and synced is not None and offset < synced:
-        # Whole records, but fewer bytes than were synced: cut at a boundary.
-        log.warning("%s: ends at byte %d, before the %d bytes synced; this node may have acknowledged "
-                    "entries from %d on and will not vote until caught up", path, offset, synced, index)
-        return entries, offsets, offset, True
-    return entries, offsets, offset, False
 
 
 class SegmentLog:
@@ -171,7 +52,7 @@ class SegmentLog:
         self.directory = directory
         self._durable = durable
         self._segment_bytes = segment_bytes
-        self._segments: list[_Segment] = []
+        self._segments: list[Segment] = []
         self._entries: list[Entry] = []
         self._floor = 0
         self._fd: int | None = None  # the last segment, open for writing
@@ -216,7 +97,7 @@ class SegmentLog:
         self._marker = marker = SyncedMarker(directory, durable=durable)
         found: list[tuple[int, Path]] = []
         for path in directory.iterdir():
-            match = _SEGMENT_NAME.match(path.name)
+            match = SEGMENT_NAME.match(path.name)
             if match:
                 found.append((int(match[1]), path))
             else:
@@ -236,7 +117,7 @@ class SegmentLog:
                 raise CorruptLogError(path, 0, f"segment starts at index {first}, expected {expected}")
             data = path.read_bytes()
             synced = marker.synced_bytes(first) if is_last else None
-            entries, offsets, sound, lost = _scan(path, data, first, is_last, synced)
+            entries, offsets, sound, lost = scan_segment(path, data, first, is_last, synced)
             if lost:
                 self.lost_synced = True
                 if before_losing_synced is not None:
@@ -255,7 +136,7 @@ class SegmentLog:
                 continue
             if sound < len(data):
                 self._cut_file(path, sound)
-            self._segments.append(_Segment(first, path, offsets, sound))
+            self._segments.append(Segment(first, path, offsets, sound))
             self._entries.extend(entries)
         marked = marker.loaded
         vanished = marked is not None and marked[1] > 0 and (not found or marked[0] > found[-1][0])
@@ -309,7 +190,7 @@ class SegmentLog:
             segment.size = size
         self._entries.extend(entries)
 
-    def _writable_segment(self, next_index: int) -> _Segment:
+    def _writable_segment(self, next_index: int) -> Segment:
         last = self._segments[-1] if self._segments else None
         if last is None or last.size >= self._segment_bytes:
             return self._roll(next_index)
@@ -317,7 +198,7 @@ class SegmentLog:
             self._fd = os.open(last.path, os.O_WRONLY)
         return last
 
-    def _roll(self, first_index: int) -> _Segment:
+    def _roll(self, first_index: int) -> Segment:
         if self._fd is not None:
             if self._durable and self._dirty:
                 # Never let a later segment reach the disk ahead of an earlier
@@ -328,7 +209,7 @@ class SegmentLog:
         path = self.directory / segment_name(first_index)
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._dir_dirty = True
-        segment = _Segment(first_index, path)
+        segment = Segment(first_index, path)
         self._segments.append(segment)
         return segment
 
