@@ -35,9 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from scripts.benchlib import ROOT, command_line, interruptible, machine, pid_alive  # noqa: E402
+from benchlib import ROOT, command_line, interruptible, machine, pid_alive
 
 MODES = {
     #            failover trials, our sequential count, peer unbatched / batched count, throughput s,
@@ -349,7 +347,7 @@ def scale_section(scale, results: Path, meta: dict) -> list[str]:
     out = ["## Scale: one machine, N agent processes", ""]
     if not scale:
         return out + ["Not run.", ""]
-    from scripts.bench_scale import table
+    from bench_scale import table
 
     out += [scale["note"] + ".", "", f"`{scale['command']}`", "", table(scale["rows"])]
     png = results / "scale.png"

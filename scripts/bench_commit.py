@@ -40,14 +40,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from rafting.net.admin import AdminClient  # noqa: E402
-from rafting.net.connection import dial  # noqa: E402
-from rafting.net.handshake import ROLE_ADMIN  # noqa: E402
-from rafting.net.packing import pack_map, unpack_map  # noqa: E402
-from scripts.benchlib import command_line, interruptible, machine, percentile, write_json  # noqa: E402
-from tests.e2e.procs import Cluster  # noqa: E402
+from rafting.net.admin import AdminClient
+from rafting.net.connection import dial
+from rafting.net.handshake import ROLE_ADMIN
+from rafting.net.packing import pack_map, unpack_map
+from benchlib import command_line, interruptible, machine, percentile, write_json
+from cluster.testbed.processes import Cluster
 
 
 async def sequential(c: Cluster, leader: int, count: int, payload: int, warmup: int = 50) -> dict:

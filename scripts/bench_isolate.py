@@ -31,13 +31,11 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from cluster.cli import _control  # noqa: E402
-from rafting.net.admin import AdminClient  # noqa: E402
-from rafting.records import read_rows  # noqa: E402
-from tests.e2e.procs import wait_for  # noqa: E402
-from tests.netns.netns_helpers import UNAVAILABLE, NetnsCluster, inside  # noqa: E402
+from cluster.cli import _control
+from rafting.net.admin import AdminClient
+from rafting.records import read_rows
+from cluster.testbed.processes import wait_for
+from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster, inside
 
 
 class Poller:

@@ -40,10 +40,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from cluster.launch import free_base_port  # noqa: E402
-from scripts.benchlib import (  # noqa: E402
+from cluster.launch import free_base_port
+from benchlib import (
     command_line, interruptible, machine, package_versions, percentile, spread, spread_line, stop_pids, write_json,
 )
 

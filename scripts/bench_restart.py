@@ -36,12 +36,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from rafting.net.admin import AdminClient  # noqa: E402
-from rafting.net.errors import NetError  # noqa: E402
-from scripts.benchlib import command_line, interruptible, machine, spread, spread_line, write_json  # noqa: E402
-from tests.e2e.procs import Cluster  # noqa: E402
+from rafting.net.admin import AdminClient
+from rafting.net.errors import NetError
+from benchlib import command_line, interruptible, machine, spread, spread_line, write_json
+from cluster.testbed.processes import Cluster
 
 
 def events(c: Cluster, node: int, kind: str, after: float) -> list[dict]:

@@ -48,10 +48,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from cluster.launch import free_base_port  # noqa: E402
-from scripts.benchlib import command_line, interruptible, machine, percentile, stop_pids, write_json  # noqa: E402
+from cluster.launch import free_base_port
+from benchlib import command_line, interruptible, machine, percentile, stop_pids, write_json
 
 HOST = "127.0.0.1"
 FRAME_POLL_S = 0.005

@@ -1,8 +1,10 @@
 """What the benchmark scripts share: percentiles, the command line they ran,
 the machine they ran on, JSON results, and stopping processes by pid.
 
-The scripts import it as `from scripts.benchlib import ...` (each puts the
-repository root on sys.path first, so they run as `python scripts/X.py`).
+The scripts import it as `from benchlib import ...`: `python scripts/X.py`
+puts the script's own directory first on sys.path, and `rafting` and
+`cluster` (with the process-cluster harness, cluster/testbed/) come from the
+installed project, so no script edits sys.path or imports tests/.
 """
 
 from __future__ import annotations

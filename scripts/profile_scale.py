@@ -28,9 +28,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from cluster.launch import free_base_port  # noqa: E402
+from cluster.launch import free_base_port
 
 TICKS = os.sysconf("SC_CLK_TCK")
 

@@ -10,7 +10,7 @@ from cluster.launch import free_base_port
 from cluster.pids import is_node
 from cluster.rundir import alive
 from cluster.zygote import Zygote
-from tests.e2e.procs import wait_for
+from cluster.testbed.processes import wait_for
 
 
 @pytest.fixture

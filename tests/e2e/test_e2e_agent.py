@@ -1,6 +1,6 @@
 """End to end: real `rafting-node` processes on loopback, real sockets, real disks.
 
-Each test starts its own small cluster in tmp_path (tests/e2e/procs.py) and
+Each test starts its own small cluster in tmp_path (cluster/testbed/processes.py) and
 stops every process it started, by pid.  What is checked is behaviour, never
 speed: every wait is a poll against a generous deadline.
 
@@ -32,7 +32,7 @@ from rafting.net.connection import dial
 from rafting.net.errors import NetError
 from rafting.net.handshake import ROLE_ADMIN, ROLE_PEER
 from rafting.storage.framing import HEADER_SIZE
-from tests.e2e.procs import Cluster, cluster  # noqa: F401  (cluster is a fixture)
+from cluster.testbed.processes import Cluster
 
 FAST = {"dt": 0.05}  # frames twice as often as the default; k·dt stays small
 

@@ -17,7 +17,7 @@ import pytest
 from cluster.launch import free_base_port
 from cluster.rundir import alive
 from rafting.records import read_rows
-from tests.e2e.procs import wait_for
+from cluster.testbed.processes import wait_for
 
 HOST = "127.0.0.1"
 CLI = [sys.executable, "-m", "cluster.cli"]

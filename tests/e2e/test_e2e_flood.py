@@ -21,7 +21,6 @@ import time
 
 from cluster.launch import node_command
 from rafting.net import AdminClient
-from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 LIMIT = 256  # soft and hard: raising the soft limit to the hard one cannot help
 FLOOD = 400

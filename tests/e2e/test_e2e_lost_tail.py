@@ -14,7 +14,6 @@ import time
 import pytest
 
 from cluster.check import check
-from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 FAST = {"dt": 0.05}
 CATCH_UP_S = 5.0

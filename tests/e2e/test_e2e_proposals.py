@@ -7,7 +7,6 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 from rafting.settings import ClusterSettings
-from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 SLOW_ELECTIONS = {"election_min_ms": 600.0, "election_max_ms": 1200.0}
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import signal
 
-from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 from tests.e2e.test_e2e_agent import FAST, frame_of
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from cluster.launch import free_base_port
 from rafting.agent import EXIT_INTERNAL_ERROR, Agent
-from tests.e2e.procs import make_settings
+from cluster.testbed.processes import make_settings
 
 HOST = "127.0.0.1"
 

@@ -14,8 +14,8 @@ import sys
 from cluster.launch import free_base_port
 from cluster.rundir import alive
 from rafting.net import admin_request_sync
-from tests.e2e.procs import wait_for
-from tests.netns.netns_helpers import REPO, cli
+from cluster.testbed.processes import wait_for
+from cluster.testbed.namespaces import REPO, cli
 
 HOST = "127.0.0.1"
 

@@ -16,9 +16,9 @@ import pytest
 
 from cluster import netns
 from cluster.rundir import RunDir, alive
-from tests.e2e.procs import wait_for
+from cluster.testbed.processes import wait_for
 from tests.e2e.test_e2e_cluster import Up
-from tests.netns.netns_helpers import CLI, REPO, UNAVAILABLE, NetnsCluster, cli
+from cluster.testbed.namespaces import CLI, REPO, UNAVAILABLE, NetnsCluster, cli
 
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 

@@ -20,8 +20,8 @@ import pytest
 
 from cluster import check
 from cluster.rundir import RunDir
-from tests.e2e.procs import wait_for
-from tests.netns.netns_helpers import UNAVAILABLE, NetnsCluster, cli
+from cluster.testbed.processes import wait_for
+from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster, cli
 
 pytestmark = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))  # what `python scripts/X.py` does for the script
 
-from scripts.bench_scale import FrameWatch  # noqa: E402
+from bench_scale import FrameWatch  # noqa: E402
 
 HAVE_PYSYNCOBJ = util.find_spec("pysyncobj") is not None
 
@@ -125,3 +125,20 @@ def test_frame_watch_dates_frames_from_whole_lines_only(tmp_path):
     watch.poll(1.3)
     assert watch.seen == [(1.0, 0), (1.3, 3)]
     assert watch.intervals_ms() == pytest.approx([100.0, 100.0, 100.0])  # three frames share the gap
+
+
+def test_scripts_import_nothing_from_tests_and_leave_sys_path_alone():
+    """Each script runs as `python scripts/X.py` on the installed project:
+    what it needs lives in rafting/ or cluster/ (or beside it, benchlib)."""
+    import ast
+
+    offences = []
+    for path in sorted((ROOT / "scripts").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offences += [f"{path.name}:{node.lineno} imports {n}" for n in names if n.split(".")[0] in ("tests", "scripts")]
+            if (isinstance(node, ast.Attribute) and node.attr == "path"
+                    and isinstance(node.value, ast.Name) and node.value.id == "sys"):
+                offences.append(f"{path.name}:{node.lineno} touches sys.path")
+    assert offences == []

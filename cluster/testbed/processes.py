@@ -1,4 +1,4 @@
-"""Real agent processes for end-to-end tests and benchmarks.
+"""Real agent processes, started one by one, for end-to-end tests and benchmarks.
 
 `Cluster` lays out a run directory (cluster.toml, token, nodes/<id>/) on
 free loopback ports, starts `rafting-node` processes through
@@ -12,8 +12,8 @@ fixed sleep.
         leader = c.wait_leader()
         c.wait_until(lambda: all(s["frame"] >= 30 for s in c.statuses()), "frame 30")
 
-The `cluster` fixture below yields a factory whose clusters are all stopped
-at teardown; a test module imports it (`from tests.e2e.procs import cluster`).
+The tests' `cluster` fixture (tests/e2e/conftest.py) yields a factory whose
+clusters are all stopped at teardown; the benchmarks use `Cluster` directly.
 """
 
 from __future__ import annotations
@@ -207,35 +207,3 @@ def _signal(pid: int, sig: int) -> None:
     except ProcessLookupError:
         pass
 
-
-# --- pytest ------------------------------------------------------------------------
-
-try:
-    import pytest
-except ImportError:  # the benchmarks import this module without pytest
-    pytest = None
-
-if pytest is not None:
-
-    @pytest.fixture
-    def cluster(tmp_path):
-        """A factory: `cluster(3, timing={...})` -> a `Cluster`, not started
-        yet, in its own subdirectory of tmp_path.  Every cluster made is
-        stopped at teardown, and no process may be left."""
-        made: list[Cluster] = []
-
-        def make(agents: int = 3, **kwargs) -> Cluster:
-            c = Cluster(tmp_path / f"run{len(made)}", agents, **kwargs)
-            made.append(c)
-            return c
-
-        try:
-            yield make
-        finally:
-            errors = []
-            for c in made:
-                try:
-                    c.stop()
-                except AssertionError as exc:
-                    errors.append(str(exc))
-            assert not errors, errors
