@@ -36,10 +36,12 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from rafting.raft.messages import Entry, HardState, Snapshot, SnapshotMeta
+from rafting.raft.node import Ready
 
 from . import atomic, hard_state, snapshot as snapshot_file
 from .atomic import fsync_dir
 from .errors import CorruptLogError, StorageError
+from .persist import persist_ready
 from .segment_log import SegmentLog
 
 log = logging.getLogger(__name__)
@@ -276,20 +278,10 @@ class DiskStorage:
         with self._writing("sync"):
             self._log.sync()
 
-    def persist(self, ready) -> None:
-        """Step 1 of the core's Ready contract (rafting/raft/node.py): the
-        snapshot, the truncation, the entries and the hard state, in that
-        order, then one fsync for the log (group commit)."""
-        if ready.snapshot is not None:
-            self.save_snapshot(ready.snapshot)
-        if ready.truncate_from is not None:
-            self.truncate_from(ready.truncate_from)
-        if ready.entries:
-            self.append(ready.entries)
-        if ready.hard_state is not None:
-            self.save_hard_state(ready.hard_state)
-        if ready.entries or ready.truncate_from is not None:
-            self.sync()
+    def persist(self, ready: Ready) -> None:
+        """Step 1 of the core's Ready contract (rafting/storage/persist.py):
+        the writes in their order, then one fsync for the log."""
+        persist_ready(self, ready)
 
     def close(self) -> None:
         """Sync what is pending (unless a write failed), release the files."""

@@ -1,0 +1,170 @@
+"""MemoryStorage: the Storage contract (rafting/interfaces.py) kept in
+memory, for the tests and the deterministic simulator.
+
+It refuses what DiskStorage refuses, with the same exceptions (one contract
+test runs against both: tests/storage/test_storage_contract.py), and it
+remembers how much of the log was synced, which DiskStorage leaves to the
+kernel: the hard state and the snapshot are durable as soon as they are
+saved, appended entries only once `sync()` returned.  `crash(keep)` is what
+a crash leaves behind; the object itself is what a reopen finds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+from rafting.raft.messages import Entry, HardState, Snapshot
+from rafting.raft.node import Ready
+
+from .errors import StorageError
+from .persist import persist_ready
+
+
+class MemoryStorage:
+    """Hard state, snapshot and the entries after it, in memory.  `entries`
+    is the store's own list, as DiskStorage's is: read it, never change it."""
+
+    def __init__(self) -> None:
+        self._hard_state = HardState()
+        self._snapshot: Snapshot | None = None
+        self._entries: list[Entry] = []
+        self._synced = 0  # entries[:_synced] survive a crash
+        self._closed = False
+
+    # --- reading ----------------------------------------------------------
+
+    @property
+    def hard_state(self) -> HardState:
+        return self._hard_state
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    @property
+    def entries(self) -> list[Entry]:
+        return self._entries
+
+    @property
+    def snapshot_index(self) -> int:
+        return self._snapshot.meta.last_included_index if self._snapshot else 0
+
+    @property
+    def first_index(self) -> int:
+        """Index of the first entry in `entries` (the snapshot's last + 1)."""
+        return self.snapshot_index + 1
+
+    @property
+    def last_index(self) -> int:
+        """Index of the last entry in the log, or the snapshot's last."""
+        return self.snapshot_index + len(self._entries)
+
+    @property
+    def last_term(self) -> int:
+        return self.term_at(self.last_index) or 0
+
+    def term_at(self, index: int) -> int | None:
+        """Term of the entry at `index` if the log or the snapshot knows it
+        (0 for index 0), else None."""
+        if index == 0:
+            return 0
+        if self._snapshot is not None and index == self.snapshot_index:
+            return self._snapshot.meta.last_included_term
+        pos = index - self.first_index
+        return self._entries[pos].term if 0 <= pos < len(self._entries) else None
+
+    @property
+    def synced(self) -> int:
+        """How many of `entries` were synced: a crash keeps at least these."""
+        return self._synced
+
+    def holds(self, entry: Entry) -> bool:
+        """Is `entry` durable here: inside the snapshot, or synced with its term?"""
+        if entry.index <= self.snapshot_index:
+            return True
+        pos = entry.index - self.first_index
+        return pos < self._synced and self._entries[pos].term == entry.term
+
+    # --- writing ----------------------------------------------------------
+
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise StorageError(f"memory storage: cannot {what}: the store is closed")
+
+    def save_hard_state(self, hs: HardState) -> None:
+        self._check_open("save the hard state")
+        self._hard_state = hs
+
+    def append(self, entries: Sequence[Entry]) -> None:
+        """Entries must start at `last_index + 1` and be contiguous (ValueError
+        otherwise, before anything is written).  Durable after `sync()`."""
+        self._check_open("append")
+        expected = self.last_index + 1
+        for offset, entry in enumerate(entries):
+            if entry.index != expected + offset:
+                raise ValueError(f"entry index {entry.index} does not follow the log (expected {expected + offset})")
+        self._entries.extend(entries)
+
+    def truncate_from(self, index: int) -> None:
+        """Drop every entry with index >= `index` (ValueError if that reaches
+        into the snapshot)."""
+        self._check_open("truncate the log")
+        if index <= self.snapshot_index:
+            raise ValueError(f"cannot truncate from {index}: entries through {self.snapshot_index} are in the snapshot")
+        keep = index - self.first_index
+        del self._entries[keep:]
+        self._synced = min(self._synced, len(self._entries))
+
+    def save_snapshot(self, snapshot: Snapshot) -> None:
+        """Replace the snapshot; §7: keep the entries after it if the log
+        holds its last entry with its term, else discard the whole log."""
+        index, term = snapshot.meta.last_included_index, snapshot.meta.last_included_term
+        if index < self.snapshot_index:
+            raise ValueError(f"snapshot through {index} is older than the one stored (through {self.snapshot_index})")
+        self._check_open("save a snapshot")
+        if index > self.snapshot_index:
+            if self.term_at(index) == term:
+                drop = index - self.snapshot_index
+                del self._entries[:drop]
+                self._synced = max(self._synced - drop, 0)
+            else:
+                self._entries, self._synced = [], 0
+        self._snapshot = snapshot
+
+    def sync(self) -> None:
+        self._check_open("sync")
+        self._synced = len(self._entries)
+
+    def persist(self, ready: Ready) -> None:
+        """Step 1 of the core's Ready contract (rafting/storage/persist.py)."""
+        persist_ready(self, ready)
+
+    def close(self) -> None:
+        self._closed = True
+
+    def reopen(self) -> MemoryStorage:
+        """What a restart finds: this very store (after `crash`, what survived)."""
+        self._closed = False
+        return self
+
+    # --- what a crash leaves ----------------------------------------------
+
+    def crash(self, keep: int) -> None:
+        """Keep the first `keep` of `entries`, lose the rest.  Losing entries
+        that were never synced is the fate of any unfinished write; losing
+        synced ones is damage, which DiskStorage's recovery notices and
+        records in the hard state (the node then abstains from elections
+        until it has caught up: rafting/raft/node.py `_abstaining`) -- and
+        so does this."""
+        if not 0 <= keep <= len(self._entries):
+            raise ValueError(f"cannot keep {keep} of {len(self._entries)} entries")
+        lost_synced = keep < self._synced
+        del self._entries[keep:]
+        self._synced = len(self._entries)
+        hs = self._hard_state
+        if lost_synced and hs.term and hs.lost_tail_term != hs.term:
+            self._hard_state = dataclasses.replace(hs, lost_tail_term=hs.term)
+
+    def __repr__(self) -> str:
+        return f"MemoryStorage(entries {self.first_index}..{self.last_index}, synced {self._synced})"
