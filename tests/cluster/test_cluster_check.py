@@ -112,7 +112,7 @@ def test_a_converged_swarm_off_its_polygon_fails(run):
 
 
 def test_a_learner_that_wrote_its_own_agents_rows_alone_passes_and_is_still_compared(run):
-    """A learner writes only its own agent's row of each frame (rafting/agent.py
+    """A learner writes only its own agent's row of each frame (rafting/agent/machine.py
     `_write_frame`); those rows are still held to the run's."""
     rows = rows_of(run.node_dir(2) / "positions.csv")
     write_positions(run, 2, [r for r in rows if r[1] == "2"])

@@ -10,6 +10,8 @@ import pytest
 
 from cluster.launch import free_base_port
 from rafting.agent import EXIT_INTERNAL_ERROR, Agent
+from rafting.raft import RaftNode
+from rafting.storage import DiskStorage
 from tests.e2e.procs import make_settings
 
 HOST = "127.0.0.1"
@@ -21,34 +23,28 @@ def _run(agent: Agent, timeout: float = 10.0) -> int:
     return asyncio.run(main())
 
 
-class _BadAppend(Agent):
+def _bad_append(monkeypatch):
     """Storage raises something that is not a StorageError mid-Ready."""
-
-    def _open(self) -> None:
-        super()._open()
-
-        def append(entries):
-            raise ValueError("entry index 9 does not follow the log (expected 4)")
-        self.storage.append = append
+    def append(self, entries):
+        raise ValueError("entry index 9 does not follow the log (expected 4)")
+    monkeypatch.setattr(DiskStorage, "append", append)
 
 
-class _BadTick(Agent):
-    def _open(self) -> None:
-        super()._open()
-
-        def tick():
-            raise RuntimeError("tick went wrong")
-        self.raft.tick = tick
+def _bad_tick(monkeypatch):
+    def tick(self):
+        raise RuntimeError("tick went wrong")
+    monkeypatch.setattr(RaftNode, "tick", tick)
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("agent_class, message", [
-    (_BadAppend, "processing a Ready failed"),
-    (_BadTick, "background task 'node 0 ticker' failed"),
+@pytest.mark.parametrize("fault, message", [
+    (_bad_append, "processing a Ready failed"),
+    (_bad_tick, "background task 'node 0 ticker' failed"),
 ])
-def test_an_unexpected_exception_stops_the_node_with_a_traceback(tmp_path, caplog, agent_class, message):
+def test_an_unexpected_exception_stops_the_node_with_a_traceback(tmp_path, caplog, monkeypatch, fault, message):
     settings = make_settings(1, free_base_port(HOST, 1))
-    agent = agent_class(0, settings, tmp_path / "node0", token="t0ken")
+    fault(monkeypatch)
+    agent = Agent(0, settings, tmp_path / "node0", token="t0ken")
     with caplog.at_level(logging.CRITICAL, logger="rafting.agent"):
         code = _run(agent)
     assert code == EXIT_INTERNAL_ERROR

@@ -1,0 +1,143 @@
+"""The admin operations a node serves (rafting/net/admin.py carries them):
+`{"op": NAME, ...}` is answered by `AdminHandlers.op_NAME`.
+
+status, transfer, add_learner, promote, demote, remove (membership, thesis
+§4.1), join_formation, leave_formation, formation (the swarm's), partition,
+heal (chaos), shutdown, and propose (with `wait`: answered once applied
+here).  A refusal is an answer `{"error": ...}` -- with `leader` when this
+node is not the leader -- never a broken connection.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from typing import Any
+
+from rafting.agent.machine import FormationMachine
+from rafting.agent.telemetry import Telemetry
+from rafting.cluster_file import format_address, parse_address
+from rafting.formation import add_agent_command, draw_position, formation_command, remove_agent_command
+from rafting.net import Transport as NetTransport
+from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode
+from rafting.waiters import ProposalLost, Waiters
+
+Request = dict[str, Any]
+
+
+class AdminHandlers:
+    def __init__(self, raft: RaftNode, machine: FormationMachine, telemetry: Telemetry, net: NetTransport,
+                 waiters: Waiters, schedule: Callable[[], None], stop: Callable[[], None]) -> None:
+        self._raft = raft
+        self._machine = machine
+        self._telemetry = telemetry
+        self._net = net
+        self._waiters = waiters  # proposals with `wait`, by (index, term)
+        self._schedule = schedule  # process the core's Ready at the end of this turn of the loop
+        self._stop = stop
+
+    async def handle(self, request: Request) -> Request:
+        op = request.get("op")
+        handler = getattr(self, f"op_{op}", None) if isinstance(op, str) else None
+        if handler is None:
+            return {"error": f"unknown op {op!r}"}
+        try:
+            result = handler(request)
+            if asyncio.iscoroutine(result):
+                result = await result
+        except NotLeader as exc:
+            return {"error": str(exc), "leader": exc.leader_hint}
+        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:
+            return {"error": f"{type(exc).__name__}: {exc}"}
+        self._schedule()
+        return result
+
+    def op_status(self, request: Request) -> Request:
+        return self._telemetry.status()
+
+    def op_transfer(self, request: Request) -> Request:
+        target = request.get("target")
+        # With no target the core picks the most caught-up voter (thesis §3.10).
+        target = self._raft.transfer_leadership(None if target is None else int(target))
+        self._telemetry.event("transfer", f"leadership to {target}")
+        return {"ok": True, "target": target}
+
+    def op_add_learner(self, request: Request) -> Request:
+        address = request.get("address")
+        if address is not None:
+            address = format_address(parse_address(address, "address"))  # refused here, not in the log
+        return {"index": self._raft.add_learner(int(request["id"]), address)}
+
+    def op_promote(self, request: Request) -> Request:
+        return {"index": self._raft.promote(int(request["id"]))}
+
+    def op_demote(self, request: Request) -> Request:
+        return {"index": self._raft.demote(int(request["id"]))}
+
+    def op_remove(self, request: Request) -> Request:
+        return {"index": self._raft.remove(int(request["id"]))}
+
+    def op_join_formation(self, request: Request) -> Request:
+        """Put an agent into the formation: a known one back in, a new one
+        added at a position drawn from the run's seed."""
+        agent, swarm = int(request["id"]), self._machine.swarm
+        if agent in swarm.agents:
+            formation = sorted(set(swarm.formation) | {agent})
+            return {"index": self._raft.propose(formation_command(formation))}
+        position = draw_position(swarm.settings, agent)
+        return {"index": self._raft.propose(add_agent_command(agent, position))}
+
+    def op_leave_formation(self, request: Request) -> Request:
+        return {"index": self._raft.propose(remove_agent_command(int(request["id"])))}
+
+    def op_formation(self, request: Request) -> Request:
+        return {"index": self._raft.propose(formation_command([int(a) for a in request["agents"]]))}
+
+    def op_partition(self, request: Request) -> Request:
+        peers = [int(p) for p in request.get("peers", [])]
+        self._net.block(peers)
+        self._telemetry.event("partition", f"dropping traffic with {sorted(peers)}")
+        return {"ok": True}
+
+    def op_heal(self, request: Request) -> Request:
+        self._net.heal()
+        self._telemetry.event("heal")
+        return {"ok": True}
+
+    def op_shutdown(self, request: Request) -> Request:
+        asyncio.get_running_loop().call_later(0.05, self._stop)
+        return {"ok": True}
+
+    async def op_propose(self, request: Request) -> Request:
+        """Propose `data`; with `wait`, answer once it is applied here, with
+        the commit latency seen by this (leading) node.  The answer names
+        the (index, term) the proposal got, and is a success only if the
+        entry applied at that index has that term (rafting/waiters.py);
+        otherwise it is an error saying "superseded, retry"."""
+        data = request["data"]
+        if not isinstance(data, bytes):
+            raise TypeError("data must be bytes")
+        began = time.perf_counter()
+        index = self._raft.propose(data)  # EntryTooLarge (a ValueError) past max_entry_bytes
+        term = self._raft.term
+        # The waiter exists before the entry can be applied (a lone node
+        # commits it in the very next process()), and schedule() rather than
+        # process() lets proposals that arrive in one turn share one fsync.
+        if not request.get("wait"):
+            self._schedule()
+            return {"index": index, "term": term}
+        timeout = float(request.get("timeout", 5.0))
+        waiter = self._waiters.expect(index, term)
+        self._schedule()
+        try:
+            async with asyncio.timeout(timeout):  # not wait_for: see rafting.aio
+                await waiter
+        except ProposalLost as exc:
+            return {"error": str(exc), "outcome": exc.outcome, "index": index, "term": term}
+        except TimeoutError:
+            return {"error": f"not applied here within {timeout:g} s; outcome unknown (index {index}, term {term})",
+                    "outcome": "unknown", "index": index, "term": term}
+        finally:
+            self._waiters.forget(index, waiter)
+        return {"index": index, "term": term, "latency_ms": (time.perf_counter() - began) * 1000}

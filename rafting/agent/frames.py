@@ -1,0 +1,88 @@
+"""Frame pacing: when the next frame is proposed.
+
+A leader whose term has begun (`RaftNode.term_started`) first proposes the
+swarm's `init` (every member is an agent, learners too), then one frame
+per `dt`: under leader control the whole step (the paper's scenarios A-D),
+under agent control the close of the frame with the inputs that arrived.
+It proposes the next frame only once the last one is applied (or a second
+has passed), and catches up at most one period when it fell behind.  The
+frame counter is part of the replicated state, so frames mean the same
+thing on every node and across leader changes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+from rafting.agent.inputs import InputForwarder
+from rafting.agent.machine import FormationMachine
+from rafting.agent.telemetry import Telemetry
+from rafting.aio import wait_set
+from rafting.formation import init_command
+from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode, Role
+from rafting.settings import Settings
+
+
+class FramePacer:
+    def __init__(self, node_id: int, settings: Settings, raft: RaftNode, machine: FormationMachine,
+                 inputs: InputForwarder, telemetry: Telemetry, process: Callable[[], None]) -> None:
+        self.id = node_id
+        self._settings = settings
+        self._raft = raft
+        self._machine = machine
+        self._inputs = inputs
+        self._telemetry = telemetry
+        self._process = process
+        self.wake = asyncio.Event()  # a frame was applied, or we became leader
+        self._proposed_frame = -1
+        self._proposed_at = 0.0
+        self._frame_started = 0.0
+        self._init_proposed_term = -1
+
+    async def run(self) -> None:
+        """The leader looks ten times a frame whether the next is due; the
+        others only need to send their own input once a frame is applied
+        (agent control), so they sleep until woken (see frame_written)."""
+        period = self._settings.formation.dt
+        while True:
+            if self._raft.role is Role.LEADER:
+                await asyncio.sleep(period / 10)
+            else:
+                await wait_set(self.wake, period / 2)
+                self.wake.clear()
+            try:
+                self.drive(period)
+            except (NotLeader, ConfigChangeRefused):
+                pass
+            self._process()
+
+    def drive(self, period: float) -> None:
+        raft, swarm, now = self._raft, self._machine.swarm, time.monotonic()
+        limit = self._settings.cluster.frames
+        if self._settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents:
+            self._inputs.send_own_input()
+        if not raft.term_started:
+            return  # only a leader whose term has begun (its no-op committed) drives
+        if not swarm.initialized:
+            if self._init_proposed_term != raft.term:
+                agents = sorted(raft.config.members)  # learners are agents too
+                self._init_proposed_term = raft.term
+                raft.propose(init_command(agents, settings=swarm.settings))
+            return
+        if limit and swarm.frame >= limit:
+            return
+        waiting = self._proposed_frame > swarm.frame and now - self._proposed_at < 1.0
+        if waiting or now - self._frame_started < period:
+            return
+        self._frame_started = now if now - self._frame_started > 2 * period else self._frame_started + period
+        command = swarm.next_step_command() if swarm.settings.control == "leader" else swarm.next_close_command()
+        raft.propose(command)
+        self._proposed_frame, self._proposed_at = swarm.frame + 1, now
+
+    def frame_written(self, frame: int) -> None:
+        """The state machine applied (and wrote) `frame`."""
+        self.wake.set()  # agent control: our input for the next frame is due
+        if self._proposed_frame == frame and self._raft.role is Role.LEADER:
+            self._telemetry.frame_latency(time.monotonic() - self._proposed_at)

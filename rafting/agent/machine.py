@@ -1,0 +1,76 @@
+"""The agent's state machine (rafting/interfaces.py `StateMachine`): the
+replicated `Swarm` fed by committed entries (rafting/formation/swarm.py),
+and the rows each application leaves behind.
+
+Every node writes what it applies to `applied.csv` (index, term, kind and
+the swarm's digest after it, one row per entry) and each frame it sees to
+`positions.csv`.  A node that restarts re-applies its log from its
+snapshot; rows it wrote before are not written twice (`CsvLog.last_key`).
+Proposals waiting for their entry (rafting/waiters.py) learn here that it
+was applied -- or skipped by a snapshot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from rafting.formation import FormationSettings, Swarm
+from rafting.raft import Entry, EntryKind, RaftNode, Snapshot
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog
+from rafting.waiters import Waiters
+
+
+class FormationMachine:
+    def __init__(self, node_id: int, settings: FormationSettings, snapshot: Snapshot | None, data_dir: Path,
+                 raft: RaftNode, waiters: Waiters) -> None:
+        self.id = node_id
+        self._raft = raft
+        self._waiters = waiters
+        self.swarm = Swarm.restore(snapshot.data) if snapshot and snapshot.data else Swarm(settings)
+        self.applied_csv = CsvLog(data_dir / "applied.csv", APPLIED_FIELDS)
+        self.positions_csv = CsvLog(data_dir / "positions.csv", POSITION_FIELDS)
+        self._applied_written = self.applied_csv.last_key() or 0
+        self._frame_written = self.positions_csv.last_key()
+        self.on_frame: Callable[[int], None] = lambda frame: None  # a frame was written (frame pacing listens)
+
+    def apply(self, entries: Sequence[Entry]) -> None:
+        swarm, rows = self.swarm, []
+        for entry in entries:
+            outcome = None
+            if entry.kind is EntryKind.NORMAL:
+                before = swarm.frame
+                outcome = swarm.apply(entry.data)
+                if outcome.applied and (swarm.frame != before or outcome.kind == "init"):
+                    self._write_frame()
+            if entry.index > self._applied_written:
+                kind = outcome.kind if outcome is not None else entry.kind.name.lower()
+                rows.append((entry.index, entry.term, kind, swarm.digest()))
+                self._applied_written = entry.index
+            self._waiters.applied(entry.index, entry.term)
+        if rows:
+            self.applied_csv.write_many(rows)
+
+    def restore(self, snapshot: Snapshot) -> None:
+        self.swarm = Swarm.restore(snapshot.data)
+        self._waiters.skipped_through(snapshot.meta.last_included_index, snapshot.meta.last_included_term)
+
+    def snapshot(self) -> bytes:
+        return self.swarm.snapshot()
+
+    def _write_frame(self) -> None:
+        frame = self.swarm.frame
+        if self._frame_written is not None and frame <= self._frame_written:
+            return  # written before a restart
+        # A voter writes the whole swarm; a learner -- most nodes of a large
+        # swarm -- only its own agent (applied.csv's digests still compare whole
+        # states): writing every agent on every node made the CSV the largest
+        # cost per frame, N^2 rows a frame for the machine.
+        own = not self._raft.is_voter and self.id in self.swarm.agents
+        self.positions_csv.write_many(self.swarm.rows(only=self.id if own else None))
+        self._frame_written = frame
+        self.on_frame(frame)
+
+    def close(self) -> None:
+        self.applied_csv.close()
+        self.positions_csv.close()

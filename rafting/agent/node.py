@@ -1,0 +1,238 @@
+"""One node of the swarm, wired: the Raft core, its disk, its sockets, and
+the rooms the agent hangs on it.
+
+The loop is the core's contract and nothing more: messages, ticks and
+proposals go into the core; after each batch the Ready driver
+(rafting/driver.py) carries out what it says -- persist (one fsync for the
+whole batch: group commit), send, apply, advance.  Messages that arrive in
+the same turn of the event loop are stepped together before the Ready is
+taken, so under load one fsync covers many of them.  No Raft decision is
+made here.
+
+    storage   DiskStorage (rafting/storage/)       raft     RaftNode (rafting/raft/)
+    net       the TCP transport (rafting/net/)     wire     its Transport for the driver (peers.py)
+    machine   the formation's state machine        driver   the Ready driver
+    frames    frame pacing                         inputs   input forwarding to the leader
+    admin     the admin operations                 telemetry  events, status, latencies
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rafting.agent.admin import AdminHandlers
+from rafting.agent.frames import FramePacer
+from rafting.agent.inputs import InputForwarder
+from rafting.agent.machine import FormationMachine
+from rafting.agent.peers import Address, Peers, WireTransport
+from rafting.agent.telemetry import Telemetry
+from rafting.driver import ReadyDriver
+from rafting.formation import formation_command
+from rafting.net import ProtocolError, Transport as NetTransport
+from rafting.raft import ClusterConfig, NotLeader, RaftNode, Role
+from rafting.raft.codec import CodecError, decode
+from rafting.settings import Settings
+from rafting.storage import DiskStorage, StorageError
+from rafting.waiters import Waiters
+
+log = logging.getLogger(__name__)
+
+LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
+LEARNER_NICE = 10  # how much lower a learner's CPU priority is (see _set_priority)
+LATE_TICKS = 2  # how far a late loop turn may move a follower's election timer
+EXIT_STORAGE_FAILED = 4  # a write or fsync failed: the node stops rather than carrying on
+EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
+
+
+class AgentNode:
+    @classmethod
+    def open(cls, node_id: int, settings: Settings, data_dir: Path, token: str, founders: dict[int, Address],
+             join: bool, started: float, stop: Callable[[int], None]) -> AgentNode:
+        """Open (recovering) the node's storage in `data_dir` and wire the
+        rest around it.  Raises StorageError if the disk cannot be opened."""
+        data_dir.mkdir(parents=True, exist_ok=True)
+        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
+        return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop)
+
+    def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str, storage: DiskStorage,
+                 founders: dict[int, Address], join: bool, started: float, stop: Callable[[int], None]) -> None:
+        s = settings
+        self.id = node_id
+        self.settings = settings
+        self._stop = stop
+        self.storage = storage
+        ids = sorted(range(s.cluster.agents) if not founders else founders)
+        # The first `voting_set()` founders vote; the rest are learners (thesis §4.2.1).
+        voters = frozenset(ids[:s.cluster.voting_set()])
+        initial = ClusterConfig(frozenset()) if join else ClusterConfig(voters, frozenset(ids) - voters)
+        self.raft = RaftNode(
+            node_id, s.raft(), random.Random(int.from_bytes(os.urandom(8), "big")),
+            initial_config=initial, hard_state=storage.hard_state,
+            snapshot=storage.snapshot, entries=list(storage.entries),
+        )
+        self.waiters = Waiters()  # proposals with `wait`, by (index, term)
+        self.peers = Peers(node_id, s, founders, self.raft)
+        self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
+        self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
+        self.net = NetTransport(
+            node_id, self.peers.address_of(node_id), self.peers.wanted(), s.cluster.cluster_id, token,
+            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down,
+        )
+        self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
+        self.driver = ReadyDriver(self.raft, storage, self.wire, self.machine, compact=True, events=self.telemetry)
+        self.inputs = InputForwarder(node_id, s, token, self.raft, self.machine, self.peers)
+        self.frames = FramePacer(node_id, s, self.raft, self.machine, self.inputs, self.telemetry, self.process)
+        self.machine.on_frame = self.frames.frame_written
+        self.admin = AdminHandlers(self.raft, self.machine, self.telemetry, self.net, self.waiters,
+                                   self._schedule, lambda: self._stop(0))
+        self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._process_scheduled = False
+        self._failed = False  # a Ready could not be carried out: touch nothing more
+
+    # --- what comes in ------------------------------------------------------------
+
+    def _on_message(self, sender: int, payload: bytes) -> None:
+        try:
+            message = decode(payload)
+        except CodecError as exc:
+            raise ProtocolError(f"bad Raft message: {exc}") from None
+        self.telemetry.heard_from(sender)
+        if sender not in self.peers.reachable:
+            # A leader adding us knows us before we know it: answer it anyway.
+            self.peers.reachable.add(sender)
+            self.net.add_peer(sender, self.peers.address_of(sender))
+        try:
+            self.raft.step(sender, message)
+        except Exception:
+            # Not the peer's fault: a bug here must stop the node, not just
+            # the one connection the transport would close.
+            log.critical("stepping a message from node %d failed; stopping", sender, exc_info=True)
+            self._failed = True
+            self._stop(EXIT_INTERNAL_ERROR)
+            return
+        self._schedule()
+
+    async def _on_admin(self, request: dict[str, Any]) -> dict[str, Any]:
+        return await self.admin.handle(request)
+
+    def _on_peer_down(self, peer: int) -> None:
+        if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
+            log.info("lost the connection to leader %d; campaigning early", peer)
+            self.raft.leader_unreachable()
+            self._schedule()
+
+    async def ticker(self) -> None:
+        """Feed the core one tick per `tick_ms` of wall time.  A learner (or
+        a node outside the cluster) never campaigns, so it wakes ten times
+        less often and is fed its ticks in a batch: in a swarm of a hundred
+        processes on two cores, idle wake-ups are what starves the voters."""
+        tick = self.settings.timing.tick_ms / 1000
+        start, done = time.monotonic(), 0
+        while True:
+            due = int((time.monotonic() - start) / tick)
+            late = due - done
+            if late > 1 and self._counts_time():
+                # The loop was late (starved, or stopped).  What arrived meanwhile
+                # -- the leader's heartbeats, the followers' answers -- is stepped
+                # first: the readers were woken in this same turn, one yield lets
+                # them run.  Then the election timer moves at most LATE_TICKS: our
+                # own lateness is not the leader's silence (no storms under load).
+                await asyncio.sleep(0)
+                late = min(late, 10 if self.raft.role is Role.LEADER else LATE_TICKS)
+            for _ in range(min(late, 10)):
+                self.raft.tick()
+            if due - done > self.raft.settings.election_ticks_min:
+                self.telemetry.forget_silence()  # we were stopped (SIGSTOP) or starved
+            done = due
+            self.telemetry.watch_followers(self._leave_formation if self.settings.cluster.leave_on_failure else None)
+            self.process()
+            step = tick if self._counts_time() else LEARNER_TICK_S
+            await asyncio.sleep(max(0.0, start + done * tick + step - time.monotonic()))
+
+    def _counts_time(self) -> bool:
+        """Do this node's ticks matter now: is it a voter (it may campaign) or the leader?"""
+        return self.raft.is_voter or self.raft.role is not Role.FOLLOWER
+
+    # --- the Ready ----------------------------------------------------------------
+
+    def _schedule(self) -> None:
+        """Process once at the end of this turn of the loop: one Ready, one
+        fsync, for everything that arrived meanwhile."""
+        if not self._process_scheduled:
+            self._process_scheduled = True
+            asyncio.get_running_loop().call_soon(self.process)
+
+    def process(self) -> None:
+        self._process_scheduled = False
+        if self._failed:
+            return
+        self.wire.begin_batch()
+        try:
+            self.driver.process()
+            self._observe()
+        except StorageError as exc:
+            log.critical("storage failed, stopping rather than carrying on: %s", exc)
+            self._failed = True
+            self._stop(EXIT_STORAGE_FAILED)
+        except Exception:
+            # A Ready taken and not carried out leaves memory and disk apart:
+            # every later Ready would build on a log that is not on disk.
+            log.critical("processing a Ready failed; stopping before memory and disk drift apart",
+                         exc_info=True)
+            self._failed = True
+            self._stop(EXIT_INTERNAL_ERROR)
+
+    def _observe(self) -> None:
+        changes = self.telemetry.observe()
+        if changes.leader:
+            self.frames.wake.set()
+        if changes.config:
+            self.net.set_peers(self.peers.wanted())
+            self._set_priority()
+
+    def _set_priority(self) -> None:
+        """Voters first: a learner runs LEARNER_NICE steps nicer, so when a
+        hundred agents share two cores the few voters -- whose lateness can
+        cost an election -- get the CPU first.  A promoted learner asks for
+        its priority back (which needs CAP_SYS_NICE or RLIMIT_NICE; if it is
+        refused, the node says so and runs on)."""
+        want = self._base_nice if self.raft.is_voter or not self.raft.config.voters else \
+            min(19, self._base_nice + LEARNER_NICE)
+        if want == self._nice:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, want)
+            self._nice = want
+        except OSError as exc:
+            log.warning("cannot change this node's CPU priority to nice %d: %s", want, exc)
+
+    def _leave_formation(self, peer: int) -> None:
+        """leave_on_failure: a follower found silent leaves the formation."""
+        swarm = self.machine.swarm
+        formation = [a for a in swarm.formation if a != peer and a not in self.telemetry.silent]
+        if peer in swarm.formation and formation:
+            try:
+                self.raft.propose(formation_command(formation))
+            except NotLeader:
+                return
+            self._schedule()
+
+    # --- the end --------------------------------------------------------------------
+
+    async def shutdown(self, exit_code: int) -> None:
+        self.telemetry.event("stop", f"exit code {exit_code}")
+        await self.inputs.close()
+        await self.net.close()
+        try:
+            self.storage.close()
+        except StorageError as exc:
+            log.error("closing storage: %s", exc)
+        self.machine.close()
+        self.telemetry.close()

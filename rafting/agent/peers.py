@@ -1,0 +1,100 @@
+"""Whom a node talks to, where they are, and the wire between them.
+
+`Peers` answers "where is node n" -- the address the latest configuration
+gives (a node that joined from another host), else the founders' (cluster
+file or --peers), else host:base_port+n -- and "whom to keep a connection
+to".  `WireTransport` is the driver's Transport (rafting/interfaces.py)
+over the TCP one: it encodes each Raft message (rafting/raft/codec.py) and
+queues it for its peer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from rafting.cluster_file import parse_address
+from rafting.net import Transport as NetTransport
+from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, Message, RaftNode
+from rafting.raft.codec import encode
+from rafting.settings import Settings
+
+Address = tuple[str, int]
+
+
+class Peers:
+    def __init__(self, node_id: int, settings: Settings, founders: dict[int, Address], raft: RaftNode) -> None:
+        self.id = node_id
+        self._settings = settings
+        self._founders = dict(founders)
+        self._raft = raft
+        self._config_addresses: tuple[ClusterConfig | None, dict[int, Address]] = (None, {})
+        self.reachable: set[int] = set()  # peers the transport can send to
+
+    def address_of(self, node_id: int) -> Address:
+        """The address the latest configuration gives, else the founders',
+        else host:base_port+id."""
+        config = self._raft.config
+        if config.addresses:
+            if self._config_addresses[0] is not config:
+                self._config_addresses = (config, {n: parse_address(a, f"node {n}'s address")
+                                                   for n, a in config.addresses})
+            if node_id in self._config_addresses[1]:
+                return self._config_addresses[1][node_id]
+        return self._founders.get(node_id) or self._settings.address(node_id)
+
+    @property
+    def address(self) -> str:
+        host, port = self.address_of(self.id)
+        return f"{host}:{port}"
+
+    def wanted(self) -> dict[int, Address]:
+        """Whom to keep a connection to.  A voter may lead, so it reaches
+        every member; a learner only ever answers the leader and never asks
+        for votes, so it reaches the voters alone: N*V connections, not N*N."""
+        raft = self._raft
+        config = raft.config
+        if raft.is_voter or not config.voters:
+            members = set(config.members) | set(self._founders)
+        else:
+            members = set(config.voters)
+        if raft.leader_id is not None:
+            members.add(raft.leader_id)
+        self.reachable = members - {self.id}
+        return {p: self.address_of(p) for p in self.reachable}
+
+
+class WireTransport:
+    """Encode each distinct message once per batch: a leader sends the same
+    AppendEntries (or heartbeat) to every follower that is in step, and a
+    hundred encodings of it were most of its work per frame.  Within one
+    term a leader's log never changes under an index (§5.3, Leader
+    Append-Only), so term, leader, prev index and term, entry count and
+    commit name the message exactly."""
+
+    __slots__ = ("_net", "_cache", "_on_first_ack")
+
+    def __init__(self, net: NetTransport, on_first_ack: Callable[[], None]) -> None:
+        self._net = net
+        self._cache: dict[tuple[int, int, int, int, int, int], bytes] = {}
+        self._on_first_ack: Callable[[], None] | None = on_first_ack
+
+    def begin_batch(self) -> None:
+        """Forget the encodings of the last batch (they would only pile up)."""
+        self._cache.clear()
+
+    def send(self, to: int, message: Message) -> None:
+        self._net.send(to, self._encode(message))
+        if self._on_first_ack is not None and type(message) is AppendEntriesResponse and message.success:
+            # The first time this node accepted a leader's entries: worth an event.
+            on_first_ack, self._on_first_ack = self._on_first_ack, None
+            on_first_ack()
+
+    def _encode(self, message: Message) -> bytes:
+        if type(message) is not AppendEntries:
+            return encode(message)
+        key = (message.term, message.leader_id, message.prev_log_index, message.prev_log_term,
+               len(message.entries), message.leader_commit)
+        data = self._cache.get(key)
+        if data is None:
+            data = self._cache[key] = encode(message)
+        return data

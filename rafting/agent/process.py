@@ -1,0 +1,115 @@
+"""One agent process's life: open the node (rafting/agent/node.py), listen,
+run its background tasks until told to stop, shut down, and say how it
+ended in the exit code.
+
+    0  stopped when asked (SIGTERM, SIGINT, the `shutdown` admin op)
+    2  the storage could not be opened            (EXIT_STORAGE)
+    3  the network could not be set up            (EXIT_NET)
+    4  a write or fsync failed while running      (EXIT_STORAGE_FAILED)
+    5  an unexpected exception in the loop or a background task (EXIT_INTERNAL_ERROR)
+
+No background task may die silently while the process lives on: the end
+of any of them, unless we are stopping, stops the node.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import time
+from collections.abc import Coroutine
+from pathlib import Path
+from typing import Any
+
+from rafting.agent.node import EXIT_INTERNAL_ERROR, EXIT_STORAGE_FAILED, AgentNode
+from rafting.agent.peers import Address
+from rafting.net import NetError
+from rafting.settings import Settings
+from rafting.storage import StorageError
+
+log = logging.getLogger(__name__)
+
+EXIT_STORAGE = 2
+EXIT_NET = 3
+__all__ = ["EXIT_INTERNAL_ERROR", "EXIT_NET", "EXIT_STORAGE", "EXIT_STORAGE_FAILED", "Agent"]
+
+
+class Agent:
+    def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
+                 peers: dict[int, Address] | None = None, join: bool = False,
+                 parent_pid: int | None = None) -> None:
+        self.id = node_id
+        self.settings = settings
+        self.dir = Path(data_dir)
+        self.token = token
+        self._peers = dict(peers or {})
+        self._join = join
+        self._parent_pid = parent_pid
+        self._stopping = asyncio.Event()
+        self._started = time.monotonic()
+        self.exit_code = 0
+
+    async def run(self) -> int:
+        try:
+            node = AgentNode.open(self.id, self.settings, self.dir, self.token, self._peers, self._join,
+                                  self._started, self.stop)
+        except StorageError as exc:
+            log.error("cannot open storage: %s", exc)
+            return EXIT_STORAGE
+        try:
+            await node.net.start()
+        except NetError as exc:
+            log.error("%s", exc)
+            node.storage.close()
+            return EXIT_NET
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.stop)
+        raft = node.raft
+        log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, node.peers.address,
+                 raft.term, raft.log.last_index, sorted(raft.config.voters))
+        node.telemetry.event("start", f"pid {os.getpid()}")
+        if raft.lost_tail_term:
+            node.telemetry.event("abstain", f"lost acknowledged entries in term {raft.lost_tail_term}: no vote "
+                                 "until caught up with a leader of a later term")
+        tasks = [self._spawn(node.ticker(), "ticker"), self._spawn(node.frames.run(), "frames")]
+        if self._parent_pid:
+            tasks.append(self._spawn(self._watch_parent(), "watch-parent"))
+        node.process()
+        await self._stopping.wait()
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await node.shutdown(self.exit_code)
+        return self.exit_code
+
+    def stop(self, code: int = 0) -> None:
+        if not self._stopping.is_set():
+            self.exit_code = code
+            self._stopping.set()
+
+    def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:
+        task = asyncio.create_task(coro, name=f"node {self.id} {name}")
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task[None]) -> None:
+        if task.cancelled() or self._stopping.is_set():
+            return
+        exc = task.exception()
+        if exc is None:
+            log.critical("background task %r ended unexpectedly; stopping", task.get_name())
+        else:
+            log.critical("background task %r failed; stopping", task.get_name(), exc_info=exc)
+        self.stop(EXIT_INTERNAL_ERROR)
+
+    async def _watch_parent(self) -> None:
+        """Die with the supervisor: nodes never outlive it as orphans."""
+        while True:
+            await asyncio.sleep(0.25)
+            if os.getppid() != self._parent_pid:
+                log.warning("supervisor %d is gone; stopping", self._parent_pid)
+                self.stop()
+                return

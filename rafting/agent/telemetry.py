@@ -1,0 +1,167 @@
+"""What a node tells of itself: `events.csv` (its roles and terms, the
+peers it finds silent -- the paper's Table III `failure` and `recovery` --,
+snapshots, lost tails, partitions), the status the admin protocol answers,
+and the commit latencies of the frames it led.
+
+It also implements the driver's `ReadyEvents` (rafting/driver.py): what a
+Ready carries that is worth a row.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from rafting.agent.machine import FormationMachine
+from rafting.agent.peers import Peers
+from rafting.formation import Swarm
+from rafting.raft import ClusterConfig, RaftNode, Role
+from rafting.records import EventLog
+from rafting.settings import Settings
+
+
+class Changes(NamedTuple):
+    """What `observe` saw change since it last looked."""
+
+    leader: bool  # this node just became the leader
+    config: bool  # the configuration changed
+
+
+class Telemetry:
+    def __init__(self, node_id: int, settings: Settings, data_dir: Path, raft: RaftNode,
+                 machine: FormationMachine, peers: Peers, started: float) -> None:
+        self.id = node_id
+        self._settings = settings
+        self._raft = raft
+        self._machine = machine
+        self._peers = peers
+        self.events = EventLog(data_dir / "events.csv")
+        self._started = started  # time.monotonic() when the process began
+        self._last_heard: dict[int, float] = {}
+        self.silent: set[int] = set()
+        self._role: tuple[Role | None, int | None] = (None, None)
+        self._config: ClusterConfig | None = None
+        self._latencies: deque[float] = deque(maxlen=10000)
+        self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
+
+    def event(self, kind: str, detail: str = "", node: int | None = None) -> None:
+        node = self.id if node is None else node
+        host, port = self._peers.address_of(node)
+        self.events.write(kind, self._machine.swarm.frame, node, f"{host}:{port}", self._raft.term, detail)
+
+    # --- what a Ready carries (rafting/driver.py ReadyEvents) ---------------------
+
+    def lost_tail(self, peer: int, believed: int, last: int) -> None:
+        self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
+                   "replicating again from there", node=peer)
+
+    def restored(self, index: int) -> None:
+        self.event("snapshot", f"installed from the leader at index {index}")
+
+    def compacted(self, index: int) -> None:
+        self.event("snapshot", f"compacted the log up to index {index}")
+
+    def first_append(self) -> None:
+        """We accepted a leader's AppendEntries for the first time."""
+        self.event("first-append", f"{(time.monotonic() - self._started) * 1000:.1f} ms after start")
+
+    # --- roles, terms and silent peers ------------------------------------------
+
+    def heard_from(self, peer: int) -> None:
+        self._last_heard[peer] = time.monotonic()
+
+    def forget_silence(self) -> None:
+        """We were stopped (SIGSTOP) or starved: our silence, not theirs."""
+        now = time.monotonic()
+        self._last_heard = {p: now for p in self._last_heard}
+
+    def observe(self) -> Changes:
+        raft = self._raft
+        leader = config = False
+        role = (raft.role, raft.term)
+        if role != self._role:
+            old = self._role[0]
+            if raft.role is Role.CANDIDATE:
+                self.event("candidate")
+            elif raft.role is Role.LEADER:
+                self.event("leader")
+                leader = True
+                self.silent.clear()
+                now = time.monotonic()
+                self._last_heard.update({p: now for p in raft.config.members})
+            elif old is Role.LEADER:
+                self.event("stepdown")
+            self._role = role
+        if raft.config != self._config:
+            if self._config is not None:
+                self.event("config", f"voters {sorted(raft.config.voters)} learners {sorted(raft.config.learners)}")
+            self._config = raft.config
+            config = True
+        return Changes(leader, config)
+
+    def watch_followers(self, on_failure: Callable[[int], None] | None = None) -> None:
+        """As leader, name a follower silent for an election timeout a
+        `failure`, and its return a `recovery` (the paper's Table III)."""
+        raft = self._raft
+        if raft.role is not Role.LEADER:
+            return
+        now = time.monotonic()
+        limit = self._settings.timing.election_min_ms / 1000
+        for peer in raft.config.members - {self.id}:
+            quiet = now - self._last_heard.get(peer, now) > limit
+            if quiet and peer not in self.silent:
+                self.silent.add(peer)
+                self.event("failure", "silent for an election timeout", node=peer)
+                if on_failure is not None:
+                    on_failure(peer)
+            elif not quiet and peer in self.silent:
+                self.silent.discard(peer)
+                self.event("recovery", "heard from again", node=peer)
+
+    # --- latency and status -------------------------------------------------------
+
+    def frame_latency(self, seconds: float) -> None:
+        """A frame this node proposed as leader was applied, `seconds` after."""
+        self._latencies.append(seconds)
+
+    def latency_summary(self) -> dict[str, Any]:
+        """Percentiles of propose -> applied for the frames this node led;
+        recomputed at most once a second, since status is polled often."""
+        now = time.monotonic()
+        if now - self._latency_cache[0] >= 1.0 or self._latency_cache[1].get("count", 0) == 0:
+            ms = sorted(x * 1000 for x in self._latencies)
+            pick = lambda q: ms[min(len(ms) - 1, int(len(ms) * q))]  # noqa: E731
+            summary = {"count": len(ms), "p50": statistics.median(ms), "p90": pick(0.9), "p99": pick(0.99)} if ms else {}
+            self._latency_cache = (now, summary)
+        return self._latency_cache[1]
+
+    def status(self) -> dict[str, Any]:
+        raft, swarm = self._raft, self._machine.swarm
+        status = raft.status()
+        status.update(
+            pid=os.getpid(), address=self._peers.address, frame=swarm.frame, initialized=swarm.initialized,
+            formation=list(swarm.formation), agents=list(swarm.agents),
+            max_error=_max_error(swarm),
+            progress={str(p): pr.match for p, pr in raft.progress.items()},
+            silent=sorted(self.silent), latency_ms=self.latency_summary(),
+            snapshot_index=raft.log.snapshot_index,
+            membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
+        )
+        return status
+
+    def close(self) -> None:
+        self.events.close()
+
+
+def _membership(config: ClusterConfig, node_id: int) -> str:
+    return "voter" if node_id in config.voters else "learner" if node_id in config.learners else "none"
+
+
+def _max_error(swarm: Swarm) -> float | None:
+    errors = [e for e in swarm.errors() if e == e]  # agents outside the formation have NaN
+    return float(max(errors)) if errors else None
