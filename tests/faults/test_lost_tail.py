@@ -5,8 +5,6 @@ index it believed (the stale-rejection rule), never probed lower, and kept
 it from campaigning with heartbeats: it stayed behind for good.  And a node
 that lost acknowledged entries could help elect a leader lacking them."""
 
-import dataclasses
-
 from rafting.raft import AppendEntries, HardState, RequestVote, RequestVoteResponse
 from tests.raft.harness import Network
 
@@ -15,9 +13,10 @@ def _lose_tail(net: Network, node_id: int, keep_through: int, *, synced: bool) -
     """Cut `node_id`'s durable log after `keep_through` and restart it; a
     loss of synced records marks the hard state as storage does."""
     storage = net.storage[node_id]
-    storage.entries = {i: e for i, e in storage.entries.items() if i <= keep_through}
     if synced:
-        storage.hard_state = dataclasses.replace(storage.hard_state, lost_tail_term=storage.hard_state.term)
+        storage.crash(keep=keep_through)  # the harness's log starts at index 1
+    else:
+        storage.truncate_from(keep_through + 1)  # gone, and nothing noticed it
     net.restart(node_id)
 
 

@@ -4,11 +4,11 @@ Nothing moves unless the test says so: `tick` advances one node's clock,
 `deliver` hands over the messages in flight (all of them, or those a
 predicate picks), `deliver_all` repeats until the network is quiet.  Links
 can be cut (`isolate`, `cut`) and healed; a message sent over a cut link is
-lost.  After every step a node's Ready is processed as node.py's contract
-says -- persist (to an in-memory `Storage`), send, apply, advance -- and the
-harness checks the promises that contract makes: a granted vote is durable
-in the same Ready that carries it, committed entries are durable before they
-are applied, and they are applied in order, each once.
+lost.  After every step a node's Ready is carried out by the agent's own
+driver (rafting/driver.py) -- persist (to a `MemoryStorage`), send, apply,
+advance -- and the harness checks the promises that contract makes: a
+granted vote is durable in the same Ready that carries it, committed entries
+are durable before they are applied, and they are applied in order, each once.
 
 Logs are written as lists of terms.  Index 1 always holds the founders'
 configuration entry (term 0), as on a real disk after bootstrap, so a test's
@@ -19,13 +19,16 @@ from __future__ import annotations
 
 import random
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 
+from rafting.driver import ReadyDriver
 from rafting.raft import (
     ClusterConfig, Entry, EntryKind, HardState, Message, RaftNode, RaftSettings, Ready,
-    RequestVote, RequestVoteResponse, Role,
+    RequestVote, RequestVoteResponse, Role, Snapshot,
 )
 from rafting.raft.codec import encode_config_bytes
+from rafting.storage.memory import MemoryStorage
 
 CONFIG = ClusterConfig(frozenset({1, 2, 3}))
 SETTINGS = RaftSettings()
@@ -47,17 +50,6 @@ def entries_of(terms: Iterable[int], config: ClusterConfig = CONFIG) -> list[Ent
 def terms_of(node: RaftNode) -> list[int]:
     """The terms of a node's log from index 2 (the inverse of `entries_of`)."""
     return [node.log.term_at(i) for i in range(2, node.log.last_index + 1)]
-
-
-@dataclass
-class Storage:
-    """What a node has made durable."""
-
-    hard_state: HardState = HardState()
-    entries: dict[int, Entry] = field(default_factory=dict)
-
-    def holds(self, entry: Entry) -> bool:
-        return self.entries.get(entry.index) == entry
 
 
 @dataclass(frozen=True)
@@ -85,7 +77,8 @@ class Network:
         self.settings = settings
         self.config = config
         self.nodes: dict[int, RaftNode] = {}
-        self.storage: dict[int, Storage] = {}
+        self.storage: dict[int, MemoryStorage] = {}
+        self.drivers: dict[int, ReadyDriver] = {}
         self.applied: dict[int, list[Entry]] = {}
         self.readys: dict[int, list[Ready]] = {}
         self.in_flight: list[Envelope] = []
@@ -95,9 +88,11 @@ class Network:
         votes = votes or {}
         for node_id in ids:
             term = terms.get(node_id, 0) if isinstance(terms, dict) else terms
-            storage = Storage(HardState(term, votes.get(node_id)))
+            storage = MemoryStorage()
+            storage.save_hard_state(HardState(term, votes.get(node_id)))
             if node_id in logs or term:
-                storage.entries = {e.index: e for e in entries_of(logs.get(node_id, []), config)}
+                storage.append(entries_of(logs.get(node_id, []), config))
+                storage.sync()
             self.storage[node_id] = storage
             self.applied[node_id] = []
             self.readys[node_id] = []
@@ -105,13 +100,13 @@ class Network:
         self.flush()
 
     def _boot(self, node_id: int) -> None:
-        storage = self.storage[node_id]
-        self.nodes[node_id] = RaftNode(
+        storage = self.storage[node_id].reopen()
+        node = self.nodes[node_id] = RaftNode(
             node_id, self.settings, random.Random(self.seed * 1000 + node_id),
-            initial_config=self.config, hard_state=storage.hard_state,
-            entries=[storage.entries[i] for i in sorted(storage.entries)],
+            initial_config=self.config, hard_state=storage.hard_state, entries=list(storage.entries),
         )
         self.applied[node_id] = []  # a restarted state machine replays from scratch
+        self.drivers[node_id] = ReadyDriver(node, storage, _Link(self, node_id), _Applier(self, node_id))
 
     def restart(self, node_id: int) -> None:
         """Crash `node_id` and start it again from its storage."""
@@ -122,38 +117,14 @@ class Network:
     # --- the contract ---------------------------------------------------------
 
     def process(self, node_id: int) -> Ready:
-        """Take `node_id`'s Ready and handle it as node.py says: persist,
+        """Take `node_id`'s Ready and have the driver carry it out: persist,
         send (a leader's early messages too), apply, advance."""
         node, storage = self.nodes[node_id], self.storage[node_id]
         rd = node.ready()
         assert rd.snapshot is None, "snapshots (§7) are not modelled by this harness"
-        # 1. persist
         if rd.hard_state is not None:
             assert rd.hard_state.term >= storage.hard_state.term, "the persisted term went back"
-            storage.hard_state = rd.hard_state
-        if rd.truncate_from is not None:
-            for index in [i for i in storage.entries if i >= rd.truncate_from]:
-                del storage.entries[index]
-        for entry in rd.entries:
-            storage.entries[entry.index] = entry
-        # 2. send -- a granted vote must already be durable
-        for dst, msg in rd.early_messages + rd.messages:
-            if isinstance(msg, RequestVoteResponse) and msg.vote_granted and not msg.pre_vote:
-                assert storage.hard_state == HardState(msg.term, dst), (
-                    f"node {node_id} grants {dst} a vote in term {msg.term} "
-                    f"but has persisted {storage.hard_state}")
-            envelope = Envelope(node_id, dst, msg)
-            self.sent.append(envelope)
-            self.in_flight.append(envelope)
-        # 3. apply -- durable entries only, in order, each once
-        applied = self.applied[node_id]
-        for entry in rd.committed:
-            assert storage.holds(entry), f"node {node_id} applies {entry} before it is durable"
-            expected = applied[-1].index + 1 if applied else 1
-            assert entry.index == expected, f"node {node_id} applies {entry.index}, expected {expected}"
-            applied.append(entry)
-        # 4. advance
-        node.advance(rd)
+        self.drivers[node_id].handle(rd)
         self.readys[node_id].append(rd)
         return rd
 
@@ -269,3 +240,42 @@ class Network:
     def sent_of(self, kind: type, src: int | None = None, dst: int | None = None) -> list[Envelope]:
         return [e for e in self.sent if isinstance(e.msg, kind)
                 and (src is None or e.src == src) and (dst is None or e.dst == dst)]
+
+
+class _Link:
+    """A node's Transport: into the network's flight -- a granted vote must
+    already be durable (Figure 2: before responding to RPCs)."""
+
+    def __init__(self, net: Network, node_id: int) -> None:
+        self.net, self.id = net, node_id
+
+    def send(self, to: int, msg: Message) -> None:
+        if isinstance(msg, RequestVoteResponse) and msg.vote_granted and not msg.pre_vote:
+            hs = self.net.storage[self.id].hard_state
+            assert hs == HardState(msg.term, to), (
+                f"node {self.id} grants {to} a vote in term {msg.term} but has persisted {hs}")
+        envelope = Envelope(self.id, to, msg)
+        self.net.sent.append(envelope)
+        self.net.in_flight.append(envelope)
+
+
+class _Applier:
+    """A node's StateMachine: the list of what it applied -- durable entries
+    only, in order, each once."""
+
+    def __init__(self, net: Network, node_id: int) -> None:
+        self.net, self.id = net, node_id
+
+    def apply(self, entries: Sequence[Entry]) -> None:
+        applied, storage = self.net.applied[self.id], self.net.storage[self.id]
+        for entry in entries:
+            assert storage.holds(entry), f"node {self.id} applies {entry} before it is durable"
+            expected = applied[-1].index + 1 if applied else 1
+            assert entry.index == expected, f"node {self.id} applies {entry.index}, expected {expected}"
+            applied.append(entry)
+
+    def restore(self, snapshot: Snapshot) -> None:
+        raise AssertionError("snapshots (§7) are not modelled by this harness")
+
+    def snapshot(self) -> bytes:
+        raise AssertionError("snapshots (§7) are not modelled by this harness")

@@ -75,7 +75,7 @@ def test_conflicting_entry_and_all_that_follow_are_deleted(log):
     assert rd.truncate_from == 4
     assert [(e.index, e.term) for e in rd.entries] == [(4, 3)]
     assert terms_of(net.nodes[1]) == [1, 1, 3]
-    assert sorted(net.storage[1].entries) == [1, 2, 3, 4]
+    assert [e.index for e in net.storage[1].entries] == [1, 2, 3, 4]
     assert replies(rd) == [AppendEntriesResponse(3, True, match_index=4)]
 
 
@@ -129,7 +129,7 @@ def test_old_reordered_append_entries_does_not_truncate():
     rd = net.step(1, 2, ae(3, 5, 2, [(6, 3)]))
     assert rd.truncate_from is None and rd.entries == []
     assert terms_of(net.nodes[1]) == [1, 1, 2, 2, 3, 3, 3]
-    assert sorted(net.storage[1].entries) == list(range(1, 9))
+    assert [e.index for e in net.storage[1].entries] == list(range(1, 9))
 
 
 # --- Leaders -----------------------------------------------------------------
