@@ -43,7 +43,7 @@ class AdminHandlers:
         if handler is None:
             return {"error": f"unknown op {op!r}"}
         try:
-            result = handler(request)
+            result: Request = handler(request)
             if asyncio.iscoroutine(result):
                 result = await result
         except NotLeader as exc:

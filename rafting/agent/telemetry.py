@@ -135,8 +135,11 @@ class Telemetry:
         now = time.monotonic()
         if now - self._latency_cache[0] >= 1.0 or self._latency_cache[1].get("count", 0) == 0:
             ms = sorted(x * 1000 for x in self._latencies)
-            pick = lambda q: ms[min(len(ms) - 1, int(len(ms) * q))]  # noqa: E731
-            summary = {"count": len(ms), "p50": statistics.median(ms), "p90": pick(0.9), "p99": pick(0.99)} if ms else {}
+            summary: dict[str, Any] = {}
+            if ms:
+                def pick(q: float) -> float:
+                    return ms[min(len(ms) - 1, int(len(ms) * q))]
+                summary = {"count": len(ms), "p50": statistics.median(ms), "p90": pick(0.9), "p99": pick(0.99)}
             self._latency_cache = (now, summary)
         return self._latency_cache[1]
 

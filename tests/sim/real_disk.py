@@ -47,13 +47,8 @@ class RealDisk:
             return HardState(hs.term, hs.voted_for, hs.term)  # what recovery will record
         return hs
 
-    @hard_state.setter
-    def hard_state(self, hs: HardState) -> None:
+    def save_hard_state(self, hs: HardState) -> None:
         self.store.save_hard_state(hs)
-
-    @property
-    def lost_tail_term(self) -> int:
-        return self.hard_state.lost_tail_term
 
     @property
     def snapshot(self) -> Snapshot | None:
@@ -71,11 +66,9 @@ class RealDisk:
     def synced(self) -> int:
         return self._synced
 
-    @synced.setter
-    def synced(self, value: int) -> None:
-        assert value == len(self.store.entries)
+    def sync(self) -> None:
         self.store.sync()
-        self._synced = value
+        self._synced = len(self.store.entries)
 
     def holds(self, entry: Entry) -> bool:
         if entry.index <= self.snapshot_index:

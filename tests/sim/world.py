@@ -3,18 +3,23 @@
 Everything is driven by one `random.Random(seed)`, so a run replays exactly.
 Time is the tick; every live, unpaused node is ticked once per tick.  The
 network holds messages in a heap keyed by delivery tick, so random delays
-reorder them; it can drop, duplicate and cut links one way or both.  A disk
-keeps what a real one keeps: the hard state and snapshot are written
-atomically and durably, appended entries only once synced, so a crash in
-the middle of persisting a Ready may lose an unsynced suffix; it refuses
-what DiskStorage refuses.  With `disk_root`, nodes use the real DiskStorage
-instead (tests/sim/real_disk.py).  Several messages may be stepped before a
-Ready is taken, as the agent does with what one read brought.
+reorder them; it can drop, duplicate and cut links one way or both.  A
+node's disk is a MemoryStorage (rafting/storage/memory.py), which keeps what
+a real one keeps: the hard state and snapshot are durable once saved,
+appended entries only once synced, so a crash in the middle of persisting a
+Ready may lose an unsynced suffix; it refuses what DiskStorage refuses.
+With `disk_root`, nodes use the real DiskStorage instead
+(tests/sim/real_disk.py).  Several messages may be stepped before a Ready is
+taken, as the agent does with what one read brought.
 
-The driver follows the core's contract (rafting/raft/node.py): apply the
-committed entries (allowed before persisting, since they must already be
-durable -- and checked to be), send a leader's early messages, persist (a
-crash may strike here), then send the rest, then advance.
+Readys are carried out by the agent's own driver (rafting/driver.py), with
+`apply_first`: the committed entries are applied before the Ready is
+persisted (the contract allows it, since they must already be durable --
+and the checker checks they are), then a leader's early messages are sent,
+the Ready persisted (a crash may strike after the writes, before the sync),
+the rest sent, and the core advanced.  The checker watches through the
+driver's Storage, Transport and StateMachine (`_CheckedDisk`, `_Link`,
+`_CheckedMachine`).
 """
 
 from __future__ import annotations
@@ -22,85 +27,42 @@ from __future__ import annotations
 import hashlib
 import heapq
 import random
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
-from rafting.raft import ClusterConfig, Entry, HardState, RaftNode, RaftSettings, Ready, Snapshot
+from rafting.driver import ReadyDriver
+from rafting.raft import ClusterConfig, Entry, HardState, Message, RaftNode, RaftSettings, Ready, Snapshot
+from rafting.storage.memory import MemoryStorage
+from rafting.storage.persist import persist_ready
 from tests.sim.checks import Checker
 from tests.sim.real_disk import RealDisk
 
 
-@dataclass
-class Disk:
-    hard_state: HardState = HardState()
-    snapshot: Snapshot | None = None
-    entries: list[Entry] = field(default_factory=list)
-    synced: int = 0  # entries[:synced] survive a crash
+def _crash_disk(disk: MemoryStorage | RealDisk, rng: random.Random) -> None:
+    """Lose some of what was appended but not synced."""
+    if isinstance(disk, RealDisk):
+        disk.crash(rng)
+        return
+    disk.crash(keep=rng.randint(disk.synced, len(disk.entries)))
 
-    @property
-    def snapshot_index(self) -> int:
-        return self.snapshot.meta.last_included_index if self.snapshot else 0
 
-    def holds(self, entry: Entry) -> bool:
-        """Is `entry` durable here (synced, or inside the snapshot)?"""
-        if entry.index <= self.snapshot_index:
-            return True
-        pos = entry.index - self.snapshot_index - 1
-        return pos < self.synced and self.entries[pos].term == entry.term
+def _lose_synced_tail(disk: MemoryStorage | RealDisk, rng: random.Random) -> bool:
+    """Amnesia: damage to records that were synced -- bit rot, a bad
+    sector -- which recovery repairs by cutting the log there, marking the
+    hard state: this node may have acknowledged what it lost
+    (rafting/raft/node.py, `_abstaining`)."""
+    if isinstance(disk, RealDisk):
+        return disk.lose_synced_tail(rng)
+    if not disk.synced:
+        return False
+    disk.crash(keep=rng.randint(max(0, disk.synced - 8), disk.synced - 1))
+    return True
 
-    # The disk refuses what DiskStorage refuses (rafting/storage/disk.py), with
-    # the same exception, so a Ready the real store would choke on fails here.
 
-    def save_snapshot(self, snap: Snapshot) -> None:
-        index, term = snap.meta.last_included_index, snap.meta.last_included_term
-        if index < self.snapshot_index:
-            raise ValueError(f"snapshot through {index} is older than the one stored (through {self.snapshot_index})")
-        pos = index - self.snapshot_index - 1
-        if 0 <= pos < len(self.entries) and self.entries[pos].term == term:
-            self.entries = self.entries[pos + 1 :]
-            self.synced = max(self.synced - pos - 1, 0)
-        elif index > self.snapshot_index:
-            self.entries, self.synced = [], 0
-        self.snapshot = snap
-
-    def truncate_from(self, index: int) -> None:
-        if index <= self.snapshot_index:
-            raise ValueError(f"cannot truncate from {index}: entries through {self.snapshot_index} are in the snapshot")
-        keep = index - self.snapshot_index - 1
-        del self.entries[keep:]
-        self.synced = min(self.synced, keep)
-
-    def append(self, entries: list[Entry]) -> None:
-        for entry in entries:
-            expected = self.snapshot_index + len(self.entries) + 1
-            if entry.index != expected:
-                raise ValueError(f"entry index {entry.index} does not follow the log (expected {expected})")
-            self.entries.append(entry)
-
-    def crash(self, rng: random.Random) -> None:
-        """Lose some of what was appended but not synced."""
-        keep = rng.randint(self.synced, len(self.entries))
-        del self.entries[keep:]
-        self.synced = len(self.entries)
-
-    def lose_synced_tail(self, rng: random.Random) -> bool:
-        """Amnesia: damage to records that were synced -- bit rot, a bad
-        sector -- which recovery repairs by cutting the log there.  As
-        DiskStorage does on finding it, mark the hard state: this node may
-        have acknowledged what it lost (rafting/raft/node.py, `_abstaining`)."""
-        if not self.synced:
-            return False
-        keep = rng.randint(max(0, self.synced - 8), self.synced - 1)
-        del self.entries[keep:]
-        self.synced = keep
-        hs = self.hard_state
-        if hs.term:
-            self.hard_state = replace(hs, lost_tail_term=hs.term)
-        return True
-
-    @property
-    def lost_tail_term(self) -> int:
-        return self.hard_state.lost_tail_term
+class _Crash(Exception):
+    """A crash struck in the middle of persisting a Ready."""
 
 
 class StateMachine:
@@ -131,9 +93,11 @@ class StateMachine:
 @dataclass
 class SimNode:
     id: int
-    disk: Disk = field(default_factory=Disk)
+    disk: MemoryStorage | RealDisk = field(default_factory=MemoryStorage)
     raft: RaftNode | None = None
     sm: StateMachine | None = None
+    driver: ReadyDriver | None = None
+    writes: _CheckedDisk | None = None  # the driver's Storage: the disk, checked
     paused: bool = False
     held: list = field(default_factory=list)  # messages that arrived while paused
     incarnation: int = 0
@@ -145,7 +109,7 @@ class SimNode:
     @property
     def abstaining(self) -> bool:
         """Lost acknowledged entries and has not caught up since."""
-        return bool(self.raft.lost_tail_term if self.raft is not None else self.disk.lost_tail_term)
+        return bool(self.raft.lost_tail_term if self.raft is not None else self.disk.hard_state.lost_tail_term)
 
     def config(self) -> ClusterConfig | None:
         return self.raft.log.config if self.raft is not None else getattr(self, "last_config", None)
@@ -182,7 +146,7 @@ class World:
     def add_node(self, node_id: int, initial_config: ClusterConfig | None = None) -> SimNode:
         node = self.nodes.get(node_id)
         if node is None:
-            disk = RealDisk(self.disk_root / str(node_id)) if self.disk_root is not None else Disk()
+            disk = RealDisk(self.disk_root / str(node_id)) if self.disk_root is not None else MemoryStorage()
             node = self.nodes[node_id] = SimNode(node_id, disk)
             node.initial_config = initial_config or ClusterConfig(frozenset())
         if not node.alive:
@@ -191,8 +155,7 @@ class World:
 
     def _boot(self, node: SimNode) -> None:
         node.incarnation += 1
-        if hasattr(node.disk, "reopen"):
-            node.disk.reopen()  # the real DiskStorage recovers its directory
+        node.disk.reopen()  # the real DiskStorage recovers its directory; MemoryStorage is what survived
         rng = random.Random(self.rng.getrandbits(64))
         node.raft = RaftNode(
             node.id, self.settings, rng, initial_config=node.initial_config,
@@ -200,6 +163,9 @@ class World:
             entries=list(node.disk.entries), _canaries=self.canaries,
         )
         node.sm = StateMachine(node.disk.snapshot)
+        node.writes = _CheckedDisk(self, node)
+        node.driver = ReadyDriver(node.raft, node.writes, _Link(self, node), _CheckedMachine(self, node),
+                                  apply_first=True)
         node.paused = False
         node.held = []
         self.checker.booted(node)
@@ -210,10 +176,10 @@ class World:
         node = self.nodes[node_id]
         if node.alive:
             node.last_config = node.raft.log.config  # approximately what it would recover
-            node.raft = node.sm = None
-            node.disk.crash(self.rng)
+            node.raft = node.sm = node.driver = None
+            _crash_disk(node.disk, self.rng)
             if amnesia:
-                node.disk.lose_synced_tail(self.rng)
+                _lose_synced_tail(node.disk, self.rng)
             node.held = []
             node.paused = False
 
@@ -249,44 +215,19 @@ class World:
     # --- the driver ---------------------------------------------------------
 
     def process(self, node: SimNode, crash_mid_persist: float = 0.0) -> None:
-        """Drain the node's Ready queue, following the core's contract."""
-        raft = node.raft
-        while raft is not None and raft.has_ready():
-            rd: Ready = raft.ready()
-            # 3 (allowed first). Restore and apply what is committed; it must be durable already.
-            if rd.snapshot is not None and rd.restore:
-                node.sm.restore(rd.snapshot)
-                self.checker.restored(node)
-            for entry in rd.committed:
-                self.checker.applying(node, entry)
-                node.sm.apply(entry)
-                self.checker.applied(node, entry)
-            # 0. A leader replicates while it writes.
-            for dst, msg in rd.early_messages:
-                self.send(node.id, dst, msg)
-            # 1. Persist.
-            disk = node.disk
-            if rd.snapshot is not None:
-                self.checker.saving_snapshot(node, rd.snapshot)
-                disk.save_snapshot(rd.snapshot)
-            if rd.truncate_from is not None:
-                disk.truncate_from(rd.truncate_from)
-            if rd.entries:
-                self.checker.appending(node, rd.entries)
-                disk.append(rd.entries)
-            if rd.hard_state is not None:
-                self.checker.saving_hard_state(node, rd.hard_state)
-                disk.hard_state = rd.hard_state
-            if crash_mid_persist and self.rng.random() < crash_mid_persist:
+        """Drain the node's Ready queue through its driver; with
+        `crash_mid_persist`, each Ready may crash the node after its writes,
+        before their sync."""
+        raft, driver = node.raft, node.driver
+        if raft is None or driver is None:
+            return
+        node.writes.crash_chance = crash_mid_persist
+        while raft.has_ready():
+            try:
+                driver.handle(raft.ready())
+            except _Crash:
                 self.crash(node.id)
                 return
-            disk.synced = len(disk.entries)
-            # 2. Send.
-            for dst, msg in rd.messages:
-                self.checker.sending(node, dst, msg)
-                self.send(node.id, dst, msg)
-            # 4. Acknowledge.
-            raft.advance(rd)
             self.checker.after_step(node)
 
     def send(self, src: int, dst: int, msg) -> None:
@@ -338,3 +279,74 @@ class World:
 
     def heal(self) -> None:
         self.blocked.clear()
+
+
+class _CheckedDisk:
+    """The driver's Storage: the node's disk, with the checker looking at
+    each write before it lands, and a crash that may strike once the writes
+    are made, before their sync."""
+
+    def __init__(self, world: World, node: SimNode) -> None:
+        self.world, self.node = world, node
+        self.crash_chance = 0.0
+
+    def __getattr__(self, name: str) -> Any:  # reading: the disk's own
+        return getattr(self.node.disk, name)
+
+    def save_snapshot(self, snap: Snapshot) -> None:
+        self.world.checker.saving_snapshot(self.node, snap)
+        self.node.disk.save_snapshot(snap)
+
+    def truncate_from(self, index: int) -> None:
+        self.node.disk.truncate_from(index)
+
+    def append(self, entries: Sequence[Entry]) -> None:
+        self.world.checker.appending(self.node, entries)
+        self.node.disk.append(entries)
+
+    def save_hard_state(self, hs: HardState) -> None:
+        self.world.checker.saving_hard_state(self.node, hs)
+        self.node.disk.save_hard_state(hs)
+
+    def sync(self) -> None:
+        pass  # once per Ready, after the crash may have struck: see persist
+
+    def persist(self, ready: Ready) -> None:
+        persist_ready(self, ready)
+        if self.crash_chance and self.world.rng.random() < self.crash_chance:
+            raise _Crash
+        self.node.disk.sync()
+
+
+class _Link:
+    """The driver's Transport: the checker sees each message, then the
+    network takes it."""
+
+    def __init__(self, world: World, node: SimNode) -> None:
+        self.world, self.node = world, node
+
+    def send(self, to: int, msg: Message) -> None:
+        self.world.checker.sending(self.node, to, msg)
+        self.world.send(self.node.id, to, msg)
+
+
+class _CheckedMachine:
+    """The driver's StateMachine: the node's digest, the checker looking
+    before and after each entry."""
+
+    def __init__(self, world: World, node: SimNode) -> None:
+        self.world, self.node = world, node
+
+    def apply(self, entries: Sequence[Entry]) -> None:
+        checker, node = self.world.checker, self.node
+        for entry in entries:
+            checker.applying(node, entry)
+            node.sm.apply(entry)
+            checker.applied(node, entry)
+
+    def restore(self, snapshot: Snapshot) -> None:
+        self.node.sm.restore(snapshot)
+        self.world.checker.restored(self.node)
+
+    def snapshot(self) -> bytes:
+        return self.node.sm.snapshot_data(self.world.snapshot_filler)
