@@ -46,7 +46,8 @@ from cluster.launch import LaunchError, check_ports, port_free  # noqa: E402
 from cluster.pids import signal_if_ours  # noqa: E402
 from cluster.rundir import RunDir, RunDirError, alive  # noqa: E402
 from cluster.supervisor import Supervisor  # noqa: E402
-from rafting.settings import Settings, SettingsError, add_options, dump_toml, from_options  # noqa: E402
+from rafting.options import add_options, from_options  # noqa: E402
+from rafting.settings import Settings, SettingsError, dump_toml  # noqa: E402
 
 log = logging.getLogger("rafting-cluster")
 
@@ -646,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
     up = verb("up", cmd_up, "start a cluster and run it until Ctrl-C, --frames or --duration", run_dir=False)
     up.add_argument("--run-dir", type=Path, default=None,
                     help="a new directory for the run (default: runs/<timestamp>, with runs/latest pointing at it)")
-    add_options(up)
+    add_options(up, "rafting-cluster")
     up.add_argument("--duration", type=float, help="stop after this many seconds")
     up.add_argument("--detach", action="store_true", help="return once a leader is elected; stop with `down`")
     up.add_argument("--quiet", action="store_true", help="no live status line")

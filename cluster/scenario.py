@@ -36,7 +36,7 @@ from cluster import check, report
 from cluster.actions import Action, ActionError
 from cluster.rundir import RunDir
 from rafting.records import read_rows
-from rafting.settings import Settings, SettingsError, read_toml
+from rafting.settings import SETTINGS_TABLES, Settings, SettingsError, read_toml
 
 EXPECTATIONS = {
     "polygon_order": (int, "agents in the formation at the end, sitting on a regular polygon"),
@@ -72,7 +72,7 @@ def load(path: Path) -> Scenario:
 
 
 def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
-    known = {"scenario", "cluster", "timing", "formation", "action", "expect"}
+    known = {"scenario", *SETTINGS_TABLES, "action", "expect"}
     unknown = set(data) - known
     if unknown:
         raise ScenarioError(f"{where}: unknown table(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -87,7 +87,7 @@ def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
     if frames < 1:
         raise ScenarioError(f"{where}: [scenario] frames must be a positive number of frames")
     try:
-        settings = Settings.from_dict({k: data[k] for k in ("cluster", "timing", "formation") if k in data}, where)
+        settings = Settings.from_dict({k: data[k] for k in SETTINGS_TABLES if k in data}, where)
         settings = dataclasses.replace(
             settings, cluster=dataclasses.replace(settings.cluster, frames=frames)).validate()
     except SettingsError as exc:

@@ -170,7 +170,7 @@ class Agent:
         voters = frozenset(founders[:s.cluster.voting_set()])
         initial = ClusterConfig(frozenset()) if self._join else ClusterConfig(voters, frozenset(founders) - voters)
         self.raft = RaftNode(
-            self.id, s.raft(), random.Random(int.from_bytes(os.urandom(8), "big")),
+            self.id, s.raft.in_ticks(), random.Random(int.from_bytes(os.urandom(8), "big")),
             initial_config=initial, hard_state=self.storage.hard_state,
             snapshot=self.storage.snapshot, entries=list(self.storage.entries),
         )
@@ -183,7 +183,7 @@ class Agent:
         self._frame_written = self.positions_csv.last_key()
         self.transport = Transport(
             self.id, self.address_of(self.id), self._peer_addresses(), s.cluster.cluster_id, self.token,
-            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down,
+            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
         )
 
     async def _shutdown(self) -> None:
@@ -248,7 +248,7 @@ class Agent:
         a node outside the cluster) never campaigns, so it wakes ten times
         less often and is fed its ticks in a batch: in a swarm of a hundred
         processes on two cores, idle wake-ups are what starves the voters."""
-        tick = self.settings.timing.tick_ms / 1000
+        tick = self.settings.raft.tick_ms / 1000
         start, done = time.monotonic(), 0
         while True:
             due = int((time.monotonic() - start) / tick)
@@ -420,7 +420,7 @@ class Agent:
         if self.raft.role is not Role.LEADER:
             return
         now = time.monotonic()
-        limit = self.settings.timing.election_min_ms / 1000
+        limit = self.settings.raft.election_min_ms / 1000
         for peer in self.raft.config.members - {self.id}:
             quiet = now - self._last_heard.get(peer, now) > limit
             if quiet and peer not in self._silent:
@@ -497,7 +497,8 @@ class Agent:
             if self._leader_client is None or self._leader_client.addr != self.address_of(leader):
                 if self._leader_client is not None:
                     await self._leader_client.close()
-                self._leader_client = AdminClient(self.address_of(leader), self.settings.cluster.cluster_id, self.token)
+                self._leader_client = AdminClient(self.address_of(leader), self.settings.cluster.cluster_id, self.token,
+                                                 config=self.settings.net)
             await self._leader_client.request({"op": "propose", "data": data})
         except Exception as exc:  # the leader may be gone; the next frame retries
             log.debug("forwarding input to %d failed: %s", leader, exc)

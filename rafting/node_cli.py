@@ -28,7 +28,8 @@ from pathlib import Path
 from rafting import cluster_file
 from rafting.agent import Agent
 from rafting.net.limits import raise_nofile_limit
-from rafting.settings import Settings, SettingsError, add_options, from_options
+from rafting.options import add_options, from_options
+from rafting.settings import Settings, SettingsError
 
 
 def parse_peers(text: str) -> dict[int, tuple[str, int]]:
@@ -66,7 +67,20 @@ def load_settings(args) -> Settings:
             raise SettingsError(f"{settings.cluster.cluster_file}: [nodes] must number the founders 0..{len(nodes) - 1} "
                                 f"(the formation's agents), got {sorted(nodes)}")
         settings = dataclasses.replace(settings, cluster=dataclasses.replace(settings.cluster, agents=len(nodes)))
-    return settings.validate()
+    try:
+        return settings.validate()
+    except SettingsError as exc:
+        if config and not _valid(base):  # the file's own value, not an option's
+            raise SettingsError(f"{config}: {exc}") from None
+        raise
+
+
+def _valid(settings: Settings) -> bool:
+    try:
+        settings.validate()
+    except SettingsError:
+        return False
+    return True
 
 
 def placement(args, settings: Settings) -> tuple[Path, dict[int, tuple[str, int]] | None]:
@@ -123,11 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, help="a cluster.toml to take settings from")
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
-    add_options(parser, only={"cluster": {"agents", "host", "base_port", "cluster_id", "fsync", "frames",
-                                          "leave_on_failure", "snapshot_entries", "voters", "max_entry_bytes",
-                                          "cluster_file"},
-                              "timing": {"tick_ms", "heartbeat_ms", "election_min_ms", "election_max_ms"},
-                              "formation": {"law", "k", "dt", "radius", "center", "control", "seed", "graph", "spread"}})
+    add_options(parser, "rafting-node")  # every setting, from rafting/settings.py
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s node {args.id} %(levelname)s %(name)s: %(message)s")

@@ -1,28 +1,41 @@
 """Every setting of a run, defined once.
 
-Three frozen dataclasses -- `ClusterSettings` (processes, ports, disks),
-`TimingSettings` (Raft's clocks, in milliseconds) and the formation's own
-`FormationSettings` -- make up `Settings`.  The same definitions feed the
-command-line options of `rafting-node` and `rafting-cluster` (their help is
-the field's docstring), the `[cluster]`, `[timing]` and `[formation]` tables
-of scenario files and of a run's `cluster.toml`, and the nodes themselves.
-Unknown keys and wrong types are refused with the key and the reason.
+Four frozen dataclasses make up `Settings`, one per concern and one TOML
+table each:
+
+    [cluster]    ClusterSettings    processes, ports, disks (below)
+    [raft]       RaftTable          the Raft core's `RaftSettings`, its tick
+                                    counts given in milliseconds (below)
+    [net]        NetSettings        the transport (rafting/net/settings.py)
+    [formation]  FormationSettings  the swarm (rafting/formation/settings.py)
+
+The same definitions feed the command-line options of `rafting-node` and
+`rafting-cluster up` (rafting/options.py: each field's docstring is its help,
+its `unit` metadata its unit), the tables of scenario files and of a run's
+`cluster.toml`, and the nodes themselves.  `RaftTable` is made from the
+fields of `RaftSettings` (rafting/raft/settings.py), so a core setting is
+reachable everywhere the day it is added; `RaftTable.in_ticks` is the one
+place milliseconds become ticks.  Unknown keys and wrong types are refused
+with the file, the table, the key and the reason.
+
+Files written before [raft] existed keep reading as they did: their
+`[timing]` table and `[cluster]` `snapshot_entries` / `max_entry_bytes` are
+[raft] keys now, under the same names.
 """
 
 from __future__ import annotations
 
-import argparse
 import ast
 import dataclasses
 import inspect
 import math
 import tomllib
 import typing
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 from rafting.formation import FormationSettings
-from rafting.net.framing import DEFAULT_MAX_FRAME_SIZE
+from rafting.net.settings import NetSettings
 from rafting.raft import RaftSettings
 from rafting.raft.codec import max_append_entries_size
 
@@ -47,16 +60,12 @@ class ClusterSettings:
     """Stop after this many frames (0: run until stopped)."""
     leave_on_failure: bool = False
     """When the leader finds an agent unresponsive, take it out of the formation."""
-    snapshot_entries: int = 2000
-    """Snapshot the state machine after this many applied entries."""
     voters: int = 0
     """Raft voters among the agents (odd); the others are Raft learners that
     apply the whole log. 0: every agent up to 5, then 5."""
-    max_entry_bytes: int = RaftSettings.max_entry_bytes
-    """The largest command a node takes (bytes); larger proposals are refused."""
-    cluster_file: str = ""
+    cluster_file: str = field(default="", metadata={"aliases": ("--cluster",)})  # etcd's spelling: --cluster FILE --id N
     """A static cluster file ([nodes] id = "host:port", see docs/deploy.md); its addresses replace host and base_port."""
-    netns: bool = False
+    netns: bool = field(default=False, metadata={"only": "rafting-cluster"})
     """Each agent in a network namespace of its own, joined by veth links (root only; see cluster/netns.py)."""
 
     def validate(self) -> None:
@@ -66,19 +75,14 @@ class ClusterSettings:
             raise SettingsError(f"base_port {self.base_port} leaves no room for {self.agents} agents")
         if self.fsync not in ("always", "never"):
             raise SettingsError(f'fsync must be "always" or "never", got {self.fsync!r}')
-        if self.frames < 0 or self.snapshot_entries < 1:
-            raise SettingsError("frames must be >= 0 and snapshot_entries >= 1")
+        if self.frames < 0:
+            raise SettingsError(f"frames must be >= 0, got {self.frames}")
         if self.voters < 0 or self.voters > self.agents:
             raise SettingsError(f"voters must be 0 (the default) or 1..agents ({self.agents}), got {self.voters}")
         if self.voters and self.voters % 2 == 0:
             # An even voting set tolerates no more failures than the odd one below it
             # and needs a larger quorum (thesis §4: majorities of the voters).
             raise SettingsError(f"voters must be odd, got {self.voters}")
-        # An AppendEntries carrying the largest entry must fit a frame at any index.
-        raft = RaftSettings(max_entry_bytes=max(1, self.max_entry_bytes))
-        worst = max_append_entries_size(raft.max_entries_per_message, raft.max_message_data)
-        if self.max_entry_bytes < 1 or worst > DEFAULT_MAX_FRAME_SIZE:
-            raise SettingsError(f"max_entry_bytes must be in [1, {self.max_entry_limit()}], got {self.max_entry_bytes}")
 
     def voting_set(self) -> int:
         """How many voters the cluster keeps.  The default is every agent up
@@ -86,60 +90,111 @@ class ClusterSettings:
         agent of a small swarm voted before learners existed."""
         return self.voters or min(self.agents, 5)
 
-    @staticmethod
-    def max_entry_limit() -> int:
-        raft = RaftSettings()
-        return DEFAULT_MAX_FRAME_SIZE - max_append_entries_size(raft.max_entries_per_message, 0)
+
+# --- [raft]: the core's settings, in milliseconds ------------------------------------------
+
+TICK_MS = 10.0
+"""The default tick: RaftSettings' default tick counts are the design's
+figures at this tick (a 50 ms heartbeat, 150-300 ms elections)."""
 
 
-@dataclass(frozen=True)
-class TimingSettings:
-    tick_ms: float = 10.0
-    """One tick of the Raft core, in milliseconds."""
-    heartbeat_ms: float = 50.0
-    """Leader heartbeat interval."""
-    election_min_ms: float = 150.0
-    """Lower end of the randomized election timeout."""
-    election_max_ms: float = 300.0
-    """Upper end of the randomized election timeout."""
+def _raft_table(core: type = RaftSettings) -> type:
+    """`RaftTable`: `tick_ms`, then the fields of `core` in order, each
+    `*_ticks*` field in milliseconds instead (heartbeat_ticks -> heartbeat_ms,
+    election_ticks_min -> election_min_ms), with the core's defaults (at
+    TICK_MS) and docstrings."""
+    docs, hints = field_docs(core), typing.get_type_hints(core)
+    specs: list[tuple[str, Any, Any]] = [("tick_ms", float, field(default=TICK_MS, metadata={
+        "unit": "ms", "help": "One tick of the Raft core; the other *_ms settings are rounded to whole ticks."}))]
+    for f in fields(core):
+        meta = {"help": docs.get(f.name, "")}
+        if "_ticks" in f.name:
+            name = f.name.replace("_ticks", "") + "_ms"
+            specs.append((name, float, field(default=f.default * TICK_MS, metadata=meta | {"unit": "ms", "ticks": f.name})))
+        else:
+            unit = {"unit": "bytes"} if f.name.endswith("_bytes") else {}
+            specs.append((f.name, hints[f.name], field(default=f.default, metadata=meta | unit)))
+    cls = dataclasses.make_dataclass("RaftTable", specs, frozen=True,
+                                     namespace={"in_ticks": _in_ticks, "validate": _validate_raft})
+    cls.__module__ = __name__
+    cls.__doc__ = ("The [raft] table: the Raft core's RaftSettings with its tick counts in milliseconds "
+                   "(`in_ticks` makes the core's settings).")
+    return cls
 
-    def raft(self, snapshot_entries: int = RaftSettings.snapshot_entries,
-             max_entry_bytes: int = RaftSettings.max_entry_bytes) -> RaftSettings:
-        ticks = lambda ms: max(1, round(ms / self.tick_ms))  # noqa: E731
-        try:
-            return RaftSettings(
-                heartbeat_ticks=ticks(self.heartbeat_ms),
-                election_ticks_min=ticks(self.election_min_ms),
-                election_ticks_max=ticks(self.election_max_ms),
-                snapshot_entries=snapshot_entries,
-                max_entry_bytes=max_entry_bytes,
-            )
-        except ValueError as exc:
-            raise SettingsError(f"timing: {exc}") from None
 
-    def validate(self) -> None:
-        if not self.tick_ms > 0:
-            raise SettingsError(f"tick_ms must be positive, got {self.tick_ms}")
-        self.raft()
+def _in_ticks(self) -> RaftSettings:
+    """The core's settings: each millisecond field rounded to whole ticks of
+    `tick_ms` (at least one) -- the one place milliseconds become ticks."""
+    values = {}
+    for f in fields(self):
+        if f.name != "tick_ms":
+            ticks = f.metadata.get("ticks")
+            value = getattr(self, f.name)
+            values[ticks or f.name] = max(1, round(value / self.tick_ms)) if ticks else value
+    try:
+        return RaftSettings(**values)
+    except ValueError as exc:
+        given = ", ".join(f"{f.name} {getattr(self, f.name):g}" for f in fields(self) if "ticks" in f.metadata)
+        raise SettingsError(f"[raft] {exc} (ticks of tick_ms {self.tick_ms:g}, from {given})") from None
+
+
+def _validate_raft(self) -> None:
+    durations = [f.name for f in fields(self) if f.metadata.get("unit") == "ms"]
+    for name in durations:
+        if not getattr(self, name) > 0:
+            raise SettingsError(f"[raft] {name} must be > 0 milliseconds, got {getattr(self, name)}")
+    for name in ("snapshot_entries", "max_bytes_per_message", "snapshot_log_bytes"):
+        if getattr(self, name) < 1:
+            raise SettingsError(f"[raft] {name} must be >= 1, got {getattr(self, name)}")
+    self.in_ticks()
+
+
+# --- the whole ----------------------------------------------------------------------------
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (its help text)."""
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    docs, body = {}, tree.body[0].body
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+RaftTable = _raft_table()
 
 
 @dataclass(frozen=True)
 class Settings:
     cluster: ClusterSettings = ClusterSettings()
-    timing: TimingSettings = TimingSettings()
+    raft: RaftTable = RaftTable()  # type: ignore[valid-type]  # made from RaftSettings' fields
+    net: NetSettings = NetSettings()
     formation: FormationSettings = FormationSettings()
 
     def validate(self) -> "Settings":
         self.cluster.validate()
-        self.timing.validate()
+        self.raft.validate()
+        self._fits_a_frame()
         try:
             self.formation.validate(self.cluster.agents)
         except ValueError as exc:
             raise SettingsError(f"formation: {exc}") from None
         return self
 
-    def raft(self) -> RaftSettings:
-        return self.timing.raft(self.cluster.snapshot_entries, self.cluster.max_entry_bytes)
+    def _fits_a_frame(self) -> None:
+        # An AppendEntries carrying the largest batch must fit a frame at any index.
+        core, frame = self.raft.in_ticks(), self.net.max_frame_size
+        worst = max_append_entries_size(core.max_entries_per_message, core.max_message_data)
+        if worst > frame:
+            limit = frame - max_append_entries_size(core.max_entries_per_message, 0)
+            raise SettingsError(
+                f"max_entry_bytes must be in [1, {limit}] (and max_bytes_per_message at most that) for an "
+                f"AppendEntries of {core.max_entries_per_message} entries to fit [net] max_frame_size {frame}, got "
+                f"max_entry_bytes {core.max_entry_bytes}, max_bytes_per_message {core.max_bytes_per_message}")
 
     def address(self, node_id: int) -> tuple[str, int]:
         """Where node `node_id` listens: its entry in the cluster file, if
@@ -165,23 +220,46 @@ class Settings:
         """The settings tables of a TOML file (a run's cluster.toml also holds
         other tables, e.g. [scenario], which are not settings)."""
         data = read_toml(path, SettingsError)
-        return cls.from_dict({k: v for k, v in data.items() if k in PARTS}, str(path))
+        return cls.from_dict({k: v for k, v in data.items() if k in SETTINGS_TABLES}, str(path))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "settings") -> "Settings":
-        parts = {}
-        for name, part in PARTS.items():
-            table = data.get(name, {})
+        unknown = set(data) - set(SETTINGS_TABLES)
+        if unknown:
+            raise SettingsError(f"{where}: unknown table(s) {sorted(unknown)}; known: {sorted(PARTS)}")
+        for name, table in data.items():
             if not isinstance(table, Mapping):
                 raise SettingsError(f"{where}: [{name}] must be a table")
-            parts[name] = build(part, table, f"{where} [{name}]")
-        unknown = set(data) - set(PARTS)
-        if unknown:
-            raise SettingsError(f"{where}: unknown table(s) {sorted(unknown)}")
-        return cls(**parts)
+        data = _moved_to_raft(data, where)
+        return cls(**{name: build(part, data.get(name, {}), f"{where} [{name}]") for name, part in PARTS.items()})
 
 
-PARTS = {"cluster": ClusterSettings, "timing": TimingSettings, "formation": FormationSettings}
+PARTS: dict[str, type] = typing.get_type_hints(Settings)
+"""Each table's name and dataclass, in the order files are written."""
+
+MOVED = {"timing": ("tick_ms", "heartbeat_ms", "election_min_ms", "election_max_ms"),
+         "cluster": ("snapshot_entries", "max_entry_bytes")}
+"""Keys that older files hold outside [raft], by table."""
+
+SETTINGS_TABLES = (*PARTS, "timing")
+"""The tables of a file that are settings (the older files' [timing] too)."""
+
+
+def _moved_to_raft(data: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """`data` with the keys of MOVED taken into [raft] (given twice: refused)."""
+    out = {name: dict(table) for name, table in data.items()}
+    raft = out.setdefault("raft", {})
+    for old, keys in MOVED.items():
+        table = out.get(old, {})
+        for key in keys:
+            if key in table:
+                if key in raft:
+                    raise SettingsError(f"{where}: {key} is given in both [{old}] and [raft]; it belongs in [raft]")
+                raft[key] = table.pop(key)
+    timing = out.pop("timing", {})
+    if timing:
+        raise SettingsError(f"{where} [timing]: unknown key(s) {sorted(timing)}; known: {sorted(MOVED['timing'])}")
+    return out
 
 
 def read_toml(path, error: type[Exception] | None = None, what: str = "the file") -> dict[str, Any]:
@@ -220,7 +298,8 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as TOML")
 
 
-def _types(cls) -> dict[str, Any]:
+def field_types(cls) -> dict[str, Any]:
+    """Each field's type, resolved (the modules use `from __future__ import annotations`)."""
     return typing.get_type_hints(cls)
 
 
@@ -253,72 +332,15 @@ def coerce(value: Any, kind: Any, key: str) -> Any:
     raise SettingsError(f"{key}: expected {getattr(kind, '__name__', kind)}, got {value!r}")
 
 
-def build(cls, table: Mapping[str, Any], where: str):
-    types = _types(cls)
+def build(cls, table: Mapping[str, Any], where: str, base: Any = None):
+    """An instance of `cls` from a table of (unchecked) values, over `base`
+    (default: the defaults); every error names `where` and the key."""
+    types = field_types(cls)
     unknown = set(table) - set(types)
     if unknown:
         raise SettingsError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(types)}")
     values = {key: coerce(value, types[key], f"{where} {key}") for key, value in table.items()}
     try:
-        return cls(**values)
+        return dataclasses.replace(base, **values) if base is not None else cls(**values)
     except (TypeError, ValueError) as exc:
         raise SettingsError(f"{where}: {exc}") from None
-
-
-# --- command-line options ----------------------------------------------------------
-
-
-def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (its help text)."""
-    try:
-        tree = ast.parse(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    docs, body = {}, tree.body[0].body
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
-    return docs
-
-
-ALIASES = {"cluster_file": ("--cluster",)}  # etcd users' spelling: rafting-node --cluster FILE --id N
-
-
-def add_options(parser: argparse.ArgumentParser, only: Mapping[str, set[str]] | None = None) -> None:
-    """Add `--field-name` options for the fields of every part of Settings
-    (or only those named in `only`, by part).  Unset options stay None."""
-    for name, cls in PARTS.items():
-        docs = field_docs(cls)
-        group = parser.add_argument_group(f"{name} settings")
-        for f in fields(cls):
-            if only is not None and f.name not in only.get(name, set()):
-                continue
-            flags = ["--" + f.name.replace("_", "-"), *ALIASES.get(f.name, ())]
-            kind = _types(cls)[f.name]
-            help_text = f"{docs.get(f.name, '')} (default: {_default(f)})"
-            if kind is bool:
-                group.add_argument(*flags, dest=f"{name}.{f.name}", action=argparse.BooleanOptionalAction,
-                                   default=None, help=help_text)
-            elif typing.get_origin(kind) is tuple:
-                group.add_argument(*flags, dest=f"{name}.{f.name}", type=float, nargs=len(typing.get_args(kind)),
-                                   default=None, help=help_text, metavar="V")
-            else:
-                group.add_argument(*flags, dest=f"{name}.{f.name}", type=kind, default=None, help=help_text)
-
-
-def _default(f: dataclasses.Field) -> Any:
-    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
-
-
-def from_options(args: argparse.Namespace, base: Settings = Settings()) -> Settings:
-    """`base` with every option the user gave laid over it."""
-    parts = {}
-    for name in PARTS:
-        current = getattr(base, name)
-        changes = {}
-        for f in fields(current):
-            value = getattr(args, f"{name}.{f.name}", None)
-            if value is not None:
-                changes[f.name] = tuple(value) if isinstance(value, list) else value
-        parts[name] = dataclasses.replace(current, **changes) if changes else current
-    return Settings(**parts)

@@ -17,7 +17,7 @@ import inspect
 import logging
 from typing import Any, Awaitable, Callable
 
-from rafting.net.config import NetConfig
+from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, dial, format_address
 from rafting.net.errors import AdminError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN
@@ -60,7 +60,7 @@ class AdminClient:
     """
 
     def __init__(self, addr: Address, cluster_id: str, token: str | bytes,
-                 timeout: float = 2.0, config: NetConfig = NetConfig()):
+                 timeout: float = 2.0, config: NetSettings = NetSettings()):
         self.addr = (addr[0], int(addr[1]))
         self.cluster_id = cluster_id
         self.token = token

@@ -19,7 +19,7 @@ import logging
 import socket
 from collections import deque
 
-from rafting.net.config import NetConfig
+from rafting.net.settings import NetSettings
 from rafting.net.errors import FrameError
 from rafting.net.framing import FrameDecoder, encode_frame
 from rafting.net.handshake import HANDSHAKE_MAX_FRAME_SIZE, client_handshake
@@ -50,7 +50,7 @@ class Connection:
     __slots__ = ("reader", "writer", "decoder", "peer", "_frames", "_chunk", "_max_frame")
 
     def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
-                 config: NetConfig = NetConfig()):
+                 config: NetSettings = NetSettings()):
         self.reader = reader
         self.writer = writer
         self.decoder = FrameDecoder(min(HANDSHAKE_MAX_FRAME_SIZE, config.max_frame_size))
@@ -99,7 +99,7 @@ class Connection:
 
 async def dial(addr: Address, *, cluster_id: str, token: str | bytes, role: str,
                node_id: int | None, expect_node: int | None = None,
-               config: NetConfig = NetConfig()) -> tuple[Connection, int]:
+               config: NetSettings = NetSettings()) -> tuple[Connection, int]:
     """Connect to `addr` and authenticate.  Returns the connection and the
     server's node id.  Raises OSError / TimeoutError (unreachable),
     HandshakeError (refused or failed the proof)."""

@@ -5,7 +5,7 @@ handshake is read, and storage needs descriptors too (a segment, a snapshot's
 temporary file, the directory it fsyncs).  If the network takes the last one,
 storage's next open() fails with EMFILE and a healthy disk looks broken.  So
 the transport accepts a connection only while the process keeps
-`NetConfig.fd_reserve` descriptors free (`headroom`), and the node raises its
+`NetSettings.fd_reserve` descriptors free (`headroom`), and the node raises its
 soft RLIMIT_NOFILE to the hard limit at start (`raise_nofile_limit`), since
 the soft default (often 1024) is an accident of the shell, not a choice.
 

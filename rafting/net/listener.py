@@ -35,7 +35,7 @@ import socket
 from typing import Awaitable, Callable
 
 from rafting.aio import wait_set
-from rafting.net.config import NetConfig
+from rafting.net.settings import NetSettings
 from rafting.net.limits import RESOURCE_ERRNOS, headroom, nofile_limit
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,7 @@ def listen_sockets(host: str, port: int) -> list[socket.socket]:
 
 
 class Listener:
-    def __init__(self, config: NetConfig, handle: Handler, name: str) -> None:
+    def __init__(self, config: NetSettings, handle: Handler, name: str) -> None:
         self.config = config
         self._handle = handle
         self.name = name

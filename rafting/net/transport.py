@@ -24,7 +24,7 @@ Failure detection.  The outgoing connection is also watched for EOF: a
 crashed peer's kernel closes its sockets at once, and `on_peer_down(peer)`
 lets a follower that just lost its leader's process pre-vote immediately
 instead of waiting out an election timeout.  The link then reconnects with a
-short capped backoff (`NetConfig`), so a restarted peer is reachable again
+short capped backoff (`NetSettings`), so a restarted peer is reachable again
 within about `backoff_max`.
 
 Chaos.  `block(peers)` silently drops all traffic to and from those peers
@@ -52,7 +52,7 @@ from typing import Any, Awaitable, Callable, Iterable, Mapping
 
 from rafting.aio import wait_set
 from rafting.net.admin import AdminHandler, serve_admin
-from rafting.net.config import NetConfig
+from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, dial, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, NetError, ProtocolError
 from rafting.net.framing import HEADER
@@ -253,7 +253,7 @@ class Transport:
                  on_message: MessageHandler,
                  on_admin: AdminHandler | None = None,
                  on_peer_down: PeerDownHandler | None = None,
-                 *, config: NetConfig = NetConfig()):
+                 *, config: NetSettings = NetSettings()):
         if isinstance(token, str):
             token = token.encode()
         if not token:

@@ -1,8 +1,9 @@
 """The Raft core's settings, in ticks: the core has no clock.
 
-The agent process turns milliseconds into ticks (one tick is
-`tick_ms`); the defaults give a 50 ms heartbeat and a 150-300 ms
-randomized election timeout at 10 ms a tick, the figures of the design.
+A run's settings give the tick counts in milliseconds (the `[raft]` table of
+rafting/settings.py, which turns them into ticks of `tick_ms` in one place);
+the defaults give a 50 ms heartbeat and a 150-300 ms randomized election
+timeout at 10 ms a tick, the figures of the design.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class RaftSettings:
     snapshot_chunk_bytes: int = 64 << 10
     """InstallSnapshot sends a snapshot in chunks of this size, one chunk a
     round trip, so a large snapshot never holds up heartbeats."""
-    snapshot_entries: int = 8192
+    snapshot_entries: int = 2000
     """Suggest a snapshot once this many entries were applied since the last."""
     snapshot_log_bytes: int = 32 << 20
     """... or once the log holds this many bytes of entry data."""

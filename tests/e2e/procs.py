@@ -31,7 +31,7 @@ from cluster.rundir import RunDir
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
 from rafting.records import read_rows
-from rafting.settings import ClusterSettings, FormationSettings, Settings, TimingSettings
+from rafting.settings import ClusterSettings, FormationSettings, RaftTable, Settings
 
 HOST = "127.0.0.1"
 STOP_DEADLINE = 5.0  # s from SIGTERM to SIGKILL
@@ -59,22 +59,22 @@ def wait_for(predicate: Callable[[], Any], what: str, timeout: float = 10.0, pol
         time.sleep(poll)
 
 
-def make_settings(agents: int, base_port: int, cluster: dict | None = None, timing: dict | None = None,
+def make_settings(agents: int, base_port: int, cluster: dict | None = None, raft: dict | None = None,
                   formation: dict | None = None) -> Settings:
     return Settings(
         cluster=dataclasses.replace(ClusterSettings(), agents=agents, host=HOST, base_port=base_port,
                                     **(cluster or {})),
-        timing=dataclasses.replace(TimingSettings(), **(timing or {})),
+        raft=dataclasses.replace(RaftTable(), **(raft or {})),
         formation=dataclasses.replace(FormationSettings(), **(formation or {})),
     ).validate()
 
 
 class Cluster:
-    def __init__(self, path: Path, agents: int = 3, *, cluster: dict | None = None, timing: dict | None = None,
+    def __init__(self, path: Path, agents: int = 3, *, cluster: dict | None = None, raft: dict | None = None,
                  formation: dict | None = None, spare_ports: int = 0) -> None:
         self.run = RunDir.create(Path(path))
         base = free_base_port(HOST, agents + spare_ports)
-        self.settings = make_settings(agents, base, cluster, timing, formation)
+        self.settings = make_settings(agents, base, cluster, raft, formation)
         self.run.config_file.write_text(self.settings.to_toml())
         self.token = self.run.write_token()
         self.procs: dict[int, subprocess.Popen] = {}  # the latest process of each node id
@@ -219,7 +219,7 @@ if pytest is not None:
 
     @pytest.fixture
     def cluster(tmp_path):
-        """A factory: `cluster(3, timing={...})` -> a `Cluster`, not started
+        """A factory: `cluster(3, raft={...})` -> a `Cluster`, not started
         yet, in its own subdirectory of tmp_path.  Every cluster made is
         stopped at teardown, and no process may be left."""
         made: list[Cluster] = []

@@ -55,7 +55,7 @@ def _flood(addr) -> list[socket.socket]:
 
 
 def test_a_flood_of_idle_connections_does_not_stop_a_node_short_of_descriptors(cluster):
-    c = cluster(1, cluster={"snapshot_entries": 20}, formation={"dt": 0.02})
+    c = cluster(1, raft={"snapshot_entries": 20}, formation={"dt": 0.02})
     node = _start_limited(c, LIMIT, LIMIT)
     c.wait_leader()
     c.wait_until(lambda: c.status(0)["frame"] >= 5, "frames")

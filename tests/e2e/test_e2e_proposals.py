@@ -6,14 +6,14 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 
-from rafting.settings import ClusterSettings
+from rafting.settings import RaftTable
 from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 SLOW_ELECTIONS = {"election_min_ms": 600.0, "election_max_ms": 1200.0}
 
 
 def test_a_proposal_overwritten_by_another_leaders_entry_is_answered_superseded(cluster):
-    c = cluster(3, timing=SLOW_ELECTIONS)
+    c = cluster(3, raft=SLOW_ELECTIONS)
     c.start()
     old = c.wait_leader()
     others = [i for i in c.ids if i != old]
@@ -39,8 +39,8 @@ def test_a_proposal_past_the_entry_size_limit_gets_a_clear_error(cluster):
     c.start()
     c.wait_leader()
     last = c.status(0)["last_index"]
-    too_big = b"x" * (ClusterSettings().max_entry_bytes + 1)
+    too_big = b"x" * (RaftTable().max_entry_bytes + 1)
     answer = c.request(0, {"op": "propose", "data": too_big, "wait": True}, timeout=10)
     assert "EntryTooLarge" in answer.get("error", "") and "max_entry_bytes" in answer["error"], answer
-    fits = c.request(0, {"op": "propose", "data": b"y" * ClusterSettings().max_entry_bytes, "wait": True}, timeout=10)
+    fits = c.request(0, {"op": "propose", "data": b"y" * RaftTable().max_entry_bytes, "wait": True}, timeout=10)
     assert "error" not in fits and fits["index"] > last, fits

@@ -10,7 +10,7 @@ from tests.e2e.test_e2e_agent import FAST, frame_of
 
 
 def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
-    c = cluster(3, formation=FAST, cluster={"snapshot_entries": 15})
+    c = cluster(3, formation=FAST, raft={"snapshot_entries": 15})
     c.start()
     leader = c.wait_leader()
     follower = min(i for i in c.ids if i != leader)

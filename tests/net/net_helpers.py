@@ -6,13 +6,13 @@ import asyncio
 import time
 from typing import Awaitable, Callable
 
-from rafting.net import NetConfig, Transport
+from rafting.net import NetSettings, Transport
 
 HOST = "127.0.0.1"
 CLUSTER = "test-cluster"
 TOKEN = "s3cret-token"
 # Fast retries after a refusal keep the tests short.
-FAST = NetConfig(refused_backoff=0.05, handshake_timeout=1.0, connect_timeout=1.0)
+FAST = NetSettings(refused_backoff=0.05, handshake_timeout=1.0, connect_timeout=1.0)
 
 
 def run(coro: Awaitable, timeout: float = 15.0):

@@ -8,7 +8,7 @@ import struct
 
 import pytest
 
-from rafting.net import BindError, FrameError, NetConfig, ProtocolError
+from rafting.net import BindError, FrameError, NetSettings, ProtocolError
 from rafting.net.connection import dial
 from rafting.net.framing import encode_frame
 from rafting.net.handshake import Hello, NONCE_SIZE, decode
@@ -127,7 +127,7 @@ def test_garbage_closes_only_that_connection(caplog, data, reason):
 
 def test_raw_client_that_never_speaks_is_dropped(caplog):
     async def go():
-        b = await transport(2, config=NetConfig(handshake_timeout=0.05))
+        b = await transport(2, config=NetSettings(handshake_timeout=0.05))
         reader, writer = await asyncio.open_connection(*b.address)
         assert await asyncio.wait_for(reader.read(), 5) == b""
         writer.close()
@@ -143,7 +143,7 @@ def test_raw_client_that_never_speaks_is_dropped(caplog):
 ])
 def test_bad_frames_from_an_authenticated_peer_close_its_connection(caplog, after_handshake, reason):
     async def go():
-        b = await transport(2, config=NetConfig(max_frame_size=1 << 20))
+        b = await transport(2, config=NetSettings(max_frame_size=1 << 20))
         conn, server = await dial(b.address, cluster_id=CLUSTER, token=TOKEN, role="peer", node_id=7)
         assert server == 2
         conn.write_frame(b"fine")
@@ -215,7 +215,7 @@ def unused_port():
 
 def test_queue_is_bounded_when_the_peer_is_unreachable():
     async def go():
-        cfg = NetConfig(queue_messages=10, queue_bytes=1000)
+        cfg = NetSettings(queue_messages=10, queue_bytes=1000)
         a = await transport(1, {2: (HOST, unused_port())}, config=cfg)
         for i in range(100):
             assert a.send(2, b"m%03d" % i)
@@ -236,7 +236,7 @@ def test_a_peer_that_stops_reading_costs_bounded_memory():
         async def never_returns(sender, payload):
             await stuck.wait()  # like a SIGSTOPped process: nothing is read any more
 
-        cfg = NetConfig(queue_messages=64)
+        cfg = NetSettings(queue_messages=64)
         b = await transport(2, on_message=never_returns)
         a = await transport(1, {2: b.address}, config=cfg)
         await eventually(lambda: a.connected(2))
@@ -316,7 +316,7 @@ def test_busy_port_raises_a_clear_error():
 
 def test_oversized_send_is_the_callers_error():
     async def go():
-        a = await transport(1, {2: (HOST, unused_port())}, config=NetConfig(max_frame_size=100))
+        a = await transport(1, {2: (HOST, unused_port())}, config=NetSettings(max_frame_size=100))
         with pytest.raises(FrameError):
             a.send(2, b"x" * 101)
         await a.close()
