@@ -121,7 +121,7 @@ def _address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     summary, _, rest = __doc__.partition("\n\n")  # the summary once, the rest after the options
     parser = argparse.ArgumentParser(prog="rafting-node", description=summary.replace("`", ""),
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=rest)
@@ -138,6 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
     add_options(parser, "rafting-node")  # every setting, from rafting/settings.py
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s node {args.id} %(levelname)s %(name)s: %(message)s")

@@ -33,7 +33,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from cluster.cli import _control  # noqa: E402
+from cluster.cli_control import _control  # noqa: E402
 from rafting.net.admin import AdminClient  # noqa: E402
 from rafting.records import read_rows  # noqa: E402
 from tests.e2e.procs import wait_for  # noqa: E402

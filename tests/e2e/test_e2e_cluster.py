@@ -17,6 +17,7 @@ import pytest
 from cluster.launch import free_base_port
 from cluster.rundir import alive
 from rafting.records import read_rows
+from rafting.settings import Settings
 from tests.e2e.procs import wait_for
 
 HOST = "127.0.0.1"
@@ -86,8 +87,12 @@ def _contiguous(frames: list[int]) -> bool:
 def test_up_converges_to_a_pentagon_and_writes_the_run_directory(tmp_path):
     base = free_base_port(HOST, 5)
     run = tmp_path / "run"
-    done = cli("up", "--agents", 5, "--frames", 60, "--base-port", base, "--run-dir", run, "--quiet", timeout=90)
+    done = cli("up", "--agents", 5, "--frames", 60, "--base-port", base, "--run-dir", run, "--quiet",
+               "--heartbeat-ms", 40, "--connect-timeout", 0.5, timeout=90)
     assert "run directory" in done.stdout
+    # [raft] and [net] options of `up` reach each node process (its settings.toml is what it parsed).
+    node = Settings.from_file(run / "nodes" / "3" / "settings.toml")
+    assert node.raft.in_ticks().heartbeat_ticks == 4 and node.net.connect_timeout == 0.5
     for name in ("cluster.toml", "events.csv", "positions.csv", "summary.json", "token"):
         assert (run / name).is_file(), name
     assert len(list((run / "figures").glob("*.png"))) >= 4

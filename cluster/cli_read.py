@@ -1,0 +1,116 @@
+"""The verbs of `rafting-cluster` that read a run, running or finished:
+`plot`, `events`, `check` and `summary` (the run is their positional RUN,
+--run-dir, or runs/latest).  Nothing here needs a supervisor.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cluster.cli_control import CliError, Failed
+from cluster.rundir import RunDir
+
+
+def _reader_run(args) -> RunDir:
+    """The run of a reading verb: its positional RUN or --run-dir (not two different ones)."""
+    if args.run is not None and args.run_dir is not None and Path(args.run).resolve() != Path(args.run_dir).resolve():
+        raise CliError(f"two run directories given: {args.run} and --run-dir {args.run_dir}")
+    return RunDir.open(args.run if args.run is not None else args.run_dir)
+
+
+def cmd_plot(args) -> int:
+    from cluster import plots
+
+    run = _reader_run(args)
+    written = plots.draw_all(run) or []
+    if not written:
+        raise Failed(f"{run.path} has no frames to plot yet")
+    if args.animate:
+        from cluster import animate
+
+        written += animate.write(run)
+    for path in written:
+        print(path)
+    return 0
+
+
+def cmd_events(args) -> int:
+    from cluster import report
+
+    run = _reader_run(args)
+    events = report.merge_events(run)
+    if args.json:
+        origin = events[0].wall_time if events else 0.0
+        rows = [dict(zip(report.EVENT_FIELDS, e.row(origin))) for e in events
+                if args.all or e.type not in report.ROUTINE_TYPES]
+        print(json.dumps([_typed(r) for r in rows], indent=1))
+    else:
+        print(report.events_table(run, latex=args.latex, everything=args.all), end="")
+    return 0
+
+
+def _typed(row: dict) -> dict:
+    out = {}
+    for k, v in row.items():
+        if v == "":
+            out[k] = None
+        elif k in ("time_s", "wall_time"):
+            out[k] = float(v)
+        elif k in ("frame", "node", "term"):
+            out[k] = int(v)
+        else:
+            out[k] = v
+    return out
+
+
+def cmd_check(args) -> int:
+    from cluster import check
+
+    run = _reader_run(args)
+    ok, lines = check.check(run)
+    if args.json:
+        marks = {"[ok]": "ok", "[FAIL]": "fail", "[skip]": "skip"}
+        props = [{"result": marks.get(line.split(" ", 1)[0], "?"), "what": line.split(" ", 1)[1].strip()}
+                 for line in lines]
+        print(json.dumps({"run": str(run.path), "ok": ok, "properties": props}, indent=1))
+    else:
+        print(check.format_verdict(ok, lines), end="")
+    return 0 if ok else 1
+
+
+def cmd_summary(args) -> int:
+    from cluster import report
+
+    run = _reader_run(args)
+    data = report.summary(run, write=False) if not run.summary_file.exists() else json.loads(run.summary_file.read_text())
+    if args.json:
+        print(json.dumps(report._finite(data), indent=1))
+        return 0
+    print(f"run {data.get('run')}: {_summary_line(data)}")
+    for key in ("agents", "polygon_order", "final_max_error", "failover_median_s", "commit_latency_ms",
+                "frames_per_second", "disagreements"):
+        value = data.get(key)
+        if isinstance(value, dict):
+            value = ", ".join(f"{k} {_fmt(v)}" for k, v in value.items() if not isinstance(v, dict)) or "-"
+        print(f"  {key:<20} {_fmt(value)}")
+    return 0
+
+
+def _summary_line(summary: dict) -> str:
+    """converged at frame 38 (max error 0.0012), 61 frames, 1 election -- no Python None in sight."""
+    if summary.get("converged"):
+        conv = f"converged at frame {summary.get('frame_of_convergence')}"
+    else:
+        err = summary.get("final_max_error")
+        conv = "not converged" + (f" (max error {err:.3g})" if isinstance(err, (int, float)) else "")
+    n = summary.get("elections", 0)
+    return f"{conv}, {summary.get('frames', 0)} frames, {n} election{'' if n == 1 else 's'}"
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
