@@ -56,6 +56,9 @@ BAD = [
     ("[scenario]\nframes = 10\n[expect]\npolygon_sides = 3\n", "[expect] unknown key 'polygon_sides'"),
     ("[scenario]\nframes = 10\n[formation]\nk = 30.0\n", "formation"),
     ("[scenario\nframes = 10\n", "not valid TOML"),
+    ("[scenario]\nframes = 10\n[raft]\nheartbeat = 40\n", "[raft]: unknown key(s) ['heartbeat']"),
+    ("[scenario]\nframes = 10\n[raft]\nheartbeat_ms = 400.0\n", "heartbeat_ms 400"),
+    ("[scenario]\nframes = 10\n[net]\nbackoff_max = 0.001\n", "[net]: need 0 < backoff_min <= backoff_max"),
 ]
 
 
