@@ -31,7 +31,7 @@ import threading
 import time
 from pathlib import Path
 
-from cluster.cli import _control
+from cluster.cli_control import _control
 from rafting.net.admin import AdminClient
 from rafting.records import read_rows
 from cluster.testbed.processes import wait_for

@@ -48,7 +48,8 @@ class InputForwarder:
             if self._leader_client is None or self._leader_client.addr != address:
                 if self._leader_client is not None:
                     await self._leader_client.close()
-                self._leader_client = AdminClient(address, self._settings.cluster.cluster_id, self._token)
+                self._leader_client = AdminClient(address, self._settings.cluster.cluster_id, self._token,
+                                                  config=self._settings.net)
             await self._leader_client.request({"op": "propose", "data": data})
         except Exception as exc:  # the leader may be gone; the next frame retries
             log.debug("forwarding input to %d failed: %s", leader, exc)

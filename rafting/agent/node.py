@@ -73,7 +73,7 @@ class AgentNode:
         voters = frozenset(ids[:s.cluster.voting_set()])
         initial = ClusterConfig(frozenset()) if join else ClusterConfig(voters, frozenset(ids) - voters)
         self.raft = RaftNode(
-            node_id, s.raft(), random.Random(int.from_bytes(os.urandom(8), "big")),
+            node_id, s.raft.in_ticks(), random.Random(int.from_bytes(os.urandom(8), "big")),
             initial_config=initial, hard_state=storage.hard_state,
             snapshot=storage.snapshot, entries=list(storage.entries),
         )
@@ -83,7 +83,7 @@ class AgentNode:
         self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
         self.net = NetTransport(
             node_id, self.peers.address_of(node_id), self.peers.wanted(), s.cluster.cluster_id, token,
-            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down,
+            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
         )
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
         self.driver = ReadyDriver(self.raft, storage, self.wire, self.machine, compact=True, events=self.telemetry)
@@ -133,7 +133,7 @@ class AgentNode:
         a node outside the cluster) never campaigns, so it wakes ten times
         less often and is fed its ticks in a batch: in a swarm of a hundred
         processes on two cores, idle wake-ups are what starves the voters."""
-        tick = self.settings.timing.tick_ms / 1000
+        tick = self.settings.raft.tick_ms / 1000
         start, done = time.monotonic(), 0
         while True:
             due = int((time.monotonic() - start) / tick)

@@ -111,7 +111,7 @@ class Telemetry:
         if raft.role is not Role.LEADER:
             return
         now = time.monotonic()
-        limit = self._settings.timing.election_min_ms / 1000
+        limit = self._settings.raft.election_min_ms / 1000
         for peer in raft.config.members - {self.id}:
             quiet = now - self._last_heard.get(peer, now) > limit
             if quiet and peer not in self.silent:

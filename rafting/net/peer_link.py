@@ -18,7 +18,7 @@ Failure detection.  The outgoing connection is also watched for EOF: a
 crashed peer's kernel closes its sockets at once, and `on_peer_down(peer)`
 lets a follower that just lost its leader's process pre-vote immediately
 instead of waiting out an election timeout.  The link then reconnects with a
-short capped backoff (`NetConfig`), so a restarted peer is reachable again
+short capped backoff (`NetSettings`), so a restarted peer is reachable again
 within about `backoff_max`.
 """
 

@@ -39,7 +39,7 @@ from dataclasses import asdict
 from typing import Any, Awaitable, Callable, Iterable, Mapping
 
 from rafting.net.admin import AdminHandler, serve_admin
-from rafting.net.config import NetConfig
+from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
@@ -65,7 +65,7 @@ class Transport:
                  on_message: MessageHandler,
                  on_admin: AdminHandler | None = None,
                  on_peer_down: PeerDownHandler | None = None,
-                 *, config: NetConfig = NetConfig()):
+                 *, config: NetSettings = NetSettings()):
         if isinstance(token, str):
             token = token.encode()
         if not token:

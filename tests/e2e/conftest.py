@@ -8,7 +8,7 @@ from cluster.testbed.processes import Cluster
 
 @pytest.fixture
 def cluster(tmp_path):
-    """A factory: `cluster(3, timing={...})` -> a `Cluster`, not started
+    """A factory: `cluster(3, raft={...})` -> a `Cluster`, not started
     yet, in its own subdirectory of tmp_path.  Every cluster made is
     stopped at teardown, and no process may be left."""
     made: list[Cluster] = []
