@@ -36,7 +36,7 @@ from rafting.net import AdminClient, NetError, ProtocolError, Transport
 from rafting.raft import (
     AppendEntries, AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, EntryKind, NotLeader, RaftNode, Role,
 )
-from rafting.raft.codec import CodecError, decode, encode
+from rafting.raft_wire import CodecError, decode, encode
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, EventLog
 from rafting.settings import Settings
 from rafting.storage import DiskStorage, StorageError

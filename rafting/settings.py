@@ -24,7 +24,7 @@ from typing import Any, Mapping
 from rafting.formation import FormationSettings
 from rafting.net.framing import DEFAULT_MAX_FRAME_SIZE
 from rafting.raft import RaftSettings
-from rafting.raft.codec import max_append_entries_size
+from rafting.raft_wire import max_append_entries_size
 
 
 class SettingsError(ValueError):

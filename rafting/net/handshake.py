@@ -37,10 +37,8 @@ import secrets
 from dataclasses import dataclass
 from typing import Any, NoReturn, Protocol
 
-import msgpack
-
 from rafting.net.errors import FrameError, HandshakeError
-from rafting.net.packing import pack_map, unpack_map
+from rafting.net.packing import pack_map, pack_value, unpack_map
 
 log = logging.getLogger(__name__)
 
@@ -200,9 +198,9 @@ def _token_bytes(token: str | bytes) -> bytes:
 
 def mac(token: str | bytes, label: bytes, hello: Hello, server_node: int, server_nonce: bytes) -> bytes:
     """HMAC-SHA256 of the transcript, keyed by the cluster token."""
-    transcript = msgpack.packb(
+    transcript = pack_value(
         [_DOMAIN, label, hello.version, hello.cluster_id, hello.role, hello.node_id,
-         server_node, hello.nonce, server_nonce], use_bin_type=True)
+         server_node, hello.nonce, server_nonce])
     return hmac.new(_token_bytes(token), transcript, hashlib.sha256).digest()
 
 

@@ -1,9 +1,11 @@
 """msgpack maps for the layer's own control frames (handshake, admin RPC).
 
-Raft payloads are opaque bytes to this package; only the frames the network
-layer itself speaks are msgpack, and always a map with string keys at the
-top.  The bytes come from peers that may be hostile or broken, so unpacking
-is bounded (the frame is already bounded by the decoder, and msgpack's
+The one module of the network layer that imports msgpack.  Raft payloads are
+opaque bytes to this package; only the frames the network layer itself
+speaks are msgpack, and always a map with string keys at the top (plus the
+handshake's MAC transcript, a list that is hashed, never sent).  The bytes
+come from peers that may be hostile or broken, so unpacking is bounded (the
+frame is already bounded by the decoder, and msgpack's
 per-object limits are derived from it), rejects extension types, and turns
 *every* failure of the unpacker into the one error class the caller names.
 """
@@ -26,11 +28,17 @@ def _no_ext(code: int, data: bytes) -> Any:
     raise ValueError(f"msgpack extension type {code} not allowed")
 
 
-def pack_map(obj: dict) -> bytes:
-    return msgpack.packb(obj, use_bin_type=True)
+def pack_map(obj: dict[str, Any]) -> bytes:
+    return pack_value(obj)
 
 
-def unpack_map(data: bytes, error: type[Exception], what: str) -> dict:
+def pack_value(obj: object) -> bytes:
+    """msgpack bytes of `obj` (maps, lists, str, bytes, ints, None)."""
+    data: bytes = msgpack.packb(obj, use_bin_type=True)
+    return data
+
+
+def unpack_map(data: bytes, error: type[Exception], what: str) -> dict[str, Any]:
     """Decode one msgpack map with string keys from untrusted `data`;
     any failure raises `error` with a message naming `what`."""
     try:

@@ -1,180 +1,190 @@
-"""Raft messages to msgpack bytes and back: the only module that knows the wire.
+"""The one byte form the core owns: a configuration as a CONFIG entry's data.
 
-A message travels as a msgpack array `[tag, field, field, ...]`, its fields
-in the dataclass's order.  Entries travel as `[index, term, kind, data]` and
-a configuration as `[voters, learners]` (sorted id lists), followed by
-`[[id, "host:port"], ...]` when it carries addresses.  Decoding checks
-every field's type and refuses anything else with `CodecError`: bytes from
-the network are untrusted, and a peer speaking nonsense must cost us a
-closed connection, never a crash.
+A CONFIG entry's data is `[voters, learners]` (sorted id lists), followed by
+`[[id, "host:port"], ...]` when the configuration carries addresses, written
+as msgpack -- the bytes every data directory and every AppendEntries has held
+since the first release.  The core writes and reads that small subset of
+msgpack itself (integers, arrays, UTF-8 strings) instead of importing msgpack
+or being handed a codec:
+
+- The bytes are part of the replicated log.  Every node of a cluster must
+  read them alike, so the format belongs to the core that appends and
+  interprets them, not to a codec injected per node that two nodes could
+  disagree on.
+- Entries already on disk or in flight stay byte-compatible: the writer
+  emits exactly what `msgpack.packb` does for these values, and the reader
+  takes every msgpack form of them (tests/raft/test_config_bytes.py checks
+  both against msgpack itself and against an entry's literal old bytes).
+- A CONFIG entry is a few dozen bytes written once per membership change,
+  so a hundred lines of Python cost nothing measurable; the Raft messages,
+  which are hot, keep the C msgpack in the wire codec outside the core
+  (rafting/raft_wire.py), which encodes an InstallSnapshot's configuration
+  with the same lists (`encode_config`, `decode_config`).
+
+Decoding checks every field's type and refuses anything else with
+`CodecError`: the bytes come from a leader over the network.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import struct
 
-import msgpack
+from rafting.raft.messages import ClusterConfig
 
-from rafting.raft.messages import (
-    AppendEntries,
-    AppendEntriesResponse,
-    ClusterConfig,
-    Entry,
-    EntryKind,
-    InstallSnapshot,
-    InstallSnapshotResponse,
-    Message,
-    RequestVote,
-    RequestVoteResponse,
-    TimeoutNow,
-)
+MAX_ID = 2**63 - 1
+MAX_ADDRESS_LEN = 300
+_MAX_DEPTH = 3  # [voters, learners, [[id, address], ...]]: three arrays deep
 
 
 class CodecError(ValueError):
-    """The bytes are not a well-formed Raft message."""
+    """The bytes are not a well-formed Raft message or configuration."""
 
 
-# The one table of wire tags.  Tags are never reused.
-_TAGS: dict[type, int] = {
-    RequestVote: 1,
-    RequestVoteResponse: 2,
-    AppendEntries: 3,
-    AppendEntriesResponse: 4,
-    InstallSnapshot: 5,
-    InstallSnapshotResponse: 6,
-    TimeoutNow: 7,
-}
-_CLASSES = {tag: cls for cls, tag in _TAGS.items()}
-_FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in _TAGS}
-_MAX_ID = 2**63 - 1
+# --- the lists -------------------------------------------------------------
+
+Lists = list[object]
 
 
-def encode_entry(entry: Entry) -> list:
-    return [entry.index, entry.term, int(entry.kind), entry.data]
-
-
-def encode_config(config: ClusterConfig) -> list:
-    out = [sorted(config.voters), sorted(config.learners)]
+def encode_config(config: ClusterConfig) -> Lists:
+    out: Lists = [sorted(config.voters), sorted(config.learners)]
     if config.addresses:  # only then: a configuration without them keeps its old bytes
         out.append([[node, addr] for node, addr in config.addresses])
     return out
 
 
-def encode_config_bytes(config: ClusterConfig) -> bytes:
-    """A configuration as the data of a CONFIG log entry."""
-    return msgpack.packb(encode_config(config))
-
-
-def _pack_field(value):
-    if isinstance(value, ClusterConfig):
-        return encode_config(value)
-    if isinstance(value, tuple):
-        return [encode_entry(e) for e in value]
-    return value
-
-
-def encode(message: Message) -> bytes:
-    cls = type(message)
-    fields = [_pack_field(getattr(message, name)) for name in _FIELDS[cls]]
-    return msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
-
-
-# msgpack's worst case per item: a uint64 takes 9 bytes, an array header 5,
-# a bin header 5; small enums and tags 1.
-_APPEND_HEAD = 1 + 1 + 5 * 9 + 5  # [tag, term, leader, prev index, prev term, [entries], commit]
-_ENTRY_HEAD = 1 + 9 + 9 + 1 + 5  # [index, term, kind, data]
-
-
-def max_append_entries_size(entries: int, data_bytes: int) -> int:
-    """The most bytes an AppendEntries with `entries` entries holding
-    `data_bytes` of data in all can take on the wire, at any index and term.
-    (An index past 65,535 takes 5 bytes, past 2**32 nine: the bound holds
-    for all of them.)"""
-    return _APPEND_HEAD + entries * _ENTRY_HEAD + data_bytes
-
-
-# --- decoding -------------------------------------------------------------
-
-
-def _int(value, what: str) -> int:
-    if type(value) is not int or not 0 <= value <= _MAX_ID:
+def expect_int(value: object, what: str) -> int:
+    if type(value) is not int or not 0 <= value <= MAX_ID:
         raise CodecError(f"{what}: expected a non-negative integer, got {value!r:.40}")
     return value
 
 
-def _bool(value, what: str) -> bool:
-    if type(value) is not bool:
-        raise CodecError(f"{what}: expected a boolean, got {value!r:.40}")
-    return value
-
-
-def _bytes(value, what: str) -> bytes:
-    if type(value) is not bytes:
-        raise CodecError(f"{what}: expected bytes, got {type(value).__name__}")
-    return value
-
-
-def _list(value, what: str, length: int | None = None) -> list:
+def expect_list(value: object, what: str, length: int | None = None) -> Lists:
     if type(value) is not list or (length is not None and len(value) != length):
         raise CodecError(f"{what}: expected a list of {length} items" if length else f"{what}: expected a list")
     return value
 
 
-def decode_entry(value) -> Entry:
-    index, term, kind, data = _list(value, "entry", 4)
-    try:
-        kind = EntryKind(_int(kind, "entry kind"))
-    except ValueError as exc:
-        raise CodecError(f"entry kind: unknown kind {kind!r}") from exc
-    return Entry(_int(index, "entry index"), _int(term, "entry term"), kind, _bytes(data, "entry data"))
-
-
-def decode_config(value) -> ClusterConfig:
+def decode_config(value: object) -> ClusterConfig:
     if type(value) is not list or len(value) not in (2, 3):
         raise CodecError("config: expected a list of 2 or 3 items")
-    voters = frozenset(_int(v, "voter id") for v in _list(value[0], "voters"))
-    learners = frozenset(_int(v, "learner id") for v in _list(value[1], "learners"))
+    voters = frozenset(expect_int(v, "voter id") for v in expect_list(value[0], "voters"))
+    learners = frozenset(expect_int(v, "learner id") for v in expect_list(value[1], "learners"))
     addresses = {}
-    for pair in _list(value[2], "addresses") if len(value) == 3 else ():
-        node, addr = _list(pair, "address", 2)
-        if type(addr) is not str or not 0 < len(addr) <= 300:
+    for pair in expect_list(value[2], "addresses") if len(value) == 3 else ():
+        node, addr = expect_list(pair, "address", 2)
+        if type(addr) is not str or not 0 < len(addr) <= MAX_ADDRESS_LEN:
             raise CodecError(f"address: expected a host:port string, got {addr!r:.40}")
-        addresses[_int(node, "address id")] = addr
+        addresses[expect_int(node, "address id")] = addr
     return ClusterConfig(voters, learners, tuple(sorted(addresses.items())))
 
 
+# --- the bytes: msgpack's forms of integers, arrays and strings --------------
+
+
+def _write(value: object, out: bytearray) -> None:
+    # The smallest form msgpack.packb picks for each value.
+    if type(value) is int:
+        if 0 <= value < 0x80:
+            out.append(value)
+        elif -32 <= value < 0:
+            out.append(value & 0xFF)
+        elif value > 0:
+            for limit, tag, fmt in ((1 << 8, 0xCC, ">B"), (1 << 16, 0xCD, ">H"), (1 << 32, 0xCE, ">I"),
+                                    (1 << 64, 0xCF, ">Q")):
+                if value < limit:
+                    out += bytes((tag,)) + struct.pack(fmt, value)
+                    return
+            raise CodecError(f"integer {value} too large")
+        else:
+            for low, tag, fmt in ((-(1 << 7), 0xD0, ">b"), (-(1 << 15), 0xD1, ">h"), (-(1 << 31), 0xD2, ">i"),
+                                  (-(1 << 63), 0xD3, ">q")):
+                if value >= low:
+                    out += bytes((tag,)) + struct.pack(fmt, value)
+                    return
+            raise CodecError(f"integer {value} too small")
+    elif type(value) is str:
+        data = value.encode("utf-8")
+        n = len(data)
+        if n < 32:
+            out.append(0xA0 | n)
+        elif n < 1 << 8:
+            out += bytes((0xD9, n))
+        elif n < 1 << 16:
+            out += b"\xda" + struct.pack(">H", n)
+        else:
+            out += b"\xdb" + struct.pack(">I", n)
+        out += data
+    elif type(value) is list:
+        n = len(value)
+        if n < 16:
+            out.append(0x90 | n)
+        elif n < 1 << 16:
+            out += b"\xdc" + struct.pack(">H", n)
+        else:
+            out += b"\xdd" + struct.pack(">I", n)
+        for item in value:
+            _write(item, out)
+    else:
+        raise CodecError(f"cannot encode {type(value).__name__}")
+
+
+# tag -> (struct format, size) of the fixed-size integers
+_INTS = {0xCC: (">B", 1), 0xCD: (">H", 2), 0xCE: (">I", 4), 0xCF: (">Q", 8),
+         0xD0: (">b", 1), 0xD1: (">h", 2), 0xD2: (">i", 4), 0xD3: (">q", 8)}
+_LENGTHS = {0xD9: (">B", 1), 0xDA: (">H", 2), 0xDB: (">I", 4), 0xDC: (">H", 2), 0xDD: (">I", 4)}
+
+
+class _Reader:
+    def __init__(self, data: bytes, max_depth: int = _MAX_DEPTH) -> None:
+        self.data = data
+        self.pos = 0
+        self.max_depth = max_depth
+
+    def take(self, n: int) -> bytes:
+        if self.pos + n > len(self.data):
+            raise CodecError("not a configuration: truncated")
+        chunk = self.data[self.pos : self.pos + n]
+        self.pos += n
+        return chunk
+
+    def number(self, fmt: str, size: int) -> int:
+        value: int = struct.unpack(fmt, self.take(size))[0]
+        return value
+
+    def value(self, depth: int) -> object:
+        tag = self.take(1)[0]
+        if tag < 0x80:
+            return tag
+        if tag >= 0xE0:
+            return tag - 0x100
+        if tag in _INTS:
+            return self.number(*_INTS[tag])
+        if 0xA0 <= tag <= 0xBF or tag in (0xD9, 0xDA, 0xDB):
+            n = tag & 0x1F if tag <= 0xBF else self.number(*_LENGTHS[tag])
+            try:
+                return self.take(n).decode("utf-8")
+            except UnicodeDecodeError:
+                raise CodecError("not a configuration: a string is not UTF-8") from None
+        if 0x90 <= tag <= 0x9F or tag in (0xDC, 0xDD):
+            n = tag & 0x0F if tag <= 0x9F else self.number(*_LENGTHS[tag])
+            if depth >= self.max_depth:
+                raise CodecError("not a configuration: nested too deep")
+            if n > len(self.data) - self.pos:  # every item takes at least a byte
+                raise CodecError("not a configuration: truncated")
+            return [self.value(depth + 1) for _ in range(n)]
+        raise CodecError(f"not a configuration: unexpected msgpack type 0x{tag:02x}")
+
+
+def encode_config_bytes(config: ClusterConfig) -> bytes:
+    """A configuration as the data of a CONFIG log entry."""
+    out = bytearray()
+    _write(encode_config(config), out)
+    return bytes(out)
+
+
 def decode_config_bytes(data: bytes) -> ClusterConfig:
-    try:
-        return decode_config(msgpack.unpackb(data))
-    except CodecError:
-        raise
-    except Exception as exc:
-        raise CodecError(f"not a configuration: {exc}") from None
-
-
-def _decode_field(name: str, value):
-    if name == "entries":
-        return tuple(decode_entry(e) for e in _list(value, "entries"))
-    if name == "config":
-        return decode_config(value)
-    if name == "data":
-        return _bytes(value, name)
-    if name in ("vote_granted", "success", "done", "pre_vote", "transfer"):
-        return _bool(value, name)
-    return _int(value, name)
-
-
-def decode(payload: bytes) -> Message:
-    try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises several unrelated classes
-        raise CodecError(f"not msgpack: {exc}") from None
-    if type(obj) is not list or not obj:
-        raise CodecError("a message is a non-empty msgpack array")
-    cls = _CLASSES.get(obj[0]) if type(obj[0]) is int else None
-    if cls is None:
-        raise CodecError(f"unknown message tag {obj[0]!r:.20}")
-    names = _FIELDS[cls]
-    if len(obj) != len(names) + 1:
-        raise CodecError(f"{cls.__name__}: expected {len(names)} fields, got {len(obj) - 1}")
-    return cls(*(_decode_field(n, v) for n, v in zip(names, obj[1:])))
+    reader = _Reader(bytes(data))
+    value = reader.value(0)
+    if reader.pos != len(reader.data):
+        raise CodecError(f"not a configuration: {len(reader.data) - reader.pos} bytes after it")
+    return decode_config(value)

@@ -6,7 +6,9 @@ leadership-transfer extensions of Ongaro's thesis §3.10, §9.6), with the
 paper's field names.  The sender of a message is not a field: the transport
 knows who it talks to (from its handshake), and the core is told
 `step(sender, message)`.  How these classes travel as bytes is the business
-of `rafting.raft.codec` and of nothing else.
+of the wire codec outside the core (`rafting.raft_wire`) and of nothing
+else; the core itself owns only the bytes of a CONFIG entry
+(`rafting.raft.codec`).
 """
 
 from __future__ import annotations

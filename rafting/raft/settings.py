@@ -29,7 +29,7 @@ class RaftSettings:
     """The largest command `propose` takes, in bytes of data; larger ones are
     refused with `EntryTooLarge`.  With `max_bytes_per_message` and
     `max_entries_per_message` it bounds an AppendEntries on the wire
-    (`codec.max_append_entries_size`), which must fit the network's frame."""
+    (`rafting.raft_wire.max_append_entries_size`), which must fit the network's frame."""
     max_inflight: int = 8
     """AppendEntries in flight to one follower before the leader waits."""
     snapshot_chunk_bytes: int = 64 << 10

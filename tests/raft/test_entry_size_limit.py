@@ -20,7 +20,7 @@ from rafting.raft import (
     AppendEntries, AppendEntriesResponse, ClusterConfig, Entry, EntryKind, EntryTooLarge, HardState, RaftNode, RaftSettings,
     RequestVote, RequestVoteResponse, Role, Snapshot, SnapshotMeta,
 )
-from rafting.raft.codec import encode, max_append_entries_size
+from rafting.raft_wire import encode, max_append_entries_size
 from rafting.settings import Settings, SettingsError
 
 CONFIG = ClusterConfig(frozenset({1, 2, 3}))

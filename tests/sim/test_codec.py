@@ -9,7 +9,8 @@ from rafting.raft import (
     AppendEntries, AppendEntriesResponse, ClusterConfig, Entry, EntryKind, InstallSnapshot,
     InstallSnapshotResponse, RequestVote, RequestVoteResponse, TimeoutNow,
 )
-from rafting.raft.codec import CodecError, decode, decode_config_bytes, encode, encode_config_bytes
+from rafting.raft.codec import decode_config_bytes, encode_config_bytes
+from rafting.raft_wire import CodecError, decode, encode
 
 ids = st.integers(0, 2**63 - 1)
 small = st.integers(0, 10**6)
