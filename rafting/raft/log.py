@@ -12,12 +12,14 @@ appended (thesis §4.1), and falls back to the previous one if truncated.
 from __future__ import annotations
 
 import bisect
+from collections.abc import Callable
 
 from rafting.raft.messages import ClusterConfig, Entry, EntryKind, SnapshotMeta
 
 
 class RaftLog:
-    def __init__(self, snapshot: SnapshotMeta, entries: list[Entry], decode_config) -> None:
+    def __init__(self, snapshot: SnapshotMeta, entries: list[Entry],
+                 decode_config: Callable[[bytes], ClusterConfig]) -> None:
         self._decode_config = decode_config
         self.snapshot_index = snapshot.last_included_index
         self.snapshot_term = snapshot.last_included_term
@@ -49,6 +51,14 @@ class RaftLog:
         if 0 <= offset < len(self.entries):
             return self.entries[offset].term
         return None
+
+    def term_of(self, index: int) -> int:
+        """`term_at` for an index the caller knows is held (the snapshot's
+        last entry, or one after it); a miss is a bug in the core."""
+        term = self.term_at(index)
+        if term is None:
+            raise AssertionError(f"index {index} is not held (log {self.snapshot_index}..{self.last_index})")
+        return term
 
     def entry(self, index: int) -> Entry:
         return self.entries[index - self.snapshot_index - 1]

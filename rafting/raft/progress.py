@@ -30,7 +30,7 @@ class Progress:
     match: int = 0
     mode: Mode = Mode.PROBE
     paused: bool = False  # PROBE: one message out, wait
-    inflight: deque = field(default_factory=deque)  # last index of each AppendEntries out
+    inflight: deque[int] = field(default_factory=deque)  # last index of each AppendEntries out
     recent_active: bool = False  # heard from within this Check-Quorum period
     progressed: bool = False  # match moved since the last heartbeat
     snapshot_index: int = 0  # SNAPSHOT: which snapshot we are sending

@@ -1,0 +1,182 @@
+"""Elections: terms, votes, Pre-Vote and Check-Quorum (§5.2, §5.4.1; thesis §9.6).
+
+A follower that hears from no leader for a randomized election timeout
+first asks, in a Pre-Vote round, whether it could win (for term + 1, which
+nobody takes yet), so a node that rejoins after a partition does not bump
+everyone's term; only then does it campaign for real.  A vote is granted
+once per term, to a candidate whose log is at least as up to date (§5.4.1).
+Check-Quorum: a leader that heard from no majority during a whole election
+timeout steps down at its end (at most two timeouts after the cut), and
+followers that hear from a live leader ignore vote requests (its lease).
+A node that crashes with its sockets open is noticed earlier by the
+transport: `leader_unreachable` campaigns after a short random delay.
+
+Who may campaign: a voter, unless it abstains after losing its log's tail
+(lost_tail.py); and a node whose own removal is appended but not committed.
+"""
+
+from __future__ import annotations
+
+from rafting.raft.messages import (
+    AppendEntries,
+    AppendEntriesResponse,
+    EntryKind,
+    InstallSnapshot,
+    Message,
+    RequestVote,
+    RequestVoteResponse,
+    TimeoutNow,
+)
+from rafting.raft.progress import Progress
+from rafting.raft.state import NodeState, Role
+
+
+class Elections(NodeState):
+    def leader_unreachable(self) -> None:
+        """The transport saw the leader's connection drop (its process died):
+        forget the leader -- so this node no longer refuses votes for it --
+        and campaign after a short random delay instead of a whole election
+        timeout.  The delay, up to two heartbeats, keeps the followers that
+        all noticed at once from splitting the vote."""
+        if self.role is not Role.FOLLOWER or self.leader_id is None:
+            return
+        self.leader_id = None
+        if self._may_campaign():
+            delay = self.rng.randrange(1, 2 * self.settings.heartbeat_ticks + 1)
+            self.election_elapsed = max(0, self._timeout - delay)
+
+    def _in_lease(self) -> bool:
+        return (
+            self.settings.check_quorum
+            and self.leader_id is not None
+            and self.election_elapsed < self.settings.election_ticks_min
+        )
+
+    def _may_campaign(self) -> bool:
+        """A voter campaigns; so does a node whose own removal is appended
+        but not committed -- otherwise a leader that dies right after
+        replicating "remove X" only to X could leave nobody electable (the
+        others need X's vote, and X's longer log refuses theirs).  Votes are
+        still counted in the latest configuration.  A node that knows its
+        removal is committed never campaigns (thesis §4.2.3)."""
+        if self._abstaining():
+            return False
+        if self.is_voter:
+            return True
+        log = self.log
+        return log.config_index > self.commit_index and self.id in log.config_at(log.config_index - 1).voters
+
+    def _accept_higher_term(self, sender: int, message: Message) -> bool:
+        """Figure 2, all servers: "If RPC request or response contains term T
+        > currentTerm: set currentTerm = T, convert to follower" -- except
+        for pre-votes, which change no one's term, and for vote requests
+        that arrive while we hear from a live leader (thesis §4.2.3)."""
+        if isinstance(message, RequestVote):
+            if self._in_lease() and not message.transfer:
+                return False
+            if message.pre_vote:
+                return True
+        if isinstance(message, RequestVoteResponse) and message.pre_vote and message.vote_granted:
+            return True
+        leader = sender if isinstance(message, (AppendEntries, InstallSnapshot, TimeoutNow)) else None
+        self._become_follower(message.term, leader)
+        return True
+
+    def _answer_stale(self, sender: int, message: Message) -> None:
+        """A message from an older term: tell the sender our term so it steps
+        down; responses from older terms are dropped."""
+        if isinstance(message, (AppendEntries, InstallSnapshot)):
+            self._send(sender, AppendEntriesResponse(self.term, False))
+        elif isinstance(message, RequestVote):
+            self._send(sender, RequestVoteResponse(self.term, False, message.pre_vote))
+
+    def _campaign(self, pre_vote: bool, transfer: bool = False) -> None:
+        """§5.2: "increment currentTerm, vote for self, reset election timer,
+        send RequestVote RPCs to all other servers" -- after a Pre-Vote round
+        that asks for term + 1 without taking it."""
+        self.election_elapsed = 0
+        self._reset_timeout()
+        self.leader_id = None
+        if pre_vote:
+            self.role = Role.PRE_CANDIDATE
+            term = self.term + 1
+        else:
+            self.role = Role.CANDIDATE
+            self._set_term(self.term + 1)
+            self.voted_for = self.id
+            self._hs_dirty = True
+            term = self.term
+        self._votes = {self.id: True}
+        if self._tally() is True:
+            self._win_round()
+            return
+        for peer in self.config.voters - {self.id}:
+            self._send(peer, RequestVote(term, self.id, self.log.last_index, self.log.last_term, pre_vote, transfer))
+
+    def _tally(self) -> bool | None:
+        voters = self.config.voters
+        granted = sum(1 for v, ok in self._votes.items() if ok and v in voters)
+        refused = sum(1 for v, ok in self._votes.items() if not ok and v in voters)
+        if granted >= self.config.quorum():
+            return True
+        if refused > len(voters) - self.config.quorum():
+            return False
+        return None
+
+    def _win_round(self) -> None:
+        if self.role is Role.PRE_CANDIDATE:
+            self._campaign(pre_vote=False)
+        else:
+            self._become_leader()
+
+    def _become_leader(self) -> None:
+        self.role = Role.LEADER
+        self.leader_id = self.id
+        self.heartbeat_elapsed = 0
+        self.election_elapsed = 0
+        self.transfer_target = None
+        self.progress = {
+            peer: Progress(next=self.log.last_index + 1) for peer in self.config.members - {self.id}
+        }
+        # §5.4.2 / §8: a no-op of the new term lets earlier entries commit.
+        self._append(EntryKind.NOOP, b"")
+
+    def _quorum_active(self) -> bool:
+        voters = self.config.voters
+        active = sum(1 for p, pr in self.progress.items() if p in voters and pr.recent_active)
+        active += self.id in voters
+        for pr in self.progress.values():
+            pr.recent_active = False
+        return active >= self.config.quorum()
+
+    def _on_request_vote(self, sender: int, msg: RequestVote) -> None:
+        """Figure 2 RequestVote receiver: grant if we have not voted for
+        another in this term and the candidate's log is at least as up to
+        date as ours (§5.4.1).  A pre-vote is answered as the vote would be
+        (for the term asked), but changes nothing here."""
+        log_ok = self.log.is_up_to_date(msg.last_log_index, msg.last_log_term)
+        if "vote_without_log_check" in self._bugs:
+            log_ok = True
+        if msg.pre_vote:
+            grant = log_ok and msg.term > self.term and not self._in_lease() and not self._abstaining()
+            self._send(sender, RequestVoteResponse(msg.term if grant else self.term, grant, True))
+            return
+        grant = log_ok and self.voted_for in (None, msg.candidate_id) and not self._abstaining()
+        if grant:
+            self.voted_for = msg.candidate_id
+            self._hs_dirty = True
+            self.election_elapsed = 0
+        self._send(sender, RequestVoteResponse(self.term, grant))
+
+    def _on_vote_response(self, sender: int, msg: RequestVoteResponse) -> None:
+        expected = Role.PRE_CANDIDATE if msg.pre_vote else Role.CANDIDATE
+        if self.role is not expected:
+            return
+        if msg.pre_vote and msg.vote_granted and msg.term != self.term + 1:
+            return  # a grant from an earlier round
+        self._votes[sender] = msg.vote_granted
+        outcome = self._tally()
+        if outcome is True:
+            self._win_round()
+        elif outcome is False:
+            self._become_follower(self.term, None)
