@@ -18,6 +18,7 @@ malformed message and a malformed configuration inside one.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import msgpack
 
@@ -41,7 +42,7 @@ __all__ = ["CodecError", "decode", "decode_entry", "encode", "encode_entry", "ma
 
 
 # The one table of wire tags.  Tags are never reused.
-_TAGS: dict[type, int] = {
+_TAGS: dict[type[Any], int] = {
     RequestVote: 1,
     RequestVoteResponse: 2,
     AppendEntries: 3,
@@ -54,11 +55,11 @@ _CLASSES = {tag: cls for cls, tag in _TAGS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in _TAGS}
 
 
-def encode_entry(entry: Entry) -> list:
+def encode_entry(entry: Entry) -> list[object]:
     return [entry.index, entry.term, int(entry.kind), entry.data]
 
 
-def _pack_field(value):
+def _pack_field(value: object) -> object:
     if isinstance(value, ClusterConfig):
         return encode_config(value)
     if isinstance(value, tuple):
@@ -69,7 +70,8 @@ def _pack_field(value):
 def encode(message: Message) -> bytes:
     cls = type(message)
     fields = [_pack_field(getattr(message, name)) for name in _FIELDS[cls]]
-    return msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
+    data: bytes = msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
+    return data
 
 
 # msgpack's worst case per item: a uint64 takes 9 bytes, an array header 5,
@@ -89,19 +91,19 @@ def max_append_entries_size(entries: int, data_bytes: int) -> int:
 # --- decoding -------------------------------------------------------------
 
 
-def _bool(value, what: str) -> bool:
+def _bool(value: object, what: str) -> bool:
     if type(value) is not bool:
         raise CodecError(f"{what}: expected a boolean, got {value!r:.40}")
     return value
 
 
-def _bytes(value, what: str) -> bytes:
+def _bytes(value: object, what: str) -> bytes:
     if type(value) is not bytes:
         raise CodecError(f"{what}: expected bytes, got {type(value).__name__}")
     return value
 
 
-def decode_entry(value) -> Entry:
+def decode_entry(value: object) -> Entry:
     index, term, kind, data = _list(value, "entry", 4)
     try:
         kind = EntryKind(_int(kind, "entry kind"))
@@ -110,7 +112,7 @@ def decode_entry(value) -> Entry:
     return Entry(_int(index, "entry index"), _int(term, "entry term"), kind, _bytes(data, "entry data"))
 
 
-def _decode_field(name: str, value):
+def _decode_field(name: str, value: object) -> object:
     if name == "entries":
         return tuple(decode_entry(e) for e in _list(value, "entries"))
     if name == "config":
@@ -135,4 +137,5 @@ def decode(payload: bytes) -> Message:
     names = _FIELDS[cls]
     if len(obj) != len(names) + 1:
         raise CodecError(f"{cls.__name__}: expected {len(names)} fields, got {len(obj) - 1}")
-    return cls(*(_decode_field(n, v) for n, v in zip(names, obj[1:])))
+    message: Message = cls(*(_decode_field(n, v) for n, v in zip(names, obj[1:])))
+    return message

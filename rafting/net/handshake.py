@@ -35,7 +35,7 @@ import hmac
 import logging
 import secrets
 from dataclasses import dataclass
-from typing import Any, NoReturn, Protocol
+from typing import Any, NoReturn, Protocol, TypeVar
 
 from rafting.net.errors import FrameError, HandshakeError
 from rafting.net.packing import pack_map, pack_value, unpack_map
@@ -117,7 +117,7 @@ HandshakeMessage = Hello | Challenge | Auth | Ok | Reject
 
 # ---------------------------------------------------------------- parsing
 
-def _get(m: dict, key: str, kind: type | tuple[type, ...], what: str) -> Any:
+def _get(m: dict[str, Any], key: str, kind: type | tuple[type, ...], what: str) -> Any:
     if key not in m:
         raise HandshakeError(f"malformed {what}: missing {key!r}")
     v = m[key]
@@ -128,29 +128,29 @@ def _get(m: dict, key: str, kind: type | tuple[type, ...], what: str) -> Any:
     return v
 
 
-def _node_id(m: dict, what: str, optional: bool) -> int | None:
-    v = _get(m, "node", (int, type(None)) if optional else int, what)
+def _node_id(m: dict[str, Any], what: str, optional: bool) -> int | None:
+    v: int | None = _get(m, "node", (int, type(None)) if optional else int, what)
     if v is not None and not 0 <= v <= MAX_NODE_ID:
         raise HandshakeError(f"malformed {what}: node id {v} out of range")
     return v
 
 
-def _nonce(m: dict, what: str) -> bytes:
-    v = _get(m, "nonce", bytes, what)
+def _nonce(m: dict[str, Any], what: str) -> bytes:
+    v: bytes = _get(m, "nonce", bytes, what)
     if len(v) != NONCE_SIZE:
         raise HandshakeError(f"malformed {what}: nonce of {len(v)} bytes")
     return v
 
 
-def _mac(m: dict, what: str) -> bytes:
-    v = _get(m, "mac", bytes, what)
+def _mac(m: dict[str, Any], what: str) -> bytes:
+    v: bytes = _get(m, "mac", bytes, what)
     if len(v) != MAC_SIZE:
         raise HandshakeError(f"malformed {what}: mac of {len(v)} bytes")
     return v
 
 
-def _version(m: dict, what: str) -> int:
-    v = _get(m, "version", int, what)
+def _version(m: dict[str, Any], what: str) -> int:
+    v: int = _get(m, "version", int, what)
     if v != PROTOCOL_VERSION:
         raise HandshakeError(
             f"protocol version {v} not supported (this node speaks {PROTOCOL_VERSION})")
@@ -178,7 +178,9 @@ def decode(frame: bytes) -> HandshakeMessage:
         return Hello(cluster, role, node, _nonce(m, what))
     if kind == "challenge":
         _version(m, what)
-        return Challenge(_node_id(m, what, optional=False), _nonce(m, what), _mac(m, what))
+        node_id = _node_id(m, what, optional=False)
+        assert node_id is not None  # not optional: _get refused nil
+        return Challenge(node_id, _nonce(m, what), _mac(m, what))
     if kind == "auth":
         return Auth(_mac(m, what))
     if kind == "ok":
@@ -230,7 +232,10 @@ async def _refuse(ch: FrameChannel, reason: str) -> NoReturn:
     raise HandshakeError(reason)
 
 
-async def _expect(ch: FrameChannel, cls: type, expecting: str, other: str):
+_M = TypeVar("_M", Hello, Challenge, Auth, Ok)
+
+
+async def _expect(ch: FrameChannel, cls: type[_M], expecting: str, other: str) -> _M:
     """The next message, which must be a `cls`.  The other side's Reject ends
     the handshake with its reason; anything else wrong is refused back."""
     try:
