@@ -12,7 +12,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-BEYOND_THE_CORE = ["rafting/raft_wire.py", "rafting/net/packing.py", "rafting/net/handshake.py", "rafting/aio.py"]
+# As far as --strict goes cleanly today (issue 12): what passes is held to it.
+BEYOND_THE_CORE = [
+    "rafting/raft_wire.py", "rafting/aio.py",
+    "rafting/net/packing.py", "rafting/net/handshake.py", "rafting/net/connection.py", "rafting/net/framing.py",
+    "rafting/net/errors.py",
+    "rafting/storage/atomic.py", "rafting/storage/framing.py", "rafting/storage/hard_state.py",
+    "rafting/storage/errors.py",
+    "rafting/formation/polygon.py", "rafting/formation/reference.py",
+]
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("mypy") is None,
