@@ -67,6 +67,19 @@ def test_every_integer_string_and_array_form_is_msgpacks(value):
     assert reader.value(0) == value and reader.pos == len(out)
 
 
+BOUNDARIES = [0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1, 2**64 - 1,
+              -1, -32, -33, -128, -129, -32768, -32769, -2**31, -2**31 - 1, -2**63]
+
+
+@pytest.mark.parametrize("value", BOUNDARIES)
+def test_integers_at_every_form_boundary_are_written_as_msgpack_writes_them(value):
+    from rafting.raft.codec import _Reader, _write
+    out = bytearray()
+    _write([value], out)
+    assert bytes(out) == msgpack.packb([value])
+    assert _Reader(bytes(out)).value(0) == [value]
+
+
 @pytest.mark.parametrize("n", [15, 16, 65535, 65536])
 def test_long_arrays_and_strings_take_msgpacks_forms(n):
     from rafting.raft.codec import _write
