@@ -37,7 +37,7 @@ from typing import Any, Mapping
 from rafting.formation import FormationSettings
 from rafting.net.settings import NetSettings
 from rafting.raft import RaftSettings
-from rafting.raft.codec import max_append_entries_size
+from rafting.raft_wire import max_append_entries_size
 
 
 class SettingsError(ValueError):

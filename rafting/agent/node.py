@@ -37,7 +37,7 @@ from rafting.driver import ReadyDriver
 from rafting.formation import formation_command
 from rafting.net import ProtocolError, Transport as NetTransport
 from rafting.raft import ClusterConfig, NotLeader, RaftNode, Role
-from rafting.raft.codec import CodecError, decode
+from rafting.raft_wire import CodecError, decode
 from rafting.settings import Settings
 from rafting.storage import DiskStorage, StorageError
 from rafting.waiters import Waiters

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from rafting.cluster_file import parse_address
 from rafting.net import Transport as NetTransport
 from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, Message, RaftNode
-from rafting.raft.codec import encode
+from rafting.raft_wire import encode
 from rafting.settings import Settings
 
 Address = tuple[str, int]

@@ -20,7 +20,6 @@ from dataclasses import replace
 from typing import Any
 
 from rafting.raft import AppendEntriesResponse, ClusterConfig, Message, RaftNode, Ready, RequestVote, Role
-from rafting.raft.progress import Mode
 
 # Further up to date than any real log: a vote request carrying it passes
 # every log check (§5.4.1) there is.
@@ -143,22 +142,8 @@ class IgnoreLostTail(RaftNode):
     it keeps the match index it holds and treats the rejection as stale or as
     an ordinary probe, so the follower is never re-replicated below it."""
 
-    def step(self, sender: int, message: Message) -> None:
-        pr = self.progress.get(sender)
-        if (isinstance(message, AppendEntriesResponse) and message.term == self.term
-                and self.role is Role.LEADER and pr is not None and not message.success
-                and pr.mode is not Mode.SNAPSHOT and message.conflict_term == 0
-                and message.conflict_index - 1 < pr.match <= message.match_index):
-            # What the core does with a rejection that is no lost tail.
-            pr.recent_active = True
-            if message.match_index <= pr.match:
-                return
-            if pr.mode is Mode.PROBE and message.match_index != pr.next - 1:
-                return
-            pr.probe(min(message.conflict_index, message.match_index))
-            self._send_append(sender)
-            return
-        super().step(sender, message)
+    def _believe_lost_tail(self, sender: int, pr: Any, msg: AppendEntriesResponse) -> bool:
+        return False
 
 
 CANARIES: dict[str, type[RaftNode]] = {
