@@ -26,8 +26,10 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cluster import plots, report
+from cluster import plots
+from cluster.run import Run
 from cluster.rundir import RunDir
+from rafting.records import Event
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +52,7 @@ class Happening:
     down: bool | None  # True: its process is down from here on, False: back up, None: no change
 
 
-def happenings(events: list[report.Event]) -> list[Happening]:
+def happenings(events: list[Event]) -> list[Happening]:
     out = []
     for e in events:
         if e.type in WORDS and e.frame is not None and e.node is not None:
@@ -60,7 +62,7 @@ def happenings(events: list[report.Event]) -> list[Happening]:
     return out
 
 
-def leadership(events: list[report.Event]) -> list[tuple[int, int, int]]:
+def leadership(events: list[Event]) -> list[tuple[int, int, int]]:
     """(frame, term, leader) at each `leader` row, in order."""
     return [(e.frame, e.term, e.node if e.node is not None else e.source) for e in events
             if e.type == "leader" and e.frame is not None and e.term is not None]
@@ -79,10 +81,11 @@ def picks(frames: np.ndarray, must: set[int], limit: int | None = None) -> list[
 
 def write(run: RunDir, data: plots.PlotData | None = None) -> list[Path]:
     """figures/formation.gif (and .mp4 where ffmpeg exists); the paths written."""
+    run = Run.of(run)
     data = plots.load(run) if data is None else data
     if not len(data.frames):
         return []
-    events = report.collect_events(run)
+    events = run.events
     marks = happenings(events)
     leaders = leadership(events)
     rows = picks(data.frames, {h.frame for h in marks} | {f for f, _, _ in leaders})
@@ -98,7 +101,7 @@ def write(run: RunDir, data: plots.PlotData | None = None) -> list[Path]:
     ax.set_ylim(cy - half, cy + half)
     ax.set_aspect("equal", adjustable="box")
     ax.grid(True, alpha=0.3)
-    ax.set_title(plots.caption(run, report.load_trajectory(run)) if run.config_file.exists() else run.path.name,
+    ax.set_title(plots.caption(run, run.committed) if run.config_file.exists() else run.path.name,
                  fontsize="small")
     goals = ax.plot([], [], "x", color="red", markersize=12, mew=1.2, alpha=0.5, zorder=2)[0]
     trails = [ax.plot([], [], "-", color=plots.colour(a), lw=1, alpha=0.5, zorder=3)[0] for a in data.agents]

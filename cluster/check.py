@@ -17,21 +17,26 @@ node that applied nothing at all; cluster/node_checks.py adds that each
 node's files have no hole (but inside snapshots it installed) and that every
 member running at the end applied what was committed, within a stated bound.
 
-`check(run)` returns (ok, lines): one line per property, saying what was
-checked and what was found; ok is False if any line failed.
+`check(run)` returns one `Verdict` per property, saying what was checked
+and what was found; the run passes if none failed (`passed`).  The CLI
+prints each as a line ("[ok]   ...", "[FAIL] ...", "[skip] ..."); a
+scenario's judge reads them as they are.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from cluster import node_checks, report
+from cluster import node_checks
+from cluster.events import leaders_by_term
+from cluster.run import NodeView, Run
 from cluster.rundir import RunDir
+from cluster.trajectory import TOLERANCE, in_formation, max_error
 from rafting.formation.polygon import vertices
-from rafting.records import read_rows
 
 log = logging.getLogger(__name__)
 
@@ -39,67 +44,93 @@ SHOWN = 5
 """Defects named one by one in a line (all are counted)."""
 
 
-class _Lines:
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-        self.ok = True
-
-    def passed(self, text: str) -> None:
-        self.lines.append(f"[ok]   {text}")
-
-    def failed(self, text: str) -> None:
-        self.ok = False
-        self.lines.append(f"[FAIL] {text}")
-        log.warning("check failed: %s", text)
-
-    def skipped(self, text: str) -> None:
-        self.lines.append(f"[skip] {text}")
+MARKS = {"ok": "[ok]  ", "fail": "[FAIL]", "skip": "[skip]"}
 
 
-def check(run: RunDir, expected_order: int | None = None) -> tuple[bool, list[str]]:
+@dataclass(frozen=True)
+class Verdict:
+    """One property of the run: `name` says which (a short key), `ok` whether
+    it held, `detail` what was checked and what was found.  A property that
+    could not be judged (nothing to judge it by) is `skipped`, and fails
+    nothing."""
+
+    name: str
+    ok: bool
+    detail: str
+    skipped: bool = False
+
+    @property
+    def result(self) -> str:
+        """"ok", "fail" or "skip"."""
+        return "skip" if self.skipped else "ok" if self.ok else "fail"
+
+    @property
+    def line(self) -> str:
+        return f"{MARKS[self.result]} {self.detail}"
+
+
+class Verdicts(list):
+    """The verdicts in the order they were found, and how to add one."""
+
+    def passed(self, name: str, detail: str) -> None:
+        self.append(Verdict(name, True, detail))
+
+    def failed(self, name: str, detail: str) -> None:
+        self.append(Verdict(name, False, detail))
+        log.warning("check failed: %s", detail)
+
+    def skipped(self, name: str, detail: str) -> None:
+        self.append(Verdict(name, True, detail, skipped=True))
+
+
+def passed(verdicts: list[Verdict]) -> bool:
+    """No property failed."""
+    return all(v.ok for v in verdicts)
+
+
+def check(run: RunDir, expected_order: int | None = None) -> list[Verdict]:
     """Safety and consistency of a finished run.  expected_order is the polygon
     the run must end in (default: the agents left in the formation)."""
-    out = _Lines()
-    views = report.node_views(run)
-    if run.positions_file.is_file():
-        run_view = report.read_positions(run.positions_file)
-        where = "positions.csv"
+    run = Run.of(run)
+    out = Verdicts()
+    if run.positions is not None:
+        run_view, where = run.positions, "positions.csv"
     else:
-        traj = report.committed_trajectory(run, write=False, views=views)
-        run_view = report.NodeView(traj.frames)
+        run_view = NodeView(run.trajectory.frames)
         where = "the nodes' positions merged (no positions.csv yet)"
     _frames(out, run_view, where)
-    _nodes_equal_run(out, run_view, views)
+    _nodes_equal_run(out, run_view, run.views)
     _applied(out, run)
-    nodes = node_checks.read_nodes(run)
-    node_checks.completeness(out, run, nodes)
-    node_checks.liveness(out, run, nodes)
+    node_checks.completeness(out, run)
+    node_checks.liveness(out, run)
     _one_leader_per_term(out, run)
     _polygon(out, run, run_view, expected_order)
-    return out.ok, out.lines
+    return out
 
 
-def _frames(out: _Lines, view: report.NodeView, where: str) -> None:
+def _frames(out: Verdicts, view: NodeView, where: str) -> None:
     if not view.frames:
-        out.failed(f"frames in {where}: there are none")
+        out.failed("frames contiguous", f"frames in {where}: there are none")
         return
     first, last = min(view.frames), max(view.frames)
     missing = [f for f in range(first, last + 1) if f not in view.frames]
+    what = f"frames {first}..{last} contiguous in {where}"
     if missing:
-        out.failed(f"frames {first}..{last} contiguous in {where}: {len(missing)} missing ({_ranges(missing)})")
+        out.failed("frames contiguous", f"{what}: {len(missing)} missing ({_ranges(missing)})")
     else:
-        out.passed(f"frames {first}..{last} contiguous in {where} ({last - first + 1} frames)")
+        out.passed("frames contiguous", f"{what} ({last - first + 1} frames)")
+    what = f"each agent once per frame in {where}"
     if view.duplicates:
         named = ", ".join(f"agent {a} at frame {f}" for f, a, _ in view.duplicates[:SHOWN])
-        out.failed(f"each agent once per frame in {where}: {len(view.duplicates)} repeated row(s) ({named})")
+        out.failed("each agent once per frame", f"{what}: {len(view.duplicates)} repeated row(s) ({named})")
     else:
         counts = sorted({len(agents) for agents in view.frames.values()})
-        out.passed(f"each agent once per frame in {where} ({_ranges(counts)} agents per frame)")
+        out.passed("each agent once per frame", f"{what} ({_ranges(counts)} agents per frame)")
 
 
-def _nodes_equal_run(out: _Lines, run_view: report.NodeView, views: dict[int, report.NodeView]) -> None:
+def _nodes_equal_run(out: Verdicts, run_view: NodeView, views: dict[int, NodeView]) -> None:
     if not views:
-        out.failed("nodes' positions.csv equal the run's: no node directories")
+        out.failed("node positions equal the run's", "nodes' positions.csv equal the run's: no node directories")
         return
     for node, view in views.items():
         shared = sorted(set(view.frames) & set(run_view.frames))
@@ -113,35 +144,30 @@ def _nodes_equal_run(out: _Lines, run_view: report.NodeView, views: dict[int, re
                 continue  # its file ends part-way through its last frame, or a learner's own row
             bad.append(frame)
         own_dupes = [d for d in view.duplicates if not d[2]]
+        name = f"node {node} positions equal the run's"
         what = f"node {node}'s positions.csv equals the run's on the {len(shared)} frames they share"
         if bad:
-            out.failed(f"{what}: {len(bad)} frame(s) differ ({_ranges(bad)})")
+            out.failed(name, f"{what}: {len(bad)} frame(s) differ ({_ranges(bad)})")
         elif own_dupes:
-            out.failed(f"{what}: it wrote {len(own_dupes)} row(s) twice with different values")
+            out.failed(name, f"{what}: it wrote {len(own_dupes)} row(s) twice with different values")
         elif not shared:
-            out.skipped(f"{what}: none shared")
+            out.skipped(name, f"{what}: none shared")
         else:
-            out.passed(what)
+            out.passed(name, what)
 
 
-def _applied(out: _Lines, run: RunDir) -> None:
-    logs: dict[int, dict[int, tuple[str, str, str]]] = {}
+def _applied(out: Verdicts, run: Run) -> None:
+    logs: dict[int, dict[int, tuple]] = {}
     defects = []
-    for node in run.node_ids():
-        path = run.node_dir(node) / "applied.csv"
-        if not path.is_file():
-            continue
+    for node, rows in run.applied.items():
         entries = logs[node] = {}
-        for r in read_rows(path):
-            index = report.as_int(r.get("index"))
-            if index is None:
-                continue
-            value = (r.get("term") or "", r.get("kind") or "", r.get("digest") or "")
-            if index in entries and entries[index] != value:
-                defects.append(f"node {node} applied index {index} twice differently")
-            entries.setdefault(index, value)
+        for row in rows:
+            value = (_text(row.term), row.kind, row.digest)
+            if row.index in entries and entries[row.index] != value:
+                defects.append(f"node {node} applied index {row.index} twice differently")
+            entries.setdefault(row.index, value)
     if not logs:
-        out.skipped("applied.csv agree between nodes: no applied.csv found")
+        out.skipped("applied entries agree", "applied.csv agree between nodes: no applied.csv found")
         return
     indexes = sorted({i for entries in logs.values() for i in entries})
     compared = 0
@@ -156,41 +182,40 @@ def _applied(out: _Lines, run: RunDir) -> None:
     what = (f"every node's applied.csv agrees with every other's (term, kind, digest) at the same index "
             f"({compared} indexes held by two or more of {len(logs)} nodes)")
     if defects:
-        out.failed(f"{what}: {len(defects)} disagreement(s): " + " | ".join(defects[:SHOWN]))
+        out.failed("applied entries agree", f"{what}: {len(defects)} disagreement(s): " + " | ".join(defects[:SHOWN]))
     else:
-        out.passed(what)
+        out.passed("applied entries agree", what)
 
 
-def _one_leader_per_term(out: _Lines, run: RunDir) -> None:
-    events = []
-    for node in run.node_ids():
-        events += report.read_events(run.node_dir(node) / "events.csv", node)
-    leaders = report.leaders_by_term(events)
+def _one_leader_per_term(out: Verdicts, run: Run) -> None:
+    leaders = leaders_by_term(e for events in run.node_events.values() for e in events)
     two = {t: n for t, n in leaders.items() if len(n) > 1}
     what = f"at most one leader per term ({len(leaders)} term(s) with a leader)"
     if two:
-        out.failed(f"{what}: " + ", ".join(f"term {t} had leaders {n}" for t, n in sorted(two.items())))
+        named = ", ".join(f"term {t} had leaders {n}" for t, n in sorted(two.items()))
+        out.failed("one leader per term", f"{what}: {named}")
     else:
-        out.passed(what)
+        out.passed("one leader per term", what)
 
 
-def _polygon(out: _Lines, run: RunDir, view: report.NodeView, expected_order: int | None) -> None:
+def _polygon(out: Verdicts, run: Run, view: NodeView, expected_order: int | None) -> None:
     if not view.frames:
-        out.skipped("final polygon: no frames")
+        out.skipped("final polygon", "final polygon: no frames")
         return
     s = run.settings().formation
-    tol = report.TOLERANCE * s.radius
+    tol = TOLERANCE * s.radius
     last = max(view.frames)
-    rows = {a: [report.as_float(v, math.nan) for v in vals] for a, vals in sorted(view.frames[last].items())}
-    members = [a for a, v in rows.items() if math.isfinite(v[2]) and math.isfinite(v[3])]
+    rows = {a: row.numbers for a, row in sorted(view.frames[last].items())}
+    members = [a for a, v in rows.items() if in_formation(v)]
     n = len(members)
-    worst = report.max_error(view.frames[last])
+    worst = max_error(view.frames[last])
     order_text = f"order {n}" + (f", expected {expected_order}" if expected_order is not None else "")
     if expected_order is not None and n != expected_order:
-        out.failed(f"final polygon at frame {last}: {n} agents in the formation, expected {expected_order}")
+        out.failed("final polygon",
+                   f"final polygon at frame {last}: {n} agents in the formation, expected {expected_order}")
         return
     if worst is None or not worst < tol:
-        out.skipped(f"final polygon at frame {last} ({order_text}): not converged "
+        out.skipped("final polygon", f"final polygon at frame {last} ({order_text}): not converged "
                     f"(max error {_num(worst)} >= tolerance {tol:g})")
         return
     x = np.array([rows[a][:2] for a in members])
@@ -220,9 +245,9 @@ def _polygon(out: _Lines, run: RunDir, view: report.NodeView, expected_order: in
         shape = "a single agent at its goal"
     what = f"final polygon at frame {last} regular, {order_text}"
     if problems:
-        out.failed(f"{what}: " + "; ".join(problems))
+        out.failed("final polygon", f"{what}: " + "; ".join(problems))
     else:
-        out.passed(f"{what} ({shape}; max error {worst:.3g} < {tol:g})")
+        out.passed("final polygon", f"{what} ({shape}; max error {worst:.3g} < {tol:g})")
 
 
 def _ranges(values: list[int]) -> str:
@@ -237,6 +262,10 @@ def _ranges(values: list[int]) -> str:
     return ", ".join(text) + (", ..." if len(spans) > SHOWN else "")
 
 
+def _text(value) -> str:
+    return "" if value is None else str(value)
+
+
 def _num(value) -> str:
     return "none" if value is None else f"{value:.3g}"
 
@@ -245,6 +274,13 @@ def _nums(values) -> str:
     return "[" + ", ".join(f"{v:.3f}" for v in values) + "]"
 
 
-def format_verdict(ok: bool, lines: list[str]) -> str:
-    """What `rafting-cluster check` prints."""
-    return "\n".join(lines + ["PASS: the run is safe and consistent" if ok else "FAIL: see the lines above"]) + "\n"
+def format_verdict(verdicts: list[Verdict]) -> str:
+    """What `rafting-cluster check` prints: a line per verdict, then the sum."""
+    last = "PASS: the run is safe and consistent" if passed(verdicts) else "FAIL: see the lines above"
+    return "\n".join([v.line for v in verdicts] + [last]) + "\n"
+
+
+def as_json(run: RunDir, verdicts: list[Verdict]) -> dict:
+    """What `rafting-cluster check --json` prints."""
+    return {"run": str(run.path), "ok": passed(verdicts),
+            "properties": [{"result": v.result, "what": v.detail, "name": v.name} for v in verdicts]}

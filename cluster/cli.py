@@ -44,6 +44,7 @@ from cluster import scenario as scenarios  # noqa: E402
 from cluster.actions import SIGNALS, ActionError  # noqa: E402
 from cluster.launch import LaunchError, check_ports, port_free  # noqa: E402
 from cluster.pids import signal_if_ours  # noqa: E402
+from cluster.run import Run  # noqa: E402
 from cluster.rundir import RunDir, RunDirError, alive  # noqa: E402
 from cluster.supervisor import Supervisor  # noqa: E402
 from rafting.settings import Settings, SettingsError, add_options, dump_toml, from_options  # noqa: E402
@@ -97,6 +98,7 @@ def _supervisor_log(run: RunDir) -> None:
 
 def _finish(run: RunDir, quiet: bool = False) -> dict:
     """Merge the nodes' files into the run's, summarize, draw."""
+    run = Run.of(run)  # read once, for all of them
     summary: dict = {}
     try:
         from cluster import report
@@ -200,6 +202,7 @@ def cmd_run(args) -> int:
     began = time.monotonic()
     supervisor = _supervise(run, settings, scn.actions, duration=args.timeout, live=not args.quiet)
     wall = time.monotonic() - began
+    run = Run.of(run)  # read once: merged, summarized, drawn, tabled and judged
     _finish(run, quiet=True)
     try:
         from cluster import report
@@ -444,7 +447,7 @@ def _reader_run(args) -> RunDir:
     """The run of a reading verb: its positional RUN or --run-dir (not two different ones)."""
     if args.run is not None and args.run_dir is not None and Path(args.run).resolve() != Path(args.run_dir).resolve():
         raise CliError(f"two run directories given: {args.run} and --run-dir {args.run_dir}")
-    return RunDir.open(args.run if args.run is not None else args.run_dir)
+    return Run.load(args.run if args.run is not None else args.run_dir)
 
 
 def cmd_plot(args) -> int:
@@ -496,15 +499,12 @@ def cmd_check(args) -> int:
     from cluster import check
 
     run = _reader_run(args)
-    ok, lines = check.check(run)
+    verdicts = check.check(run)
     if args.json:
-        marks = {"[ok]": "ok", "[FAIL]": "fail", "[skip]": "skip"}
-        props = [{"result": marks.get(line.split(" ", 1)[0], "?"), "what": line.split(" ", 1)[1].strip()}
-                 for line in lines]
-        print(json.dumps({"run": str(run.path), "ok": ok, "properties": props}, indent=1))
+        print(json.dumps(check.as_json(run, verdicts), indent=1))
     else:
-        print(check.format_verdict(ok, lines), end="")
-    return 0 if ok else 1
+        print(check.format_verdict(verdicts), end="")
+    return 0 if check.passed(verdicts) else 1
 
 
 def cmd_summary(args) -> int:
@@ -513,7 +513,7 @@ def cmd_summary(args) -> int:
     run = _reader_run(args)
     data = report.summary(run, write=False) if not run.summary_file.exists() else json.loads(run.summary_file.read_text())
     if args.json:
-        print(json.dumps(report._finite(data), indent=1))
+        print(json.dumps(report.finite(data), indent=1))
         return 0
     print(f"run {data.get('run')}: {_summary_line(data)}")
     for key in ("agents", "polygon_order", "final_max_error", "failover_median_s", "commit_latency_ms",

@@ -39,9 +39,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from cluster import report
-from cluster.rundir import RunDir
-from rafting.records import read_rows
+from cluster.run import Run
+from rafting.records import Event
 
 LAG_S = 2.0
 LAG_ENTRIES = 10
@@ -58,7 +57,7 @@ class _Node:
     id: int
     applied: list[int]  # indexes, in file order
     frames: list[int]  # distinct frames, in file order
-    events: list[report.Event]
+    events: list[Event]
 
     @property
     def installs(self) -> list[tuple[int, int | None]]:
@@ -71,20 +70,9 @@ class _Node:
         return out
 
 
-def read_nodes(run: RunDir) -> dict[int, _Node]:
-    nodes = {}
-    for n in run.node_ids():
-        d = run.node_dir(n)
-        applied = [i for r in read_rows(d / "applied.csv") if (i := report.as_int(r.get("index"))) is not None] \
-            if (d / "applied.csv").is_file() else []
-        frames: list[int] = []
-        if (d / "positions.csv").is_file():
-            for r in read_rows(d / "positions.csv"):
-                f = report.as_int(r.get("frame"))
-                if f is not None and (not frames or frames[-1] != f):
-                    frames.append(f)
-        nodes[n] = _Node(n, applied, frames, report.read_events(d / "events.csv", n))
-    return nodes
+def read_nodes(run: Run) -> dict[int, _Node]:
+    return {n: _Node(n, [row.index for row in run.applied.get(n, [])], run.views[n].sequence, run.node_events[n])
+            for n in run.node_ids()}
 
 
 def _holes(values: list[int], jumps: set[int]) -> list[tuple[int, int]]:
@@ -112,9 +100,10 @@ def _describe(holes: list[tuple[int, int]], what: str) -> str:
         ", ..." if len(holes) > SHOWN else "")
 
 
-def completeness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
-    nodes = read_nodes(run) if nodes is None else nodes
-    for name, attr, unit in (("applied.csv", "applied", "index"), ("positions.csv", "frames", "frame")):
+def completeness(out, run: Run) -> None:
+    nodes = read_nodes(run)
+    for file, attr, unit in (("applied.csv", "applied", "index"), ("positions.csv", "frames", "frame")):
+        name = f"no {unit} missing"
         bad, checked = [], 0
         for node in nodes.values():
             values = getattr(node, attr)
@@ -125,17 +114,17 @@ def completeness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> Non
             holes = _holes(values, jumps)
             if holes:
                 bad.append(f"node {node.id}: {len(holes)} hole(s), {_describe(holes, unit)}")
-        what = (f"no {unit} missing in any node's {name}, first row to last, but inside snapshots installed "
+        what = (f"no {unit} missing in any node's {file}, first row to last, but inside snapshots installed "
                 f"from the leader ({checked} node(s))")
         if bad:
-            out.failed(f"{what}: " + "; ".join(bad[:SHOWN]))
+            out.failed(name, f"{what}: " + "; ".join(bad[:SHOWN]))
         elif not checked:
-            out.skipped(f"{what}: no {name} found")
+            out.skipped(name, f"{what}: no {file} found")
         else:
-            out.passed(what)
+            out.passed(name, what)
 
 
-def _final_members(run: RunDir, nodes: dict[int, _Node]) -> set[int] | None:
+def _final_members(run: Run, nodes: dict[int, _Node]) -> set[int] | None:
     configs = sorted((e.wall_time, e.detail) for n in nodes.values() for e in n.events if e.type == "config")
     for _, detail in reversed(configs):
         m = _CONFIG.search(detail)
@@ -147,13 +136,13 @@ def _final_members(run: RunDir, nodes: dict[int, _Node]) -> set[int] | None:
         return None
 
 
-def liveness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
-    nodes = read_nodes(run) if nodes is None else nodes
+def liveness(out, run: Run) -> None:
+    nodes = read_nodes(run)
     with_rows = [n for n in nodes.values() if n.applied]
     stops = {n.id: n.events[-1].wall_time for n in nodes.values() if n.events and n.events[-1].type == "stop"}
     what = "every member running at the end applied what was committed"
     if not with_rows or not stops:
-        out.skipped(f"{what}: no node's applied.csv and stop event to judge by")
+        out.skipped("members caught up", f"{what}: no node's applied.csv and stop event to judge by")
         return
     commit = max(max(n.applied) for n in with_rows)
     starts = [e.wall_time for n in nodes.values() for e in n.events if e.type == "start"]
@@ -186,17 +175,12 @@ def liveness(out, run: RunDir, nodes: dict[int, _Node] | None = None) -> None:
             f"+ {LAG_ENTRIES}; commit index {commit}; judged {judged or 'none'}"
             + (f"; exempt: {', '.join(exempt)}" if exempt else "") + ")")
     if behind:
-        out.failed(f"{what}: left behind: " + "; ".join(behind) + f" (bound {bound} entries)")
+        out.failed("members caught up", f"{what}: left behind: " + "; ".join(behind) + f" (bound {bound} entries)")
     else:
-        out.passed(text)
+        out.passed("members caught up", text)
 
 
-def _supervisor_events(run: RunDir) -> list[report.Event]:
-    supervisor = report.supervisor_events_file(run)
-    return report.read_events(supervisor if supervisor.exists() else run.events_file)
-
-
-def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
+def _hindered_at_end(run: Run, members: set[int] | None) -> dict[int, str]:
     """Nodes the run's own faults kept from catching up at its end: paused
     (SIGSTOP never followed by SIGCONT; the supervisor's final SIGCONT comes
     with the SIGTERM that stops it), or on the minority side of a partition
@@ -204,7 +188,7 @@ def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
     out: dict[int, str] = {}
     state: dict[int, str] = {}
     partition: tuple[set[int], set[int]] | None = None
-    for e in sorted((e for e in _supervisor_events(run) if e.source is None), key=lambda e: e.wall_time):
+    for e in sorted((e for e in run.supervisor_events if e.source is None), key=lambda e: e.wall_time):
         if e.type == "simulate failure" and e.node is not None:
             state[e.node] = "paused" if "SIGSTOP" in e.detail else "down"
         elif e.type == "simulate recovery" and e.node is not None:
@@ -226,12 +210,12 @@ def _hindered_at_end(run: RunDir, members: set[int] | None) -> dict[int, str]:
     return out
 
 
-def _settle_points(run: RunDir, nodes: dict[int, _Node]) -> dict[int, list[float]]:
+def _settle_points(run: Run, nodes: dict[int, _Node]) -> dict[int, list[float]]:
     """When each node last began to run unhindered: its starts, its resumes
     after SIGSTOP, and every heal of a partition (which may have cut it off)."""
     points: dict[int, list[float]] = {n: [e.wall_time for e in node.events if e.type == "start"]
                                       for n, node in nodes.items()}
-    for e in _supervisor_events(run):
+    for e in run.supervisor_events:
         if e.type == "simulate recovery" and e.node in points and "SIGCONT" in e.detail:
             points[e.node].append(e.wall_time)
         elif e.type == "heal":

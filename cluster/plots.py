@@ -34,8 +34,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster import report
+from cluster.run import NodeView, Run
 from cluster.rundir import RunDir
+from cluster.trajectory import final_state, in_formation
+from rafting.records import VALUE_FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +61,7 @@ class PlotData:
     leader_changes: list[tuple[int, int]] = field(default_factory=list)  # (frame, new leader)
     faults: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate failure`
     recoveries: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate recovery`
-    views: dict[int, report.NodeView] = field(default_factory=dict)  # each node's own positions.csv
+    views: dict[int, NodeView] = field(default_factory=dict)  # each node's own positions.csv
     title: str = ""
 
     def column(self, agent: int) -> int | None:
@@ -71,17 +73,18 @@ class PlotData:
 
 
 def load(run: RunDir) -> PlotData:
-    traj = report.load_trajectory(run)
+    run = Run.of(run)
+    traj = run.committed
     frames = np.array(sorted(traj.frames), dtype=np.int64)
     agents = sorted({a for rows in traj.frames.values() for a in rows})
     shape = (len(frames), len(agents))
-    arrays = [np.full(shape, np.nan) for _ in report.VALUE_FIELDS]
+    arrays = [np.full(shape, np.nan) for _ in VALUE_FIELDS]
     col = {a: c for c, a in enumerate(agents)}
     for r, frame in enumerate(frames):
-        for agent, values in traj.frames[int(frame)].items():
-            for array, value in zip(arrays, values):
-                array[r, col[agent]] = report.as_float(value, math.nan)
-    events = report.collect_events(run)
+        for agent, row in traj.frames[int(frame)].items():
+            for array, value in zip(arrays, row.numbers):
+                array[r, col[agent]] = value
+    events = run.events
     marks = lambda kind: [(e.frame, e.node if e.node is not None else e.source)  # noqa: E731
                           for e in events if e.type == kind and e.frame is not None
                           and (e.node is not None or e.source is not None)]
@@ -90,7 +93,7 @@ def load(run: RunDir) -> PlotData:
     except Exception:  # a figure is still worth drawing without its caption
         title = run.path.name
     return PlotData(frames, agents, *arrays, leader_changes=marks("leader"), faults=marks("simulate failure"),
-                    recoveries=marks("simulate recovery"), views=report.node_views(run), title=title)
+                    recoveries=marks("simulate recovery"), views=run.views, title=title)
 
 
 def scenario_name(run: RunDir) -> str | None:
@@ -107,8 +110,8 @@ def scenario_name(run: RunDir) -> str | None:
 def caption(run: RunDir, traj) -> str:
     """"Scenario F: 3 agents, goal law, leader control" -- agents counted in the final formation."""
     s = run.settings()
-    _, final = report.final_state(traj)
-    members = sum(1 for v in final.values() if math.isfinite(v[2]) and math.isfinite(v[3]))
+    _, final = final_state(traj)
+    members = sum(1 for v in final.values() if in_formation(v))
     name = scenario_name(run)
     head = f"Scenario {name}" if name else f"Run {run.path.name}"
     return (f"{head}: {members} agent{'s' if members != 1 else ''} in the formation, {s.formation.law} law, "
@@ -302,8 +305,8 @@ def _node_circles(data: PlotData, ax) -> None:
             continue
         size = 10 + 5 * k
         for frame, alpha in ((min(view.frames), 0.45), (max(view.frames), 1.0)):
-            for agent, values in view.frames[frame].items():
-                x, y = report.as_float(values[0], math.nan), report.as_float(values[1], math.nan)
+            for agent, row in view.frames[frame].items():
+                x, y = row.number("x"), row.number("y")
                 ax.plot(x, y, "o", markersize=size, markerfacecolor="none", markeredgecolor=colour(agent),
                         alpha=alpha, zorder=2)
     if nodes:

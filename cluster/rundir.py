@@ -6,11 +6,14 @@
       supervisor.pid             while the supervisor runs
       control.sock               the supervisor's control socket (UNIX, local only)
       events.csv                 the supervisor's rows; merged with the nodes' at the end
+      supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/events.py)
       positions.csv              the committed trajectory
       nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv
       netns.json                 --netns only: the run's namespaces and links (cluster/netns.py)
       figures/                   the four panels
       summary.json
+
+What the files hold, read back once, is a `Run` (cluster/run.py).
 
 Every verb of `rafting-cluster` that acts on a running cluster opens the run
 directory first (`--run-dir`, default `runs/latest`) and fails with one
@@ -28,6 +31,7 @@ from cluster import pids
 from rafting.settings import Settings, SettingsError
 
 DEFAULT_ROOT = Path("runs")
+SUPERVISOR_EVENTS = "supervisor-events.csv"
 
 
 class RunDirError(Exception):
@@ -109,6 +113,11 @@ class RunDir:
     @property
     def events_file(self) -> Path:
         return self.path / "events.csv"
+
+    @property
+    def supervisor_events_file(self) -> Path:
+        """The supervisor's own rows, kept aside once merged, so that merging can be repeated."""
+        return self.path / SUPERVISOR_EVENTS
 
     @property
     def positions_file(self) -> Path:

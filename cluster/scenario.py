@@ -32,10 +32,11 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cluster import check, report
+from cluster import check, summary
 from cluster.actions import Action, ActionError
+from cluster.run import Run
 from cluster.rundir import RunDir
-from rafting.records import read_rows
+from rafting.records import Event, PositionRow
 from rafting.settings import Settings, SettingsError, read_toml
 
 EXPECTATIONS = {
@@ -156,54 +157,53 @@ def _check_schedule(actions: list[Action], agents: int, where: str) -> None:
 
 
 def judge(scenario: Scenario, run: RunDir) -> list[tuple[bool, str]]:
-    """Each expectation of the scenario, checked against the run's files --
+    """Each expectation of the scenario, checked against the run's record --
     after the verdict every run gets (`check`: frames contiguous, every
     node's view equal to the run's, applied logs agreeing, one leader per
-    term, the final polygon regular), whose lines come first."""
+    term, the final polygon regular), whose verdicts come first."""
+    run = Run.of(run)
     expect = scenario.expect
-    ok, lines = check.check(run, expected_order=expect.get("polygon_order"))
-    results = [(not line.startswith("[FAIL]"), ("(skipped) " if line.startswith("[skip]") else "") + line[7:])
-               for line in lines]  # check's lines open with "[ok]   ", "[FAIL] " or "[skip] "
-    summary = report.summary(run, write=False)
-    tol = summary["tolerance"]
+    results = [(v.ok, ("(skipped) " if v.skipped else "") + v.detail)
+               for v in check.check(run, expected_order=expect.get("polygon_order"))]
+    made = summary.summary(run, write=False)
+    tol = made["tolerance"]
     if "converged" in expect:
-        results.append((summary["converged"] == expect["converged"],
-                        f"converged={summary['converged']} (largest final error "
-                        f"{_num(summary['final_max_error'])}, tolerance {tol:g})"))
+        results.append((made["converged"] == expect["converged"],
+                        f"converged={made['converged']} (largest final error "
+                        f"{_num(made['final_max_error'])}, tolerance {tol:g})"))
     if "polygon_order" in expect:
-        results.append((summary["polygon_order"] == expect["polygon_order"],
-                        f"polygon of order {summary['polygon_order']} (expected {expect['polygon_order']})"))
+        results.append((made["polygon_order"] == expect["polygon_order"],
+                        f"polygon of order {made['polygon_order']} (expected {expect['polygon_order']})"))
     if "max_elections" in expect:
-        results.append((summary["elections"] <= expect["max_elections"],
-                        f"{summary['elections']} terms had a leader (at most {expect['max_elections']})"))
-    events = list(read_rows(run.events_file)) if run.events_file.exists() else []
+        results.append((made["elections"] <= expect["max_elections"],
+                        f"{made['elections']} terms had a leader (at most {expect['max_elections']})"))
+    events = run.events
     if expect.get("elections_only_after_faults"):
         allowed = 1 + _leader_losses(events)
-        results.append((summary["elections"] <= allowed,
-                        f"{_count(summary['elections'], 'election')}, at most {allowed} allowed: the first, and "
+        results.append((made["elections"] <= allowed,
+                        f"{_count(made['elections'], 'election')}, at most {allowed} allowed: the first, and "
                         f"one per leader loss or hand-over ({allowed - 1})"))
-    rows = list(read_rows(run.positions_file)) if run.positions_file.exists() else []
-    by_frame: dict[int, list[dict]] = defaultdict(list)
-    for r in rows:
-        by_frame[int(r["frame"])].append(r)
+    traj = run.committed
+    rows = traj.rows()
     killed = _killed_for_good(events)
     if expect.get("killed_agents_frozen"):
-        results += [_frozen(agent, frame, by_frame) for agent, frame in killed.items()] or [(False, "no agent was killed")]
+        results += [_frozen(agent, frame, traj.frames) for agent, frame in killed.items()] or [
+            (False, "no agent was killed")]
     if expect.get("survivors_converged"):
-        last = by_frame[max(by_frame)] if by_frame else []
-        errors = [e for r in last if r["agent"] not in killed and math.isfinite(e := report.as_float(r["error"], math.nan))]
+        last = traj.frames[max(traj.frames)].values() if traj.frames else []
+        errors = [e for r in last if r.agent not in killed and math.isfinite(e := r.number("error"))]
         worst = max(errors, default=math.inf)
         results.append((worst < tol, f"agents never killed end within {tol:g} of their goals (largest error {worst:.4f})"))
     if expect.get("goals_fixed"):
         goals = defaultdict(set)
         for r in rows:
-            goals[r["agent"]].add((r["goal_x"], r["goal_y"]))
+            goals[r.agent].add((r.goal_x, r.goal_y))
         moved = sorted(a for a, g in goals.items() if len(g) > 1)
         results.append((not moved, f"goals never change (agents whose goal moved: {moved or 'none'})"))
     if expect.get("errors_non_increasing"):
-        results.append(_non_increasing(by_frame))
+        results.append(_non_increasing(rows))
     for kind in expect.get("events", []):
-        results.append((any(e["type"] == kind for e in events), f"an event of type {kind!r} was recorded"))
+        results.append((any(e.type == kind for e in events), f"an event of type {kind!r} was recorded"))
     return results
 
 
@@ -211,36 +211,36 @@ def _num(value) -> str:
     return "none" if value is None else f"{value:.4f}"
 
 
-def _leader_losses(events: list[dict]) -> int:
+def _leader_losses(events: list[Event]) -> int:
     """Faults and hand-overs that take away the leader of the moment."""
     leader, losses, handovers = None, 0, set()
     for e in events:
-        if e["type"] == "leader":
-            leader = e["node"]
-        elif e["type"] == "simulate failure" and e["node"] == leader:
+        if e.type == "leader":
+            leader = e.node
+        elif e.type == "simulate failure" and e.node == leader:
             losses += 1
-        elif e["type"] in ("transfer", "partition", "leave"):
-            handovers.add((e["type"], e["frame"]))  # the supervisor and the node both record it
+        elif e.type in ("transfer", "partition", "leave"):
+            handovers.add((e.type, e.frame))  # the supervisor and the node both record it
     return losses + len(handovers)
 
 
-def _killed_for_good(events: list[dict]) -> dict[str, int]:
+def _killed_for_good(events: list[Event]) -> dict[int, int]:
     """Agents whose process was killed (or paused) and never brought back: agent -> frame."""
-    killed: dict[str, int] = {}
+    killed: dict[int, int] = {}
     for e in events:
-        if e["type"] == "simulate failure":
-            killed.setdefault(e["node"], int(e["frame"]))
-        elif e["type"] == "simulate recovery":
-            killed.pop(e["node"], None)
+        if e.type == "simulate failure" and e.node is not None and e.frame is not None:
+            killed.setdefault(e.node, e.frame)
+        elif e.type == "simulate recovery":
+            killed.pop(e.node, None)
     return killed
 
 
 GRACE_FRAMES = 5  # inputs already in flight when the process died may still land
 
 
-def _frozen(agent: str, kill_frame: int, by_frame: dict) -> tuple[bool, str]:
-    track = [(f, (r["x"], r["y"])) for f in sorted(by_frame) if f >= kill_frame
-             for r in by_frame[f] if r["agent"] == agent]
+def _frozen(agent: int, kill_frame: int, frames: dict[int, dict[int, PositionRow]]) -> tuple[bool, str]:
+    track = [(f, (frames[f][agent].x, frames[f][agent].y)) for f in sorted(frames)
+             if f >= kill_frame and agent in frames[f]]
     if not track:
         return False, f"agent {agent}: no positions after its kill at frame {kill_frame}"
     still_from = track[-1][0]
@@ -252,18 +252,18 @@ def _frozen(agent: str, kill_frame: int, by_frame: dict) -> tuple[bool, str]:
     return ok, f"agent {agent} killed at frame {kill_frame} stands still from frame {still_from} to the end"
 
 
-def _non_increasing(by_frame: dict) -> tuple[bool, str]:
+def _non_increasing(rows: list[PositionRow]) -> tuple[bool, str]:
+    """rows: the trajectory's, frame by frame."""
     worst = 0.0
-    prev: dict[str, tuple] = {}
-    for f in sorted(by_frame):
-        for r in by_frame[f]:
-            err = report.as_float(r["error"], math.nan)
-            if not math.isfinite(err):
-                continue
-            key, goal = r["agent"], (r["goal_x"], r["goal_y"])
-            if key in prev and prev[key][1] == goal:
-                worst = max(worst, err - prev[key][0])
-            prev[key] = (err, goal)
+    prev: dict[int, tuple] = {}
+    for r in rows:
+        err = r.number("error")
+        if not math.isfinite(err):
+            continue
+        goal = (r.goal_x, r.goal_y)
+        if r.agent in prev and prev[r.agent][1] == goal:
+            worst = max(worst, err - prev[r.agent][0])
+        prev[r.agent] = (err, goal)
     return worst <= 1e-12, f"errors never grow while goals stay put (largest growth {worst:.2e})"
 
 

@@ -19,13 +19,12 @@ from rafting.formation.commands import (
 )
 from rafting.formation.polygon import vertices
 from rafting.formation.settings import FormationSettings
-from rafting.formation.swarm import ROW_FIELDS, Outcome, SnapshotError, Swarm
+from rafting.formation.swarm import Outcome, SnapshotError, Swarm
 from rafting.formation.wire import WireError
 
 __all__ = [
     "FormationSettings",
     "Outcome",
-    "ROW_FIELDS",
     "SnapshotError",
     "Swarm",
     "WireError",

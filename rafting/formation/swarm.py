@@ -33,9 +33,6 @@ from rafting.formation.graph import laplacian
 from rafting.formation.polygon import vertices
 from rafting.formation.settings import FormationSettings
 
-ROW_FIELDS = ("frame", "agent", "x", "y", "goal_x", "goal_y", "error")
-"""Columns of positions.csv, in the order `Swarm.rows` gives them."""
-
 _SNAPSHOT_VERSION = 1
 
 
@@ -316,7 +313,8 @@ class Swarm:
         return cmds.close_command(self._frame + 1, self._epoch)
 
     def rows(self, only: int | None = None) -> list[tuple]:
-        """positions.csv rows for the current frame (ROW_FIELDS), one per
+        """positions.csv rows for the current frame (the columns of
+        rafting/records.py's PositionRow, in its order), one per
         agent -- or only agent `only`'s, with the same bits as its row among
         all (the same array operations, on its slice), at the cost of one."""
         g = self.goals()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from cluster import report
-from cluster.check import check, format_verdict
+from cluster.check import check, format_verdict, passed
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import (
     build_run, failover_events, write_applied, write_csv, write_events, write_positions,
@@ -23,6 +23,12 @@ def rows_of(path, fields=POSITION_FIELDS):
     return [[r[f] for f in fields] for r in read_rows(path)]
 
 
+def printed(run, **kwargs):
+    """check's verdicts as `rafting-cluster check` prints them: passed?, one line each."""
+    verdicts = check(run, **kwargs)
+    return passed(verdicts), [v.line for v in verdicts]
+
+
 def line(lines, words):
     (found,) = [x for x in lines if words in x]
     return found
@@ -30,16 +36,16 @@ def line(lines, words):
 
 def test_a_clean_run_passes_every_check(run):
     report.finish(run)
-    ok, lines = check(run, expected_order=3)
+    ok, lines = printed(run, expected_order=3)
     assert ok, "\n".join(lines)
     assert len(lines) == 11 and all(x.startswith("[ok]") for x in lines)
     assert "frames 0..80 contiguous in positions.csv (81 frames)" in lines[0]
     assert "regular, order 3, expected 3" in line(lines, "final polygon")
-    assert format_verdict(ok, lines).endswith("PASS: the run is safe and consistent\n")
+    assert format_verdict(check(run, expected_order=3)).endswith("PASS: the run is safe and consistent\n")
 
 
 def test_check_works_before_the_trajectory_is_written(run):
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok and "the nodes' positions merged" in lines[0]
 
 
@@ -48,7 +54,7 @@ def test_a_gap_in_the_frames_fails(run):
         rows = rows_of(run.node_dir(node) / "positions.csv")
         write_positions(run, node, [r for r in rows if r[0] not in ("40", "41", "42")])
     report.committed_trajectory(run)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok
     assert line(lines, "contiguous").startswith("[FAIL]") and "3 missing (40-42)" in line(lines, "contiguous")
 
@@ -58,7 +64,7 @@ def test_an_agent_twice_in_a_frame_fails(run):
     rows = rows_of(run.positions_file)
     rows.insert(10, rows[9])
     write_csv(run.positions_file, POSITION_FIELDS, rows)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "[FAIL] each agent once per frame" in line(lines, "once per frame")
 
 
@@ -67,7 +73,7 @@ def test_a_node_that_disagrees_on_a_position_fails(run):
     rows[50 * 3][3] = "0.25"  # node 2's y of agent 0 at frame 50
     write_positions(run, 2, rows)
     report.finish(run)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok
     assert line(lines, "node 2's").startswith("[FAIL]") and "1 frame(s) differ (50)" in line(lines, "node 2's")
     assert line(lines, "node 1's").startswith("[ok]")
@@ -78,7 +84,7 @@ def test_a_node_that_applied_something_else_at_an_index_fails(run):
     rows = rows_of(run.node_dir(1) / "applied.csv", APPLIED_FIELDS)
     rows[20][3] = "0123456789abcdef"
     write_applied(run, 1, rows)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok
     assert "[FAIL] every node's applied.csv agrees" in line(lines, "applied.csv agrees")
     assert "index 21" in line(lines, "applied.csv agrees")
@@ -86,18 +92,18 @@ def test_a_node_that_applied_something_else_at_an_index_fails(run):
 
 def test_two_leaders_in_one_term_fail(run):
     write_events(run, 2, [(4.76, 35, "candidate", 2, 2), (4.77, 35, "leader", 2, 2)])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "term 2 had leaders [1, 2]" in line(lines, "one leader per term")
 
 
 def test_an_unconverged_run_is_not_judged_on_its_polygon(tmp_path):
     run, _, _ = build_run(tmp_path / "run", frames=5)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok and line(lines, "final polygon").startswith("[skip]")
 
 
 def test_the_wrong_polygon_order_fails(run):
-    ok, lines = check(run, expected_order=4)
+    ok, lines = printed(run, expected_order=4)
     assert not ok and "3 agents in the formation, expected 4" in line(lines, "final polygon")
 
 
@@ -107,7 +113,7 @@ def test_a_converged_swarm_off_its_polygon_fails(run):
         rows = rows_of(run.node_dir(node) / "positions.csv")
         rows[-3][2] = repr(float(rows[-3][2]) + 0.2)
         write_positions(run, node, rows)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "circumradius off" in line(lines, "final polygon")
 
 
@@ -117,7 +123,7 @@ def test_a_learner_that_wrote_its_own_agents_rows_alone_passes_and_is_still_comp
     rows = rows_of(run.node_dir(2) / "positions.csv")
     write_positions(run, 2, [r for r in rows if r[1] == "2"])
     report.finish(run)
-    ok, lines = check(run, expected_order=3)
+    ok, lines = printed(run, expected_order=3)
     assert ok, "\n".join(lines)
     assert report.summary(run, write=False)["disagreements"] == 0
 
@@ -125,5 +131,5 @@ def test_a_learner_that_wrote_its_own_agents_rows_alone_passes_and_is_still_comp
     own[40][3] = "0.25"  # its own y at frame 40
     write_positions(run, 2, own)
     report.finish(run)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "1 frame(s) differ (40)" in line(lines, "node 2's")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from cluster.check import check
+from cluster.check import check, passed
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import build_run, write_applied, write_events, write_positions
 
@@ -37,20 +37,26 @@ def rows(run, node, name, fields):
     return [[r[f] for f in fields] for r in read_rows(run.node_dir(node) / name)]
 
 
+def printed(run, **kwargs):
+    """check's verdicts as `rafting-cluster check` prints them: passed?, one line each."""
+    verdicts = check(run, **kwargs)
+    return passed(verdicts), [v.line for v in verdicts]
+
+
 def line(lines, words):
     (found,) = [x for x in lines if words in x]
     return found
 
 
 def test_a_clean_run_with_every_node_running_at_the_end_passes(run):
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok, "\n".join(lines)
     assert "judged [0, 1, 2]" in line(lines, "applied what was committed")
 
 
 def test_an_index_missing_from_one_nodes_applied_csv_fails(run):
     write_applied(run, 1, [r for r in rows(run, 1, "applied.csv", APPLIED_FIELDS) if r[0] != "30"])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     found = line(lines, "index missing")
     assert not ok and found.startswith("[FAIL]") and "node 1: 1 hole(s), index 30" in found, found
 
@@ -59,7 +65,7 @@ def test_a_frame_missing_from_one_nodes_positions_csv_fails(run):
     """The run's trajectory still has the frame (from the other nodes), and
     the frames node 2 does have all agree: only node 2's file is short."""
     write_positions(run, 2, [r for r in rows(run, 2, "positions.csv", POSITION_FIELDS) if r[0] != "44"])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     found = line(lines, "frame missing")
     assert not ok and found.startswith("[FAIL]") and "node 2: 1 hole(s), frame 44" in found, found
     assert line(lines, "node 2's positions.csv equals").startswith("[ok]")  # what the old check saw
@@ -68,7 +74,7 @@ def test_a_frame_missing_from_one_nodes_positions_csv_fails(run):
 def test_a_member_that_applied_nothing_while_running_to_the_end_fails(run):
     write_applied(run, 2, [])
     write_positions(run, 2, [])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     found = line(lines, "applied what was committed")
     assert not ok and found.startswith("[FAIL]"), found
     assert "node 2 applied index 0, commit index 81" in found
@@ -78,9 +84,9 @@ def test_a_member_left_behind_by_more_than_the_bound_fails_and_within_it_passes(
     applied = rows(run, 1, "applied.csv", APPLIED_FIELDS)
     # 81 entries in 9 s: the bound is 2 s x 9/s + 10 = 28 entries.
     write_applied(run, 1, applied[:81 - 28])
-    assert check(run)[0], "\n".join(check(run)[1])
+    assert printed(run)[0], "\n".join(printed(run)[1])
     write_applied(run, 1, applied[:81 - 29])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "node 1 applied index 52, commit index 81" in line(lines, "applied what was committed")
 
 
@@ -93,11 +99,11 @@ def test_a_snapshot_installed_from_the_leader_may_skip_indexes_and_frames(run):
     write_positions(run, 2, [r for r in positions if not 19 < int(r[0]) <= 59])
     install = (5.0, 59, "snapshot", 2, 1, "installed from the leader at index 60")
     write_events(run, 2, _lifecycle(2, install))
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok, "\n".join(lines)
     # The same holes without the install are a defect.
     write_events(run, 2, _lifecycle(2))
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "node 2: 1 hole(s), indexes 21-60" in line(lines, "index missing")
     assert "node 2: 1 hole(s), frames 20-59" in line(lines, "frame missing")
 
@@ -120,7 +126,7 @@ def test_nodes_that_cannot_have_caught_up_are_not_judged(run, story, exempt):
             write_events(run, node, _lifecycle(node, (3.0, 20, "config", node, 1, "voters [0, 1] learners []")))
     else:
         write_events(run, 2, _lifecycle(2) + [(7.0, 70, "start", 2, 1, "pid 300"), (END, 80, "stop", 2, 1, "")])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok, "\n".join(lines)
     assert exempt in line(lines, "applied what was committed")
 
@@ -129,7 +135,7 @@ def test_a_learner_is_a_member_too(run):
     for node in run.node_ids():
         write_events(run, node, _lifecycle(node, config="voters [0, 1] learners [2]"))
     write_applied(run, 2, rows(run, 2, "applied.csv", APPLIED_FIELDS)[:5])
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert not ok and "node 2 applied index 5" in line(lines, "applied what was committed")
 
 
@@ -140,9 +146,9 @@ def test_a_learner_is_a_member_too(run):
 def test_a_node_the_runs_own_faults_hold_back_at_the_end_is_not_judged(run, faults, exempt):
     write_applied(run, 2, rows(run, 2, "applied.csv", APPLIED_FIELDS)[:40])
     write_events(run, None, faults)
-    ok, lines = check(run)
+    ok, lines = printed(run)
     assert ok, "\n".join(lines)
     assert exempt in line(lines, "applied what was committed")
     write_events(run, None, faults + [(2.5, 22, "simulate recovery" if "SIGSTOP" in str(faults) else "heal",
                                        2, None, "SIGCONT")])
-    assert not check(run)[0]  # resumed or healed 6.5 s before the end, and still 41 entries behind
+    assert not printed(run)[0]  # resumed or healed 6.5 s before the end, and still 41 entries behind

@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from cluster.check import check
+from cluster.check import check, passed
 from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 FAST = {"dt": 0.05}
@@ -65,5 +65,5 @@ def test_a_follower_that_lost_its_last_synced_record_catches_up_within_5_s(clust
     events = (c.node_dir(leader) / "events.csv").read_text()
     assert events.count("lost-tail") == 3, events
     assert c.stop() == []
-    ok, lines = check(c.run)
-    assert ok, "\n".join(lines)
+    verdicts = check(c.run)
+    assert passed(verdicts), "\n".join(v.line for v in verdicts)

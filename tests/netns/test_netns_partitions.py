@@ -31,8 +31,8 @@ def five(tmp_path_factory):
     with NetnsCluster(tmp_path_factory.mktemp("netns")) as c:
         yield c
     run = RunDir(c.path)
-    ok, lines = check.check(run)
-    assert ok, "\n".join(lines)
+    verdicts = check.check(run)
+    assert check.passed(verdicts), "\n".join(v.line for v in verdicts)
 
 
 def committed_beyond(c: NetnsCluster, nodes, index: int) -> bool:

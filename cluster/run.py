@@ -1,0 +1,137 @@
+"""A run's record, read once: what every process of a finished run wrote.
+
+`Run.load(path)` opens a run directory (cluster/rundir.py) and hands it to
+whoever makes something of it -- the merged timeline and the event table
+(cluster/events.py), the committed trajectory (cluster/trajectory.py), the
+summary (cluster/summary.py), the verdict (cluster/check.py), a scenario's
+expectations (cluster/scenario.py) and the figures (cluster/plots.py).
+Each file is read at most once, when first asked for, and parsed into the
+rows of rafting/records.py; so `rafting-cluster run`, which merges,
+summarizes, draws, prints the table and judges, reads each file once
+instead of once per step.
+
+A Run is a RunDir (every path and helper of the directory is there) and a
+picture of its files as they were when first read: it is for finished runs.
+What it writes itself (the merged events.csv, positions.csv) it keeps in
+step; for files changed by anyone else, load the run again.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from cluster import events as timeline
+from cluster import trajectory as merging
+from cluster.rundir import RunDir
+from rafting.records import AppliedRow, Event, PositionRow, as_int, read_applied, read_events, read_rows
+from rafting.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class NodeView:
+    """One positions.csv read back: frame -> agent -> row."""
+
+    frames: dict[int, dict[int, PositionRow]] = field(default_factory=dict)
+    duplicates: list[tuple[int, int, bool]] = field(default_factory=list)  # (frame, agent, same values) seen again
+    sequence: list[int] = field(default_factory=list)  # frames in file order, a frame's rows counted once
+    unreadable: int = 0
+
+    @property
+    def last_frame(self) -> int | None:
+        return max(self.frames) if self.frames else None
+
+    @classmethod
+    def read(cls, path: Path) -> "NodeView":
+        view = cls()
+        if not Path(path).is_file():
+            return view
+        for r in read_rows(path):
+            frame = as_int(r.get("frame"))
+            if frame is not None and (not view.sequence or view.sequence[-1] != frame):
+                view.sequence.append(frame)
+            row = PositionRow.parse(r)
+            if row is None:
+                view.unreadable += 1
+                continue
+            agents = view.frames.setdefault(row.frame, {})
+            if row.agent in agents:
+                view.duplicates.append((row.frame, row.agent, agents[row.agent] == row))
+                continue
+            agents[row.agent] = row
+        return view
+
+
+class Run(RunDir):
+    """A run directory and its records, each read when first needed."""
+
+    @classmethod
+    def load(cls, path: Path | None) -> "Run":
+        """The run at `path` (default runs/latest); RunDirError if there is none."""
+        return cls.open(path)
+
+    @classmethod
+    def of(cls, run: RunDir) -> "Run":
+        """`run` itself if it is loaded already, else its directory loaded."""
+        return run if isinstance(run, Run) else cls(run.path)
+
+    def settings(self) -> Settings:
+        if "_settings" not in self.__dict__:
+            self._settings = super().settings()
+        return self._settings
+
+    # --- what each process wrote --------------------------------------------------------
+
+    @cached_property
+    def supervisor_events(self) -> list[Event]:
+        """The supervisor's rows: supervisor-events.csv once merged, else events.csv."""
+        kept = self.supervisor_events_file
+        return read_events(kept if kept.exists() else self.events_file)
+
+    @cached_property
+    def node_events(self) -> dict[int, list[Event]]:
+        """node -> the rows of its events.csv, in file order."""
+        return {n: read_events(self.node_dir(n) / "events.csv", n) for n in self.node_ids()}
+
+    @cached_property
+    def views(self) -> dict[int, NodeView]:
+        """node -> its own positions.csv."""
+        return {n: NodeView.read(self.node_dir(n) / "positions.csv") for n in self.node_ids()}
+
+    @cached_property
+    def applied(self) -> dict[int, list[AppliedRow]]:
+        """node -> the rows of its applied.csv, for the nodes that have one."""
+        files = {n: self.node_dir(n) / "applied.csv" for n in self.node_ids()}
+        return {n: read_applied(path) for n, path in files.items() if path.is_file()}
+
+    @cached_property
+    def positions(self) -> NodeView | None:
+        """The run's own positions.csv (None until the run is finished)."""
+        return NodeView.read(self.positions_file) if self.positions_file.is_file() else None
+
+    # --- merged --------------------------------------------------------------------------
+
+    @cached_property
+    def events(self) -> list[Event]:
+        """The run's timeline (cluster/events.py): every writer's rows, time-ordered, repeats removed."""
+        return timeline.merged(self.supervisor_events, self.node_events)
+
+    @cached_property
+    def trajectory(self) -> merging.Trajectory:
+        """The nodes' views merged frame by frame (cluster/trajectory.py), disagreements kept."""
+        return merging.merged(self.views)
+
+    @property
+    def committed(self) -> merging.Trajectory:
+        """The run's positions.csv if it has one, else the nodes' views merged."""
+        if self.positions is not None:
+            return merging.Trajectory(self.positions.frames, {}, [])
+        return self.trajectory
+
+    def wrote_positions(self, traj: merging.Trajectory) -> None:
+        """positions.csv now holds `traj` (written by this process)."""
+        self.positions = NodeView(traj.frames, sequence=sorted(traj.frames))

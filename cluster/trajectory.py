@@ -1,0 +1,128 @@
+"""A run's committed trajectory: its positions.csv, the union of the nodes' own.
+
+Every node applies the same committed entries to the same integrator, so any
+two nodes' positions.csv agree bit for bit on the frames they share (floats
+are written as repr, which round-trips exactly, and compared as the text
+written).  The run's trajectory is the union of the nodes' views, frame by
+frame, taken from the node holding the most rows of that frame (the lowest
+id on ties); every inequality found on the way is kept as a disagreement,
+never hidden.
+
+Converged (TOLERANCE): every error of a frame below that fraction of the
+polygon's radius; agents outside the formation (NaN goal and error) count
+in no error.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from rafting.records import POSITION_FIELDS, VALUE_FIELDS, PositionRow, write_table
+
+if TYPE_CHECKING:
+    from cluster.run import NodeView, Run
+
+log = logging.getLogger(__name__)
+
+TOLERANCE = 0.02
+"""Converged: every error below this fraction of the polygon's radius."""
+
+Frame = dict[int, PositionRow]  # agent -> its row
+
+
+@dataclass
+class Trajectory:
+    """The run's positions.csv: `frames` frame -> agent -> row, `source`
+    frame -> the node it was taken from, `disagreements` between nodes."""
+
+    frames: dict[int, Frame]
+    source: dict[int, int]
+    disagreements: list[dict]
+
+    def rows(self) -> list[PositionRow]:
+        return [self.frames[f][a] for f in sorted(self.frames) for a in sorted(self.frames[f])]
+
+
+def merged(views: dict[int, "NodeView"]) -> Trajectory:
+    """Union of the nodes' own views, frame by frame (module docstring)."""
+    frames: dict[int, Frame] = {}
+    source: dict[int, int] = {}
+    disagreements: list[dict] = []
+    for node, view in views.items():
+        for frame, agent, same in view.duplicates:
+            if not same:
+                disagreements.append({"frame": frame, "agent": agent, "node": node, "other": node,
+                                      "what": "written twice with different values"})
+    all_frames = sorted({f for v in views.values() for f in v.frames})
+    for frame in all_frames:
+        holders = [n for n in sorted(views) if frame in views[n].frames]
+        best = max(holders, key=lambda n: (len(views[n].frames[frame]), -n))
+        chosen = views[best].frames[frame]
+        frames[frame], source[frame] = chosen, best
+        for other in holders:
+            if other != best:
+                disagreements += _compare(frame, best, chosen, other, views[other])
+    if disagreements:
+        log.warning("%d disagreement(s) between the nodes' positions", len(disagreements))
+    return Trajectory(frames, source, disagreements)
+
+
+def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -> list[dict]:
+    theirs = view.frames[frame]
+    out = []
+    for agent in sorted(set(rows) | set(theirs)):
+        mine, yours = rows.get(agent), theirs.get(agent)
+        if mine == yours:
+            continue
+        if yours is None and frame == view.last_frame:
+            continue  # that node's file ends in the middle of this frame (killed while writing)
+        if yours is None and set(theirs) == {other}:
+            continue  # a learner writes its own agent's row alone
+        what = ("agent missing" if yours is None or mine is None else
+                "differs in " + ", ".join(f for f, a, b in zip(VALUE_FIELDS, mine.values, yours.values) if a != b))
+        out.append({"frame": frame, "agent": agent, "node": node, "other": other, "what": what,
+                    "values": list(mine.values) if mine else None,
+                    "other_values": list(yours.values) if yours else None})
+    return out
+
+
+def write_positions(run: "Run") -> Trajectory:
+    """The nodes' views merged, written to the run's positions.csv."""
+    traj = run.trajectory
+    write_table(run.positions_file, POSITION_FIELDS, traj.rows())
+    run.wrote_positions(traj)
+    log.info("wrote %d frames to %s", len(traj.frames), run.positions_file)
+    return traj
+
+
+def final_state(traj: Trajectory) -> tuple[int | None, dict[int, tuple[float, ...]]]:
+    """The last frame and its agents' (x, y, goal_x, goal_y, error) as floats."""
+    if not traj.frames:
+        return None, {}
+    last = max(traj.frames)
+    return last, {a: row.numbers for a, row in sorted(traj.frames[last].items())}
+
+
+def in_formation(numbers: tuple[float, ...]) -> bool:
+    """(x, y, goal_x, goal_y, error) of an agent with a goal: one in the formation."""
+    return math.isfinite(numbers[2]) and math.isfinite(numbers[3])
+
+
+def max_error(agents: Frame) -> float | None:
+    """Largest finite error of a frame (agents outside the formation have NaN)."""
+    errors = [e for e in (row.number("error") for row in agents.values()) if math.isfinite(e)]
+    return max(errors) if errors else None
+
+
+def convergence_frame(traj: Trajectory, tol: float) -> int | None:
+    """The first frame from which on every (finite) error stays below tol."""
+    found = None
+    for frame in sorted(traj.frames, reverse=True):
+        worst = max_error(traj.frames[frame])
+        if worst is None or not worst < tol:
+            break
+        found = frame
+    return found
