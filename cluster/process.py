@@ -3,7 +3,7 @@
 `rafting-cluster status` and the supervisor's replies use it to say why a node
 does not answer: a SIGSTOPped process still holds its port and accepts TCP
 connections (the kernel does that), but never answers, so only /proc tells it
-apart from a slow one.
+apart from a slow one.  `send_signal` is how the supervisor signals its nodes.
 """
 
 from __future__ import annotations
@@ -33,3 +33,13 @@ def state(pid: int | None) -> str:
     if code in ("Z", "X"):
         return ZOMBIE
     return RUNNING
+
+
+def send_signal(proc, sig: int) -> None:
+    """Signal a node this supervisor started.  Through its Popen, never a
+    bare pid: Popen signals only a child not yet reaped, and only a reaped
+    child's pid can be reused by another process (cluster/pids.py)."""
+    try:
+        proc.send_signal(sig)
+    except ProcessLookupError:
+        pass

@@ -17,6 +17,12 @@ caught up, and only then puts it into the formation.
 The nodes die with the supervisor: each watches that the supervisor is still
 its parent (`--exit-with-parent`) and stops within a quarter second when it
 is not, so a SIGKILLed supervisor leaves no orphans behind.
+
+The Supervisor lives in four rooms: this one (its life, the processes it
+starts, the schedule, the control socket), cluster/watch.py (polling the
+nodes, noticing exits, the live line), cluster/faults.py (resolving a target
+and injecting a fault, the --netns network) and cluster/membership.py (joins
+and leaves through the leader, with cluster/voters.py's VoterKeeper).
 """
 
 from __future__ import annotations
@@ -28,43 +34,29 @@ import os
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 
-from cluster import netns
+from cluster import netns, outcome
 from cluster.actions import Action, ActionError
-from cluster import outcome
+from cluster.faults import Faults
 from cluster.launch import LaunchError, check_ports, start_node
+from cluster.membership import Membership
+from cluster.process import send_signal
 from cluster.rundir import RunDir
 from cluster.voters import VoterKeeper
+from cluster.watch import POLL_S, NodeProc, Watch
 from cluster.zygote import Zygote
 from rafting.aio import wait_set
-from rafting.net import AdminClient
 from rafting.records import EventLog
 from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
 
-POLL_S = 0.02
-POLL_OTHERS_S = 1.0
 ZYGOTE_MIN_AGENTS = 10  # from this many agents on, nodes are forked from a pre-imported parent
 
-
-@dataclass
-class NodeProc:
-    id: int
-    proc: object = None  # subprocess.Popen
-    status: dict = field(default_factory=dict)
-    client: AdminClient | None = None
-    stopped: bool = False  # we stopped it on purpose (leave / down)
-    paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
-    left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
-
-    @property
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+__all__ = ["NodeProc", "Supervisor"]
 
 
-class Supervisor:
+class Supervisor(Watch, Faults, Membership):
     def __init__(self, run: RunDir, settings: Settings, schedule: list[Action] = (), *,
                  frames: int = 0, duration: float = 0.0, live: bool = True) -> None:
         self.run_dir = run
@@ -158,8 +150,8 @@ class Supervisor:
                 await node.client.close()
             if node.running:
                 node.stopped = True
-                _signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
-                _signal(node.proc, signal.SIGTERM)
+                send_signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
+                send_signal(node.proc, signal.SIGTERM)
         deadline = time.monotonic() + 5.0
         while any(n.running for n in self.nodes.values()) and time.monotonic() < deadline:
             await asyncio.sleep(0.05)
@@ -204,134 +196,6 @@ class Supervisor:
                 log.warning("cannot start the zygote (%s); starting nodes as subprocesses", exc)
         return self.zygote
 
-    def _notice_exits(self) -> None:
-        for node in self.nodes.values():
-            proc = node.proc
-            if proc is not None and proc.poll() is not None and not getattr(proc, "noticed", False):
-                proc.noticed = True
-                code = proc.returncode
-                how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
-                how += " (stopped by the supervisor)" if node.stopped else ""
-                self._record("exit", node.id, how)
-                node.status = {}
-
-    # --- watching --------------------------------------------------------------------------
-
-    async def _poll(self) -> None:
-        """The leader every round (it says which frame the swarm is at); the
-        others in turn, each every POLL_OTHERS_S (a hundred status requests
-        every 200 ms cost a core's share the nodes need); everyone every
-        tenth round while no leader is known."""
-        self._round += 1
-        running = [node for node in self.nodes.values() if node.running]
-        if self.leader is None:
-            chosen = running if self._round % 10 == 0 or len(running) <= 10 else \
-                [n for n in running if n.id in self._voters]
-        else:
-            share = max(1, round(len(running) * POLL_S / POLL_OTHERS_S))
-            others = [n for n in running if n.id != self.leader]
-            start = (self._round * share) % len(others) if others else 0
-            chosen = [n for n in running if n.id == self.leader] + (others[start:] + others[:start])[:share]
-        await asyncio.gather(*(self._status(node) for node in chosen))
-        leaders = [n.status for n in self.nodes.values() if n.status.get("role") == "leader"]
-        if leaders:
-            best = max(leaders, key=lambda st: st["term"])
-            self.leader, self.term = best["id"], best["term"]
-            self._voters = set(best.get("voters", self._voters))
-            self.frame = max(self.frame, best.get("frame", 0))
-            self.max_error = best.get("max_error")
-        else:
-            self.leader = None  # look at everyone next round
-
-    async def _status(self, node: NodeProc) -> None:
-        try:
-            if node.client is None:
-                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token, timeout=0.5)
-            node.status = await node.client.request({"op": "status"})
-        except Exception:
-            node.status = {}
-            if node.client is not None:
-                client, node.client = node.client, None
-                await client.close()
-
-    def _addr(self, node_id: int) -> tuple[str, int]:
-        if self.network is not None:
-            return self.network.address(node_id)
-        return self.settings.address(node_id)
-
-    # --- the network of a --netns run (cluster/netns.py) ---------------------------------------
-
-    def _make_network(self) -> None:
-        network = netns.Network.load(self.run_dir.path)
-        if network is None:
-            raise LaunchError(f"--netns: no {netns.STATE_FILE} in {self.run_dir.path}; start with `up --netns`")
-        self.network = network
-        self._reaper = netns.start_reaper(self.run_dir.path, os.getpid())  # before anything exists to leak
-        try:
-            network.create([])
-        finally:
-            network.save(self.run_dir.path)
-
-    def _unmake_network(self) -> None:
-        if self.network is None:
-            return
-        for problem in netns.cleanup(self.run_dir.path):
-            self.errors.append(f"netns: {problem}")
-            log.error("netns: %s", problem)
-        if self._reaper is not None and self._reaper.poll() is None:
-            self._reaper.terminate()
-            self._reaper.wait()
-        (self.run_dir.path / netns.REAPER_PID_FILE).unlink(missing_ok=True)
-
-    def _network_fault(self, action: Action) -> dict:
-        """partition / isolate / heal: links moved or taken down (--netns),
-        else the nodes asked to drop each other's messages (in-process)."""
-        do, network = action.do, self.network
-        if do == "isolate":
-            node_id = self.resolve(action.node)
-            if network is not None:
-                detail = network.isolate(node_id)
-            else:
-                for other in self.nodes:
-                    peers = sorted(set(self.nodes) - {node_id}) if other == node_id else [node_id]
-                    self._spawn(self._admin(other, {"op": "partition", "peers": peers}))
-                detail = f"in-process: node {node_id} and the others drop each other's messages"
-            self._record("partition", node_id, f"node {node_id} isolated; {detail}")
-            return {"done": f"isolated {node_id} ({detail})", "node": node_id}
-        if do == "heal":
-            if network is not None:
-                detail = network.heal()
-            else:
-                self._spawn(self._admin_all({"op": "heal"}))
-                detail = "in-process: the nodes stop dropping messages"
-            self._record("heal", None, detail)
-            return {"done": f"healed ({detail})", "node": None}
-        group = set(action.group)
-        others = set(self.nodes) - group
-        if network is not None:
-            detail = network.partition([sorted(group), sorted(others)])
-        else:
-            for node_id in self.nodes:
-                peers = sorted(others if node_id in group else group)
-                self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
-            detail = "in-process: the nodes drop messages across the cut"
-        self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}; {detail}")
-        return {"done": f"partitioned {sorted(group)} | {sorted(others)} ({detail})", "node": None}
-
-    def _print_status(self) -> None:
-        if not self.live:
-            return
-        now = time.monotonic()
-        tty = sys.stdout.isatty()
-        if now - self._last_line < (0.1 if tty else 2.0):
-            return
-        self._last_line = now
-        err = "-" if self.max_error is None else f"{self.max_error:.4f}"
-        members = [n for n in self.nodes.values() if not n.left]  # a node that left is not counted
-        up = sum(1 for n in members if n.running)
-        line = (f"leader {self.leader if self.leader is not None else '-'}  term {self.term}  "
-                f"frame {self.frame}  max error {err}  nodes up {up}/{len(members)}")
-        print(f"\r{line:<78}" if tty else line, end="" if tty else "\n", flush=True)
 
     def _record(self, kind: str, node: int | None, detail: str = "") -> None:
         host, port = self._addr(node) if node is not None else ("", 0)
@@ -349,181 +213,11 @@ class Supervisor:
                 self.errors.append(f"{action.describe()}: {exc}")
                 log.error("%s: %s", action.describe(), exc)
 
-    def resolve(self, target) -> int:
-        live = sorted(n.id for n in self.nodes.values() if n.running and not n.stopped and not n.paused)
-        if isinstance(target, int):
-            if target not in self.nodes and target >= self.settings.cluster.agents:
-                raise ActionError(f"no node {target} in this cluster")
-            return target
-        if target == "last-killed":
-            if self.last_killed is None:
-                raise ActionError("no node has been killed yet")
-            return self.last_killed
-        if self.leader is None:
-            raise ActionError(f"no leader to resolve {target!r} against")
-        if target == "leader":
-            return self.leader
-        if target == "follower":
-            followers = [n for n in live if n != self.leader]
-            if not followers:
-                raise ActionError("no live follower")
-            return followers[0]
-        voters = sorted(set(self.nodes[self.leader].status.get("voters", live)) & set(live) | {self.leader})
-        return voters[(voters.index(self.leader) + 1) % len(voters)]  # "next" live voter, round robin
-
-    def perform(self, action: Action) -> dict:
-        """Carry out one action now; says what was done, and to whom."""
-        do = action.do
-        if do == "join":
-            joins = []
-            for _ in range(action.count):
-                new_id = max(self.nodes) + 1
-                self._start(new_id, join=True)
-                self._record("join", new_id, "process started outside the cluster")
-                joins.append(self._spawn(self._join(new_id)))
-            return {"done": f"joining {action.count} node(s)", "node": new_id, "_task": self._spawn(_first_error(joins))}
-        if do in ("partition", "isolate", "heal"):
-            try:
-                return self._network_fault(action)
-            except netns.NetnsError as exc:
-                raise ActionError(str(exc)) from None
-            finally:
-                if self.network is not None:
-                    self.network.save(self.run_dir.path)
-        node_id = self.resolve(action.node)
-        node = self.nodes.get(node_id)
-        if node is not None and node.left:
-            raise ActionError(f"node {node_id} left the cluster: a node that left is gone "
-                              f"(`join` brings a new one)")
-        if do == "restart":
-            if node is not None and node.running:
-                raise ActionError(f"node {node_id} is running; kill it first")
-            self._start(node_id)
-            self._record("simulate recovery", node_id, "restarted")
-            return {"done": f"restarted {node_id}", "node": node_id}
-        if node is None or not node.running:
-            raise ActionError(f"node {node_id} is not running")
-        if do in ("kill", "pause"):
-            sig = signal.SIGSTOP if do == "pause" else getattr(signal, f"SIG{action.signal}")
-            if sig == signal.SIGCONT:
-                self._record("simulate recovery", node_id, "SIGCONT")
-            elif sig == signal.SIGSTOP:
-                node.paused = True
-                self._record("simulate failure", node_id, "SIGSTOP")
-            else:
-                self._record("simulate failure", node_id, signal.Signals(sig).name)
-            if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
-                self.last_killed = node_id
-            node.paused = sig == signal.SIGSTOP or (node.paused and sig != signal.SIGCONT)
-            _signal(node.proc, sig)
-            return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
-        if do == "resume":
-            node.paused = False
-            _signal(node.proc, signal.SIGCONT)
-            self._record("simulate recovery", node_id, "SIGCONT")
-            return {"done": f"resumed {node_id}", "node": node_id}
-        if do == "transfer":
-            if self.leader is None or self.leader == node_id:
-                raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
-            if node.paused:
-                raise ActionError(f"cannot transfer to {node_id}: it is paused (SIGSTOP); resume it first")
-            task = self._spawn(self._transfer(self.leader, node_id))
-            return {"done": f"transferring leadership to {node_id}", "node": node_id, "_task": task}
-        if do == "leave":
-            self._record("leave", node_id, "leaving the formation and the cluster")
-            return {"done": f"node {node_id} leaving", "node": node_id, "_task": self._spawn(self._leave(node_id))}
-        raise ActionError(f"cannot {do}")
-
     def _spawn(self, coro) -> asyncio.Task:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
         return task
-
-    async def _transfer(self, leader: int, target: int) -> dict:
-        """Ask the leader to hand over; the `transfer` row is written only when it agreed."""
-        answer = await self._admin(leader, {"op": "transfer", "target": target})
-        if "error" not in answer:
-            self._record("transfer", target, f"leadership from {leader}")
-        return answer
-
-    async def _admin(self, node_id: int, request: dict) -> dict:
-        client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)
-        try:
-            return await client.request(request)
-        except Exception as exc:
-            log.warning("node %d: %s failed: %s", node_id, request.get("op"), exc)
-            return {"error": str(exc)}
-        finally:
-            await client.close()
-
-    async def _admin_all(self, request: dict) -> None:
-        await asyncio.gather(*(self._admin(n.id, request) for n in self.nodes.values() if n.running))
-
-    async def _on_leader(self, request: dict, timeout: float = 10.0) -> dict:
-        """Send `request` to whoever leads, retrying through elections and
-        refusals (e.g. a membership change still in flight)."""
-        deadline = time.monotonic() + timeout
-        answer: dict = {"error": "no leader"}
-        while time.monotonic() < deadline:
-            if self.leader is not None:
-                answer = await self._admin(self.leader, request)
-                if "error" not in answer:
-                    return answer
-            await asyncio.sleep(0.05)
-        raise ActionError(f"{request['op']} failed: {answer.get('error')}")
-
-    async def _join(self, node_id: int) -> str | None:
-        """Returns None once node_id is in the formation and the configuration
-        (a voter, or a learner while the voting set is full), else why not."""
-        self.keeper.joining.add(node_id)
-        try:
-            # The formation grows at once (the leader moves the new agent from
-            # this frame on); the Raft membership follows as it catches up.
-            await self._on_leader({"op": "join_formation", "id": node_id})
-            request = {"op": "add_learner", "id": node_id}
-            if self.network is not None:  # a new host: its address travels in the configuration entry
-                request["address"] = "%s:%d" % self.network.address(node_id)
-            await self._on_leader(request)
-            deadline = time.monotonic() + 20.0
-            while time.monotonic() < deadline:  # promote once it has caught up
-                leader = self.nodes.get(self.leader) if self.leader is not None else None
-                st = leader.status if leader else {}
-                if st.get("progress", {}).get(str(node_id), -1) >= st.get("commit", 1 << 62):
-                    break
-                await asyncio.sleep(0.02)
-            if self.keeper.wants_voter(self):  # else it stays a learner: the voting set is full
-                await self._on_leader({"op": "promote", "id": node_id})
-                self._record("config", node_id, "promoted from learner to voter")
-        except ActionError as exc:
-            self.errors.append(f"join {node_id}: {exc}")
-            log.error("join %d: %s", node_id, exc)
-            return str(exc)
-        finally:
-            self.keeper.joining.discard(node_id)
-        return None
-
-    async def _leave(self, node_id: int) -> str | None:
-        """Returns None once node_id is out of the configuration and stopped, else why not."""
-        error = None
-        node = self.nodes[node_id]
-        try:
-            await self._on_leader({"op": "leave_formation", "id": node_id})
-            await self._on_leader({"op": "remove", "id": node_id})
-            node.left = True  # out of the configuration: gone for good
-            (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
-        except ActionError as exc:
-            self.errors.append(f"leave {node_id}: {exc}")
-            error = str(exc)
-        await asyncio.sleep(0.5)  # let it learn that its removal is committed
-        if node.running:
-            node.stopped = True
-            _signal(node.proc, signal.SIGCONT)
-            _signal(node.proc, signal.SIGTERM)
-        deadline = time.monotonic() + 5.0
-        while node.running and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
-        return error or (f"node {node_id} did not stop on SIGTERM" if node.running else None)
 
     # --- the control socket ------------------------------------------------------------------
 
@@ -562,18 +256,3 @@ class Supervisor:
             reply.pop("_task", None)
             return reply
         return outcome.outcome(self, action, reply)  # answered once it happened (or not)
-
-
-async def _first_error(tasks: list) -> str | None:
-    errors = [e for e in await asyncio.gather(*tasks) if e]
-    return "; ".join(errors) or None
-
-
-def _signal(proc, sig: int) -> None:
-    """Signal a node this supervisor started.  Through its Popen, never a
-    bare pid: Popen signals only a child not yet reaped, and only a reaped
-    child's pid can be reused by another process (cluster/pids.py)."""
-    try:
-        proc.send_signal(sig)
-    except ProcessLookupError:
-        pass

@@ -21,7 +21,7 @@ and while it runs this script samples, without talking to any node:
               node's life, VmRSS per sample (mean) and VmHWM (peak).
 
 The rest comes from what the run directory records once `up` has finished
-(summary.json, written by cluster/report.py): elections, candidate events,
+(summary.json, written by cluster/summary.py): elections, candidate events,
 commit latency p50/p99 (propose -> applied at the leader), frames reached.
 Once summary.json is there `up` is stopped before it draws the run's figures
 (they take longer than the run at 3 agents), unless --figures.
@@ -241,7 +241,7 @@ def describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began,
     first_leader = None
     events = run_dir / "events.csv"
     if events.is_file():
-        from cluster.report import read_events
+        from rafting.records import read_events
 
         times = [e.wall_time for e in read_events(events) if e.type == "leader"]
         first_leader = min(times) - began_wall if times else None

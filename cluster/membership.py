@@ -1,0 +1,116 @@
+"""Joins and leaves: real Raft membership changes, driven through the leader.
+
+A new process starts outside the cluster; the leader puts it into the
+formation at once (the leader moves the new agent from that frame on), adds
+it as a learner, and promotes it once it has caught up -- unless the voting
+set is full (cluster/voters.py, the VoterKeeper, decides), when it stays a
+learner.  A node that leaves is taken out of the formation, then out of the
+configuration, and only then stopped.  Every request goes to whoever leads,
+retried through elections and refusals.  `Membership` is the part of
+cluster/supervisor.py's Supervisor that does this.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import time
+
+from cluster.actions import ActionError
+from cluster.process import send_signal
+from cluster.voters import VoterKeeper
+from rafting.net import AdminClient
+
+log = logging.getLogger(__name__)
+
+
+class Membership:
+    """Admin requests, joins and leaves (mixed into Supervisor)."""
+
+    keeper: VoterKeeper
+    errors: list[str]
+
+    async def _admin(self, node_id: int, request: dict) -> dict:
+        client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)
+        try:
+            return await client.request(request)
+        except Exception as exc:
+            log.warning("node %d: %s failed: %s", node_id, request.get("op"), exc)
+            return {"error": str(exc)}
+        finally:
+            await client.close()
+
+    async def _admin_all(self, request: dict) -> None:
+        await asyncio.gather(*(self._admin(n.id, request) for n in self.nodes.values() if n.running))
+
+    async def _on_leader(self, request: dict, timeout: float = 10.0) -> dict:
+        """Send `request` to whoever leads, retrying through elections and
+        refusals (e.g. a membership change still in flight)."""
+        deadline = time.monotonic() + timeout
+        answer: dict = {"error": "no leader"}
+        while time.monotonic() < deadline:
+            if self.leader is not None:
+                answer = await self._admin(self.leader, request)
+                if "error" not in answer:
+                    return answer
+            await asyncio.sleep(0.05)
+        raise ActionError(f"{request['op']} failed: {answer.get('error')}")
+
+    async def _join(self, node_id: int) -> str | None:
+        """Returns None once node_id is in the formation and the configuration
+        (a voter, or a learner while the voting set is full), else why not."""
+        self.keeper.joining.add(node_id)
+        try:
+            # The formation grows at once (the leader moves the new agent from
+            # this frame on); the Raft membership follows as it catches up.
+            await self._on_leader({"op": "join_formation", "id": node_id})
+            request = {"op": "add_learner", "id": node_id}
+            if self.network is not None:  # a new host: its address travels in the configuration entry
+                request["address"] = "%s:%d" % self.network.address(node_id)
+            await self._on_leader(request)
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline:  # promote once it has caught up
+                leader = self.nodes.get(self.leader) if self.leader is not None else None
+                st = leader.status if leader else {}
+                if st.get("progress", {}).get(str(node_id), -1) >= st.get("commit", 1 << 62):
+                    break
+                await asyncio.sleep(0.02)
+            if self.keeper.wants_voter(self):  # else it stays a learner: the voting set is full
+                await self._on_leader({"op": "promote", "id": node_id})
+                self._record("config", node_id, "promoted from learner to voter")
+        except ActionError as exc:
+            self.errors.append(f"join {node_id}: {exc}")
+            log.error("join %d: %s", node_id, exc)
+            return str(exc)
+        finally:
+            self.keeper.joining.discard(node_id)
+        return None
+
+    async def _leave(self, node_id: int) -> str | None:
+        """Returns None once node_id is out of the configuration and stopped, else why not."""
+        error = None
+        node = self.nodes[node_id]
+        try:
+            await self._on_leader({"op": "leave_formation", "id": node_id})
+            await self._on_leader({"op": "remove", "id": node_id})
+            node.left = True  # out of the configuration: gone for good
+            (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
+        except ActionError as exc:
+            self.errors.append(f"leave {node_id}: {exc}")
+            error = str(exc)
+        await asyncio.sleep(0.5)  # let it learn that its removal is committed
+        if node.running:
+            node.stopped = True
+            send_signal(node.proc, signal.SIGCONT)
+            send_signal(node.proc, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        while node.running and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        return error or (f"node {node_id} did not stop on SIGTERM" if node.running else None)
+
+
+
+async def first_error(tasks: list) -> str | None:
+    errors = [e for e in await asyncio.gather(*tasks) if e]
+    return "; ".join(errors) or None
