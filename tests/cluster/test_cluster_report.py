@@ -1,4 +1,4 @@
-"""cluster/report.py: the merged timeline, the committed trajectory, the summary, the table."""
+"""The run's report (cluster/report.py, made by events.py, trajectory.py and summary.py): the merged timeline, the committed trajectory, the summary, the table."""
 
 from __future__ import annotations
 
