@@ -11,9 +11,11 @@ cluster/supervisor.py's Supervisor that does this.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import signal
+from typing import TYPE_CHECKING, Any, Callable, Coroutine
 
 from cluster import netns
 from cluster.actions import Action, ActionError
@@ -21,15 +23,33 @@ from cluster.launch import LaunchError
 from cluster.membership import first_error
 from cluster.process import send_signal
 
+if TYPE_CHECKING:
+    from cluster.rundir import RunDir
+    from cluster.watch import NodeProc
+    from rafting.settings import Settings
+
 log = logging.getLogger(__name__)
 
 
 class Faults:
     """Resolving a target, injecting a fault, the --netns network (mixed into Supervisor)."""
 
-    network: "netns.Network | None"
+    run_dir: RunDir
+    settings: Settings
+    nodes: dict[int, NodeProc]
+    leader: int | None
+    network: netns.Network | None
     last_killed: int | None
     errors: list[str]
+    _reaper: Any
+    # from the other rooms
+    _start: Callable[..., NodeProc]
+    _record: Callable[..., None]
+    _spawn: Callable[[Coroutine], asyncio.Task]
+    _admin: Callable[[int, dict], Coroutine[Any, Any, dict]]
+    _admin_all: Callable[[dict], Coroutine[Any, Any, None]]
+    _join: Callable[[int], Coroutine[Any, Any, str | None]]
+    _leave: Callable[[int], Coroutine[Any, Any, str | None]]
 
     # --- the network of a --netns run (cluster/netns.py) ---------------------------------------
 

@@ -16,11 +16,18 @@ import asyncio
 import logging
 import signal
 import time
+from typing import TYPE_CHECKING, Callable
 
 from cluster.actions import ActionError
 from cluster.process import send_signal
 from cluster.voters import VoterKeeper
 from rafting.net import AdminClient
+
+if TYPE_CHECKING:
+    from cluster.netns import Network
+    from cluster.rundir import RunDir
+    from cluster.watch import NodeProc
+    from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
 
@@ -28,8 +35,18 @@ log = logging.getLogger(__name__)
 class Membership:
     """Admin requests, joins and leaves (mixed into Supervisor)."""
 
+    run_dir: RunDir
+    settings: Settings
+    token: str
+    network: Network | None
+    nodes: dict[int, NodeProc]
+    leader: int | None
+    frame: int
     keeper: VoterKeeper
     errors: list[str]
+    # from the other rooms
+    _addr: Callable[[int], tuple[str, int]]
+    _record: Callable[..., None]
 
     async def _admin(self, node_id: int, request: dict) -> dict:
         client = AdminClient(self._addr(node_id), self.settings.cluster.cluster_id, self.token, timeout=2.0)

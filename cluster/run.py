@@ -77,7 +77,9 @@ class Run(RunDir):
     @classmethod
     def of(cls, run: RunDir) -> "Run":
         """`run` itself if it is loaded already, else its directory loaded."""
-        return run if isinstance(run, Run) else cls(run.path)
+        if isinstance(run, Run):
+            return run
+        return cls(run.path)
 
     def settings(self) -> Settings:
         if "_settings" not in self.__dict__:

@@ -26,6 +26,7 @@ import os
 import secrets
 import time
 from pathlib import Path
+from typing import Self
 
 from cluster import pids
 from rafting.settings import Settings, SettingsError
@@ -45,7 +46,7 @@ class RunDir:
     # --- finding and making -------------------------------------------------------
 
     @classmethod
-    def create(cls, path: Path | None = None, root: Path = DEFAULT_ROOT) -> "RunDir":
+    def create(cls, path: Path | None = None, root: Path = DEFAULT_ROOT) -> Self:
         if path is None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             path = root / stamp
@@ -73,7 +74,7 @@ class RunDir:
         return run
 
     @classmethod
-    def open(cls, path: Path | None) -> "RunDir":
+    def open(cls, path: Path | None) -> Self:
         """A run directory made by `up`/`run`, or one of nodes started by hand
         (nodes/<id>/ data directories and a token, no cluster.toml: its
         settings are the defaults, as the nodes' own were)."""

@@ -230,7 +230,7 @@ def _killed_for_good(events: list[Event]) -> dict[int, int]:
     for e in events:
         if e.type == "simulate failure" and e.node is not None and e.frame is not None:
             killed.setdefault(e.node, e.frame)
-        elif e.type == "simulate recovery":
+        elif e.type == "simulate recovery" and e.node is not None:
             killed.pop(e.node, None)
     return killed
 

@@ -14,8 +14,13 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
 
 from rafting.net import AdminClient
+
+if TYPE_CHECKING:
+    from cluster.netns import Network
+    from rafting.settings import Settings
 
 POLL_S = 0.02
 POLL_OTHERS_S = 1.0
@@ -24,7 +29,7 @@ POLL_OTHERS_S = 1.0
 @dataclass
 class NodeProc:
     id: int
-    proc: object = None  # subprocess.Popen
+    proc: Any = None  # subprocess.Popen, or the zygote's child (cluster/zygote.py)
     status: dict = field(default_factory=dict)
     client: AdminClient | None = None
     stopped: bool = False  # we stopped it on purpose (leave / down)
@@ -40,6 +45,9 @@ class Watch:
     """Polling, exits and the status line (mixed into Supervisor, whose
     __init__ sets the attributes named here)."""
 
+    settings: Settings
+    token: str
+    network: Network | None
     nodes: dict[int, NodeProc]
     leader: int | None
     term: int
@@ -49,6 +57,7 @@ class Watch:
     _round: int
     _last_line: float
     _voters: set[int]
+    _record: Callable[..., Any]  # Supervisor's
 
     def _notice_exits(self) -> None:
         for node in self.nodes.values():

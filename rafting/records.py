@@ -67,7 +67,8 @@ class PositionRow(NamedTuple):
         return cls(frame, agent, *(row.get(f) or "" for f in VALUE_FIELDS))
 
 
-class AppliedRow(NamedTuple):
+@dataclass(frozen=True)
+class AppliedRow:
     """One committed entry a node applied: its index and term, what it was
     (init, step, input, close, config, ...) and the digest of the swarm's
     state after applying it."""
@@ -122,7 +123,7 @@ class Event:
 
 POSITION_FIELDS = PositionRow._fields
 VALUE_FIELDS = POSITION_FIELDS[2:]  # x, y, goal_x, goal_y, error
-APPLIED_FIELDS = AppliedRow._fields
+APPLIED_FIELDS = tuple(f.name for f in fields(AppliedRow))
 EVENT_FIELDS = ("time_s",) + tuple(f.name for f in fields(Event) if f.name != "source")
 
 

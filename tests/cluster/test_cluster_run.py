@@ -30,7 +30,8 @@ def run(tmp_path):
 
 def test_the_csv_columns_are_the_row_types_fields():
     assert POSITION_FIELDS == ("frame", "agent", "x", "y", "goal_x", "goal_y", "error") == PositionRow._fields
-    assert APPLIED_FIELDS == ("index", "term", "kind", "digest") == AppliedRow._fields
+    assert APPLIED_FIELDS == ("index", "term", "kind", "digest")
+    assert AppliedRow.parse(dict(zip(APPLIED_FIELDS, ("7", "2", "step", "ab12")))) == AppliedRow(7, 2, "step", "ab12")
     assert EVENT_FIELDS == ("time_s", "wall_time", "frame", "type", "node", "address", "term", "detail")
 
 
