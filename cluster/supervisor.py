@@ -72,6 +72,7 @@ class Supervisor(Watch, Faults, Membership):
         self.stop_requested = asyncio.Event()
         self.signalled: int | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if any
         self.leader: int | None = None
+        self.last_leader: int | None = None  # kept while a round finds no leader (a busy one misses its poll)
         self.term = 0
         self.frame = 0
         self.max_error: float | None = None
@@ -142,19 +143,28 @@ class Supervisor(Watch, Faults, Membership):
     async def _stop_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
+        leader = self.nodes.get(self.last_leader) if self.last_leader is not None else None
+        if leader is not None and leader.running and not leader.status:
+            await self._status(leader, timeout=2.0)  # its last word holds the run's commit latency
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
             if node.status:
                 (self.run_dir.node_dir(node.id) / "status.json").write_text(json.dumps(node.status, indent=1))
         for node in self.nodes.values():
             if node.client is not None:
                 await node.client.close()
-            if node.running:
-                node.stopped = True
-                send_signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
-                send_signal(node.proc, signal.SIGTERM)
+        # The leader goes last: stopped first, it would leave the other voters
+        # to elect a successor that only sees the end -- an election the run
+        # never needed, counted in its summary.
+        leaders = [n for n in self.nodes.values() if n is leader or (n.status or {}).get("role") == "leader"]
         deadline = time.monotonic() + 5.0
-        while any(n.running for n in self.nodes.values()) and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
+        for wave in ([n for n in self.nodes.values() if n not in leaders], leaders):
+            for node in wave:
+                if node.running:
+                    node.stopped = True
+                    send_signal(node.proc, signal.SIGCONT)  # a paused node cannot stop
+                    send_signal(node.proc, signal.SIGTERM)
+            while any(n.running for n in wave) and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
         for node in self.nodes.values():
             if node.running:
                 log.warning("node %d did not stop on SIGTERM; killing it", node.id)

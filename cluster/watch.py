@@ -50,6 +50,7 @@ class Watch:
     network: Network | None
     nodes: dict[int, NodeProc]
     leader: int | None
+    last_leader: int | None
     term: int
     frame: int
     max_error: float | None
@@ -90,16 +91,18 @@ class Watch:
         if leaders:
             best = max(leaders, key=lambda st: st["term"])
             self.leader, self.term = best["id"], best["term"]
+            self.last_leader = self.leader
             self._voters = set(best.get("voters", self._voters))
             self.frame = max(self.frame, best.get("frame", 0))
             self.max_error = best.get("max_error")
         else:
             self.leader = None  # look at everyone next round
 
-    async def _status(self, node: NodeProc) -> None:
+    async def _status(self, node: NodeProc, timeout: float = 0.5) -> None:
         try:
             if node.client is None:
-                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token, timeout=0.5)
+                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token,
+                                          timeout=timeout)
             node.status = await node.client.request({"op": "status"})
         except Exception:
             node.status = {}

@@ -21,7 +21,6 @@ import time
 
 from cluster.launch import node_command
 from rafting.net import AdminClient
-from tests.e2e.procs import cluster  # noqa: F401  (a fixture)
 
 LIMIT = 256  # soft and hard: raising the soft limit to the hard one cannot help
 FLOOD = 400
@@ -55,7 +54,7 @@ def _flood(addr) -> list[socket.socket]:
 
 
 def test_a_flood_of_idle_connections_does_not_stop_a_node_short_of_descriptors(cluster):
-    c = cluster(1, cluster={"snapshot_entries": 20}, formation={"dt": 0.02})
+    c = cluster(1, raft={"snapshot_entries": 20}, formation={"dt": 0.02})
     node = _start_limited(c, LIMIT, LIMIT)
     c.wait_leader()
     c.wait_until(lambda: c.status(0)["frame"] >= 5, "frames")

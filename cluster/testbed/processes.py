@@ -1,4 +1,4 @@
-"""Real agent processes for end-to-end tests and benchmarks.
+"""Real agent processes, started one by one, for end-to-end tests and benchmarks.
 
 `Cluster` lays out a run directory (cluster.toml, token, nodes/<id>/) on
 free loopback ports, starts `rafting-node` processes through
@@ -12,8 +12,8 @@ fixed sleep.
         leader = c.wait_leader()
         c.wait_until(lambda: all(s["frame"] >= 30 for s in c.statuses()), "frame 30")
 
-The `cluster` fixture below yields a factory whose clusters are all stopped
-at teardown; a test module imports it (`from tests.e2e.procs import cluster`).
+The tests' `cluster` fixture (tests/e2e/conftest.py) yields a factory whose
+clusters are all stopped at teardown; the benchmarks use `Cluster` directly.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from cluster.rundir import RunDir
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
 from rafting.records import read_rows
-from rafting.settings import ClusterSettings, FormationSettings, Settings, TimingSettings
+from rafting.settings import ClusterSettings, FormationSettings, RaftTable, Settings
 
 HOST = "127.0.0.1"
 STOP_DEADLINE = 5.0  # s from SIGTERM to SIGKILL
@@ -59,22 +59,22 @@ def wait_for(predicate: Callable[[], Any], what: str, timeout: float = 10.0, pol
         time.sleep(poll)
 
 
-def make_settings(agents: int, base_port: int, cluster: dict | None = None, timing: dict | None = None,
+def make_settings(agents: int, base_port: int, cluster: dict | None = None, raft: dict | None = None,
                   formation: dict | None = None) -> Settings:
     return Settings(
         cluster=dataclasses.replace(ClusterSettings(), agents=agents, host=HOST, base_port=base_port,
                                     **(cluster or {})),
-        timing=dataclasses.replace(TimingSettings(), **(timing or {})),
+        raft=dataclasses.replace(RaftTable(), **(raft or {})),
         formation=dataclasses.replace(FormationSettings(), **(formation or {})),
     ).validate()
 
 
 class Cluster:
-    def __init__(self, path: Path, agents: int = 3, *, cluster: dict | None = None, timing: dict | None = None,
+    def __init__(self, path: Path, agents: int = 3, *, cluster: dict | None = None, raft: dict | None = None,
                  formation: dict | None = None, spare_ports: int = 0) -> None:
         self.run = RunDir.create(Path(path))
         base = free_base_port(HOST, agents + spare_ports)
-        self.settings = make_settings(agents, base, cluster, timing, formation)
+        self.settings = make_settings(agents, base, cluster, raft, formation)
         self.run.config_file.write_text(self.settings.to_toml())
         self.token = self.run.write_token()
         self.procs: dict[int, subprocess.Popen] = {}  # the latest process of each node id
@@ -207,35 +207,3 @@ def _signal(pid: int, sig: int) -> None:
     except ProcessLookupError:
         pass
 
-
-# --- pytest ------------------------------------------------------------------------
-
-try:
-    import pytest
-except ImportError:  # the benchmarks import this module without pytest
-    pytest = None
-
-if pytest is not None:
-
-    @pytest.fixture
-    def cluster(tmp_path):
-        """A factory: `cluster(3, timing={...})` -> a `Cluster`, not started
-        yet, in its own subdirectory of tmp_path.  Every cluster made is
-        stopped at teardown, and no process may be left."""
-        made: list[Cluster] = []
-
-        def make(agents: int = 3, **kwargs) -> Cluster:
-            c = Cluster(tmp_path / f"run{len(made)}", agents, **kwargs)
-            made.append(c)
-            return c
-
-        try:
-            yield make
-        finally:
-            errors = []
-            for c in made:
-                try:
-                    c.stop()
-                except AssertionError as exc:
-                    errors.append(str(exc))
-            assert not errors, errors
