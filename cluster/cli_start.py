@@ -18,6 +18,7 @@ from cluster import scenario as scenarios
 from cluster.cli_control import CliError, _control
 from cluster.cli_read import _summary_line
 from cluster.launch import check_ports
+from cluster.run import Run
 from cluster.rundir import RunDir
 from cluster.supervisor import Supervisor
 from rafting.options import from_options
@@ -66,6 +67,7 @@ def _supervisor_log(run: RunDir) -> None:
 
 def _finish(run: RunDir, quiet: bool = False) -> dict:
     """Merge the nodes' files into the run's, summarize, draw."""
+    run = Run.of(run)  # read once, for all of them
     summary: dict = {}
     try:
         from cluster import report
@@ -158,6 +160,7 @@ def cmd_run(args) -> int:
     began = time.monotonic()
     supervisor = _supervise(run, settings, scn.actions, duration=args.timeout, live=not args.quiet)
     wall = time.monotonic() - began
+    run = Run.of(run)  # read once: merged, summarized, drawn, tabled and judged
     _finish(run, quiet=True)
     try:
         from cluster import report

@@ -6,11 +6,14 @@
       supervisor.pid             while the supervisor runs
       control.sock               the supervisor's control socket (UNIX, local only)
       events.csv                 the supervisor's rows; merged with the nodes' at the end
+      supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/events.py)
       positions.csv              the committed trajectory
       nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv
       netns.json                 --netns only: the run's namespaces and links (cluster/netns.py)
       figures/                   the four panels
       summary.json
+
+What the files hold, read back once, is a `Run` (cluster/run.py).
 
 Every verb of `rafting-cluster` that acts on a running cluster opens the run
 directory first (`--run-dir`, default `runs/latest`) and fails with one
@@ -23,11 +26,13 @@ import os
 import secrets
 import time
 from pathlib import Path
+from typing import Self
 
 from cluster import pids
 from rafting.settings import Settings, SettingsError
 
 DEFAULT_ROOT = Path("runs")
+SUPERVISOR_EVENTS = "supervisor-events.csv"
 
 
 class RunDirError(Exception):
@@ -41,7 +46,7 @@ class RunDir:
     # --- finding and making -------------------------------------------------------
 
     @classmethod
-    def create(cls, path: Path | None = None, root: Path = DEFAULT_ROOT) -> "RunDir":
+    def create(cls, path: Path | None = None, root: Path = DEFAULT_ROOT) -> Self:
         if path is None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             path = root / stamp
@@ -69,7 +74,7 @@ class RunDir:
         return run
 
     @classmethod
-    def open(cls, path: Path | None) -> "RunDir":
+    def open(cls, path: Path | None) -> Self:
         """A run directory made by `up`/`run`, or one of nodes started by hand
         (nodes/<id>/ data directories and a token, no cluster.toml: its
         settings are the defaults, as the nodes' own were)."""
@@ -109,6 +114,11 @@ class RunDir:
     @property
     def events_file(self) -> Path:
         return self.path / "events.csv"
+
+    @property
+    def supervisor_events_file(self) -> Path:
+        """The supervisor's own rows, kept aside once merged, so that merging can be repeated."""
+        return self.path / SUPERVISOR_EVENTS
 
     @property
     def positions_file(self) -> Path:
