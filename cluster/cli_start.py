@@ -5,13 +5,14 @@ or `--detach`ed), `run SCENARIO`, and the detached supervisor's own
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import uvloop
 
 from cluster import cli_net
 from cluster import scenario as scenarios
@@ -47,7 +48,7 @@ def _prepare(settings: Settings, run_dir: Path | None, extra: dict | None = None
 def _supervise(run: RunDir, settings: Settings, actions=(), *, duration: float = 0.0, live: bool = True) -> Supervisor:
     _supervisor_log(run)
     supervisor = Supervisor(run, settings, list(actions), duration=duration, live=live)
-    asyncio.run(supervisor.run())
+    uvloop.run(supervisor.run())  # like the nodes: a hundred status polls a second cost half as much
     return supervisor
 
 
