@@ -110,6 +110,7 @@ async def _task_result(task, deadline: float, default=None):
     if task is None:
         return default
     try:
-        return await asyncio.wait_for(asyncio.shield(task), max(0.0, deadline - time.monotonic()))
-    except asyncio.TimeoutError:
+        async with asyncio.timeout(max(0.0, deadline - time.monotonic())):  # not wait_for: see rafting/aio.py
+            return await asyncio.shield(task)
+    except TimeoutError:
         return default

@@ -46,6 +46,7 @@ from cluster.voters import VoterKeeper
 from cluster.watch import POLL_S, NodeProc, Watch
 from cluster.zygote import Zygote
 from rafting.aio import wait_set
+from rafting.net import NetError, admin_request
 from rafting.records import EventLog
 from rafting.settings import Settings
 
@@ -145,7 +146,11 @@ class Supervisor(Watch, Faults, Membership):
             task.cancel()
         leader = self.nodes.get(self.last_leader) if self.last_leader is not None else None
         if leader is not None and leader.running and not leader.status:
-            await self._status(leader, timeout=2.0)  # its last word holds the run's commit latency
+            try:  # its last word holds the run's commit latency; a busy leader may have missed the last poll
+                leader.status = await admin_request(self._addr(leader.id), self.settings.cluster.cluster_id,
+                                                    self.token, {"op": "status"}, timeout=2.0)
+            except (NetError, OSError) as exc:
+                log.warning("leader %d gave no last status: %s", leader.id, exc)
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
             if node.status:
                 (self.run_dir.node_dir(node.id) / "status.json").write_text(json.dumps(node.status, indent=1))

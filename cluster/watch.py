@@ -98,11 +98,10 @@ class Watch:
         else:
             self.leader = None  # look at everyone next round
 
-    async def _status(self, node: NodeProc, timeout: float = 0.5) -> None:
+    async def _status(self, node: NodeProc) -> None:
         try:
             if node.client is None:
-                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token,
-                                          timeout=timeout)
+                node.client = AdminClient(self._addr(node.id), self.settings.cluster.cluster_id, self.token, timeout=0.5)
             node.status = await node.client.request({"op": "status"})
         except Exception:
             node.status = {}

@@ -7,27 +7,16 @@ from __future__ import annotations
 import ctypes
 import json
 import os
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
 from cluster import netns
 from cluster.rundir import RunDir, alive
+from cluster.testbed.processes import cli
 from rafting.net import admin_request_sync
 
-CLI = [sys.executable, "-m", "cluster.cli"]
-REPO = Path(__file__).resolve().parents[2]
 UNAVAILABLE = netns.unavailable()
 CLONE_NEWNET = 0x40000000
-
-
-def cli(*args, check=True, timeout=120) -> subprocess.CompletedProcess:
-    done = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO)
-    if check and done.returncode != 0:
-        raise AssertionError(f"rafting-cluster {' '.join(map(str, args))} exited {done.returncode}:\n"
-                             f"{done.stdout}\n{done.stderr}")
-    return done
 
 
 def inside(namespace: str, fn):

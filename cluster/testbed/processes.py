@@ -22,6 +22,7 @@ import dataclasses
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -32,6 +33,18 @@ from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
 from rafting.records import read_rows
 from rafting.settings import ClusterSettings, FormationSettings, RaftTable, Settings
+
+CLI = [sys.executable, "-m", "cluster.cli"]
+REPO = Path(__file__).resolve().parents[2]
+
+
+def cli(*args, check=True, timeout=120) -> subprocess.CompletedProcess:
+    done = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    if check and done.returncode != 0:
+        raise AssertionError(f"rafting-cluster {' '.join(map(str, args))} exited {done.returncode}:\n"
+                             f"{done.stdout}\n{done.stderr}")
+    return done
+
 
 HOST = "127.0.0.1"
 STOP_DEADLINE = 5.0  # s from SIGTERM to SIGKILL

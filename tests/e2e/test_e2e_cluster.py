@@ -7,9 +7,6 @@ import json
 import os
 import signal
 import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -17,22 +14,10 @@ import pytest
 from cluster.launch import free_base_port
 from cluster.rundir import alive
 from rafting.records import read_rows
-from cluster.testbed.processes import wait_for
+from cluster.testbed.processes import cli, wait_for
 from rafting.settings import Settings
 
 HOST = "127.0.0.1"
-CLI = [sys.executable, "-m", "cluster.cli"]
-REPO = Path(__file__).resolve().parents[2]
-
-
-def cli(*args, check=True, timeout=60) -> subprocess.CompletedProcess:
-    done = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO)
-    if check and done.returncode != 0:
-        raise AssertionError(f"rafting-cluster {' '.join(map(str, args))} exited {done.returncode}:\n"
-                             f"{done.stdout}\n{done.stderr}")
-    return done
-
-
 def statuses(run: Path) -> list[dict]:
     return json.loads(cli("status", "--json", "--run-dir", run).stdout)
 

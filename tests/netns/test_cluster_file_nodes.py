@@ -15,7 +15,7 @@ from cluster.launch import free_base_port
 from cluster.rundir import alive
 from rafting.net import admin_request_sync
 from cluster.testbed.processes import wait_for
-from cluster.testbed.namespaces import REPO, cli
+from cluster.testbed.processes import REPO, cli
 
 HOST = "127.0.0.1"
 

@@ -18,7 +18,8 @@ from cluster import netns
 from cluster.rundir import RunDir, alive
 from cluster.testbed.processes import wait_for
 from tests.e2e.test_e2e_cluster import Up
-from cluster.testbed.namespaces import CLI, REPO, UNAVAILABLE, NetnsCluster, cli
+from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster
+from cluster.testbed.processes import CLI, REPO, cli
 
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 

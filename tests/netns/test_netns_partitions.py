@@ -21,7 +21,8 @@ import pytest
 from cluster import check
 from cluster.rundir import RunDir
 from cluster.testbed.processes import wait_for
-from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster, cli
+from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster
+from cluster.testbed.processes import cli
 
 pytestmark = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 
