@@ -195,6 +195,8 @@ def test_wrong_token_is_refused_and_garbage_does_not_stop_a_node(cluster):
         c.request(leader, {"op": "status"}, token="not-the-token")
     assert c.status(leader)["role"] == "leader"  # the right token is still served
     follower = next(i for i in c.ids if i != leader)
+    # The follower may still be starting (wait_leader needs only a quorum).
+    c.wait_until(lambda: c.status(follower)["leader"] == leader, f"node {follower} to know the leader")
     refused = c.request(follower, {"op": "propose", "data": b"x", "wait": True})
     assert refused.get("leader") == leader and "leader" in refused["error"], refused
 
