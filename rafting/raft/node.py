@@ -6,7 +6,10 @@ the membership and snapshot calls, then takes a `Ready` and, in this order:
      nothing about its own disk, so it replicates while it writes (thesis
      §10.2.1) -- it counts itself towards a commit only once durable;
   1. persists `hard_state`, the `snapshot`, `truncate_from` and `entries`
-     (one fsync covers them all);
+     (one fsync covers them all -- and everything written before it -- unless
+     `sync` is False: a learner's log need not survive a power cut, since it
+     neither votes nor counts towards commit; see `Progress.counts_from` for
+     what the leader does when a learner becomes a voter);
   2. sends `messages` -- only now, since they promise what was persisted
      (a granted vote, an acknowledged entry, a candidate's own vote);
   3. restores its state machine from `snapshot` if `restore` is set, and
@@ -161,6 +164,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
             messages=self._out_messages,
             early_messages=self._out_early,
             lost_tails=self._out_lost_tails,
+            sync=self.is_voter,
         )
         check_consistent(rd)
         upto = self._next_committed_index()

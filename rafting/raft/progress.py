@@ -37,6 +37,13 @@ class Progress:
     snapshot_offset: int = 0  # SNAPSHOT: the next chunk's offset
     commit_sent: int = 0  # the highest leader_commit we told it
     sent: bool = False  # an AppendEntries went out since the last heartbeat
+    # A learner promoted at this index acknowledged the entries before it
+    # without fsync (Ready.sync): its match counts towards commit only once it
+    # reaches the promotion entry, which it persisted -- with everything
+    # before it -- as a voter.  A leader elected later needs no such mark: it
+    # commits only entries of its own term, past every configuration entry
+    # it was elected with (§5.4.2).
+    counts_from: int = 0
 
     def probe(self, next_index: int) -> None:
         self.mode = Mode.PROBE

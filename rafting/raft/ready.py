@@ -32,6 +32,9 @@ class Ready:
     # (follower, the match we believed, its real last index) for each follower
     # found to have lost entries it acknowledged: worth an event.
     lost_tails: list[tuple[int, int, int]] = field(default_factory=list)
+    # False while this node is no voter (per the newest configuration in its
+    # log, this Ready's entries included): the log is written but not fsynced.
+    sync: bool = True
 
     def __bool__(self) -> bool:
         return bool(

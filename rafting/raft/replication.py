@@ -68,10 +68,15 @@ class Replication(NodeState):
 
     def _append(self, kind: EntryKind, data: bytes) -> int:
         entry = Entry(self.log.last_index + 1, self.term, kind, data)
+        voters = self.config.voters
         self.log.append(entry)
         self._out_entries.append(entry)
         if kind is EntryKind.CONFIG:
             self._reconcile_progress()
+            for peer in self.config.voters - voters - {self.id}:
+                # A learner's acknowledgements were not fsynced (Ready.sync):
+                # as a voter it counts only from its promotion on.
+                self.progress[peer].counts_from = entry.index
         self._broadcast_due = True
         self._maybe_commit()
         return entry.index
@@ -80,7 +85,7 @@ class Replication(NodeState):
         """§5.3/§5.4.2: the highest index stored on a majority of voters is
         committed -- if it is of the current term (Figure 8)."""
         voters = self.config.voters
-        matches = [pr.match for p, pr in self.progress.items() if p in voters]
+        matches = [pr.match if pr.match >= pr.counts_from else 0 for p, pr in self.progress.items() if p in voters]
         if self.id in voters:
             matches.append(self.stable_index)  # count ourselves only once durable
         if len(matches) < self.config.quorum():

@@ -34,5 +34,5 @@ def persist_ready(store: _Writes, ready: Ready) -> None:
         store.append(ready.entries)
     if ready.hard_state is not None:
         store.save_hard_state(ready.hard_state)
-    if ready.entries or ready.truncate_from is not None:
-        store.sync()
+    if (ready.entries or ready.truncate_from is not None) and ready.sync:
+        store.sync()  # none while the node is a learner: a later sync covers it all

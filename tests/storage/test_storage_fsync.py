@@ -8,6 +8,7 @@ import os
 
 import pytest
 
+from rafting.raft import Ready
 from rafting.raft.messages import Entry, HardState
 from rafting.storage import DiskStorage, StorageError
 
@@ -99,3 +100,22 @@ def test_a_failed_fsync_of_the_hard_state_raises(tmp_path, monkeypatch):
     with pytest.raises(StorageError, match="refused"):
         store.append(make(1, 1))
     store.close()
+
+
+def test_a_learners_ready_is_written_without_fsync_and_its_first_voter_ready_syncs_it_all(tmp_path, fsyncs):
+    """Ready.sync is False while the node is a learner: its entries reach
+    the page cache only (a learner neither votes nor counts towards commit).
+    The first Ready it persists as a voter fsyncs everything before it too:
+    segments that filled meanwhile were synced when they were closed, so no
+    later segment reaches the disk ahead of an earlier one."""
+    with DiskStorage.open(tmp_path, segment_bytes=256) as store:
+        store.persist(Ready(entries=make(1, 1)))
+        fsyncs.clear()
+        for i in range(2, 40):
+            store.persist(Ready(entries=make(i, i), sync=False))
+        rolled = len(fsyncs)
+        assert 0 < rolled < 10, "only closing a full segment fsyncs a learner's log"
+        store.persist(Ready(entries=make(40, 40)))  # promoted: a voter's Ready
+        assert len(fsyncs) == rolled + 2  # the open segment, and the directory's new names
+    with DiskStorage.open(tmp_path) as store:
+        assert store.last_index == 40 and not store.lost_synced
