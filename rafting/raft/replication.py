@@ -10,6 +10,14 @@ majority of voters -- only an entry of its own term, by counting (Figure 8)
 -- and counts itself only once its own disk holds the entry.  Heartbeats go
 every `heartbeat_ticks`; a heartbeat also notices lost messages.
 
+A learner is sent committed entries only (`_horizon`): it counts towards
+no quorum, so an uncommitted entry is of no use to it, and one
+AppendEntries per commit -- entries and commit index together -- replaces
+an append now and a commit notice later: half the messages of a large
+swarm, whose leader spends most of its time on its followers' sockets.  A
+learner's log is thus always a prefix of the committed log; it never has
+a suffix to truncate.
+
 The follower's side is Figure 2's AppendEntries receiver: match
 prevLogIndex/prevLogTerm, delete a conflicting suffix, append, and follow
 the leader's commit index as far as the entries it now shares.
@@ -30,9 +38,8 @@ class Replication(NodeState):
             # so they apply within a tick of the leader.  Waiting for the tick
             # lets the next AppendEntries carry it instead, under load.
             self._commit_news = False
-            last = self.log.last_index
             for peer, pr in self.progress.items():
-                if (pr.mode is Mode.REPLICATE and pr.next > last and not pr.inflight
+                if (pr.mode is Mode.REPLICATE and pr.next > self._horizon(peer, pr) and not pr.inflight
                         and pr.commit_sent < min(self.commit_index, pr.match)):
                     self._tell_commit(peer, pr)
         self.heartbeat_elapsed += 1
@@ -98,6 +105,8 @@ class Replication(NodeState):
             return
         self._set_commit(candidate)
         self._commit_news = True
+        if self.config.learners:
+            self._broadcast_due = True  # the learners' share: what has just been committed
         self._hand_over_if_removed(voters)
 
     def _send_append(self, peer: int, heartbeat: bool = False) -> None:
@@ -105,7 +114,7 @@ class Replication(NodeState):
         if pr.mode is Mode.SNAPSHOT or pr.next <= self.log.snapshot_index:
             self._send_snapshot_chunk(peer, pr, resend=heartbeat)
             return
-        last = self.log.last_index
+        last = self._horizon(peer, pr)
         if pr.mode is Mode.PROBE and pr.paused and not heartbeat:
             return
         if pr.mode is Mode.REPLICATE and len(pr.inflight) >= self.settings.max_inflight and not heartbeat:
@@ -131,6 +140,14 @@ class Replication(NodeState):
             pr.inflight.append(entries[-1].index)
         if pr.mode is Mode.REPLICATE and pr.next <= last and len(pr.inflight) < self.settings.max_inflight:
             self._send_append(peer)
+
+    def _horizon(self, peer: int, pr: Progress) -> int:
+        """The last index `peer` may be sent: the whole log for a voter, the
+        committed log for a learner -- or what it was sent already (a voter
+        just demoted keeps what it has; nothing is taken back)."""
+        if peer in self.config.learners:
+            return max(self.commit_index, pr.next - 1)
+        return self.log.last_index
 
     def _tell_commit(self, peer: int, pr: Progress) -> None:
         """A bare heartbeat at what the follower surely has, carrying the
@@ -169,7 +186,7 @@ class Replication(NodeState):
             if pr.mode is Mode.SNAPSHOT:
                 return
             self._transfer_if_caught_up(sender)
-            if pr.next <= self.log.last_index:
+            if pr.next <= self._horizon(sender, pr):
                 self._send_append(sender)
             elif pr.commit_sent < min(self.commit_index, pr.match):
                 self._commit_news = True  # it answered after the commit moved: tell it at the next tick

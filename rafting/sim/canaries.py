@@ -146,6 +146,22 @@ class IgnoreLostTail(RaftNode):
         return False
 
 
+class SyncSkippingVoter(RaftNode):
+    """Writes its log without fsync although it votes (Ready.sync is only
+    for learners): what it acknowledged may vanish in a power cut."""
+
+    def ready(self) -> Ready:
+        return replace(super().ready(), sync=False)
+
+
+class LearnerSentUncommitted(RaftNode):
+    """Streams a learner the whole log, uncommitted entries too, which the
+    learner writes without fsync -- harmless only while it stays a learner."""
+
+    def _horizon(self, peer: int, pr: Any) -> int:
+        return self.log.last_index
+
+
 CANARIES: dict[str, type[RaftNode]] = {
     "vote_without_log_check": VoteWithoutLogCheck,
     "commit_previous_term_by_counting": CommitPreviousTermByCounting,
@@ -156,6 +172,8 @@ CANARIES: dict[str, type[RaftNode]] = {
     "snapshot_forgets_config": SnapshotForgetsConfig,
     "vote_despite_lost_tail": VoteDespiteLostTail,
     "ignore_lost_tail": IgnoreLostTail,
+    "sync_skipping_voter": SyncSkippingVoter,
+    "learner_sent_uncommitted": LearnerSentUncommitted,
 }
 
 

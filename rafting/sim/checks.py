@@ -17,7 +17,11 @@ run after every single step:
   an index only if its entry there is the leader's.
 - Durability: the persisted term never goes back, a persisted vote is never
   changed within its term, a vote is persisted before it is granted, and an
-  entry is durable on a node before that node applies it.
+  entry is durable on a node before that node applies it -- or, on a
+  learner, which writes its log without fsync (Ready.sync), written and
+  committed.  Only a node that is no voter skips the sync.
+- Learners: a leader sends a learner committed entries only (so a learner's
+  unsynced log holds nothing a quorum depends on).
 - Membership (§6): a node's configuration is the latest one in its log (or
   its snapshot's), and a snapshot records the configuration committed as of
   its index.
@@ -27,7 +31,7 @@ from __future__ import annotations
 
 import bisect
 
-from rafting.raft import AppendEntriesResponse, ClusterConfig, EntryKind, RequestVoteResponse
+from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, EntryKind, RequestVoteResponse
 from rafting.raft.codec import decode_config_bytes
 
 
@@ -49,6 +53,7 @@ class Checker:
         self._commit: dict[tuple[int, int], int] = {}  # (node, incarnation) -> commit index
         self._was_leader: dict[int, int] = {}  # node -> term it last led
         self.elections = 0
+        self.learner_writes: dict[int, set[tuple[int, int]]] = {}  # node -> (index, term) written unsynced
 
     def fail(self, what: str) -> None:
         raise Violation(f"seed {self.world.seed}, tick {self.world.now}: {what}")
@@ -75,8 +80,19 @@ class Checker:
                 self.fail(f"log matching: node {node.id} holds ({entry.index}, {entry.term}) "
                           f"as {here}, another log as {seen}")
 
+    def wrote_unsynced(self, node, entries) -> None:
+        """A Ready with `sync` False was persisted: only a non-voter may."""
+        if node.raft.id in node.raft.config.voters:
+            self.fail(f"node {node.id}, a voter, writes entries {entries[0].index}..{entries[-1].index} "
+                      f"without syncing them")
+        self.learner_writes.setdefault(node.id, set()).update((e.index, e.term) for e in entries)
+
     def applying(self, node, entry) -> None:
-        if not node.disk.holds(entry):
+        if node.disk.holds(entry):
+            return
+        written_as_learner = ((entry.index, entry.term) in self.learner_writes.get(node.id, ())
+                              and node.disk.term_at(entry.index) == entry.term)
+        if not written_as_learner or node.raft.commit_index < entry.index:
             self.fail(f"node {node.id} applies entry {entry.index} before it is durable")
 
     def applied(self, node, entry) -> None:
@@ -104,6 +120,10 @@ class Checker:
                       f"{old.voted_for} -> {hs.voted_for}")
 
     def sending(self, node, dst, msg) -> None:
+        if isinstance(msg, AppendEntries) and msg.entries and dst in node.raft.config.learners:
+            if msg.entries[-1].index > node.raft.commit_index:
+                self.fail(f"leader {node.id} sends learner {dst} entry {msg.entries[-1].index}, "
+                          f"past its commit index {node.raft.commit_index}")
         if isinstance(msg, AppendEntriesResponse) and msg.success:
             # An acknowledgement promises that our log matches the leader's up to match_index.
             leader = self.world.nodes.get(dst)

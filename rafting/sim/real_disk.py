@@ -70,6 +70,10 @@ class RealDisk:
         self.store.sync()
         self._synced = len(self.store.entries)
 
+    def term_at(self, index: int) -> int | None:
+        pos = index - self.snapshot_index - 1
+        return self.entries[pos].term if 0 <= pos < len(self.entries) else None
+
     def holds(self, entry: Entry) -> bool:
         if entry.index <= self.snapshot_index:
             return True

@@ -316,7 +316,10 @@ class _CheckedDisk:
         persist_ready(self, ready)
         if self.crash_chance and self.world.rng.random() < self.crash_chance:
             raise _Crash
-        self.node.disk.sync()
+        if ready.sync:
+            self.node.disk.sync()
+        elif ready.entries:
+            self.world.checker.wrote_unsynced(self.node, ready.entries)
 
 
 class _Link:

@@ -261,7 +261,7 @@ class _Link:
 
 class _Applier:
     """A node's StateMachine: the list of what it applied -- durable entries
-    only, in order, each once."""
+    only (on a learner, which does not sync: written ones), in order, each once."""
 
     def __init__(self, net: Network, node_id: int) -> None:
         self.net, self.id = net, node_id
@@ -269,7 +269,8 @@ class _Applier:
     def apply(self, entries: Sequence[Entry]) -> None:
         applied, storage = self.net.applied[self.id], self.net.storage[self.id]
         for entry in entries:
-            assert storage.holds(entry), f"node {self.id} applies {entry} before it is durable"
+            written = storage.term_at(entry.index) == entry.term and not self.net.nodes[self.id].is_voter
+            assert storage.holds(entry) or written, f"node {self.id} applies {entry} before it is durable"
             expected = applied[-1].index + 1 if applied else 1
             assert entry.index == expected, f"node {self.id} applies {entry.index}, expected {expected}"
             applied.append(entry)

@@ -5,8 +5,10 @@ voting members") so a new server catches up before it counts; here, too,
 its acknowledgements count from its promotion entry on, which it persisted
 -- with its whole log -- as a voter."""
 
-from rafting.raft import ClusterConfig
-from tests.raft.harness import Network
+import dataclasses
+
+from rafting.raft import AppendEntries, ClusterConfig
+from tests.raft.harness import SETTINGS, Network
 
 FOUR_AND_A_LEARNER = ClusterConfig(frozenset({1, 2, 3, 4}), frozenset({5}))
 
@@ -27,12 +29,10 @@ def test_a_learner_persists_without_sync_until_it_is_a_voter():
     assert promoted and all(rd.sync for rd in promoted)  # the one carrying its promotion, and after
 
 
-def test_a_promoted_learners_earlier_acknowledgements_do_not_commit():
-    """Voters {1,2,3,4} (a quorum of 3), learner 5.  Entry x reaches 1, 2
-    and 5 only: not committed.  Once 5 is promoted (a quorum of 3 of 5), its
-    learner-era acknowledgement of x would make 1, 2, 5 a quorum at once --
-    but 5 may lose x in a power cut and then vote with 3 and 4 for a leader
-    without it.  So x waits until 5 acknowledged its promotion."""
+def test_a_learner_is_sent_committed_entries_only():
+    """One AppendEntries per commit -- entries and commit index together --
+    instead of an append now and a commit notice later; and a learner's
+    unsynced log never holds an entry that a quorum might depend on."""
     net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER)
     leader = net.elect(1)
     net.isolate(3)
@@ -40,11 +40,41 @@ def test_a_promoted_learners_earlier_acknowledgements_do_not_commit():
     x = leader.propose(b"x")
     net.flush()
     net.deliver_all()
-    assert leader.progress[2].match == leader.progress[5].match == x
-    assert leader.commit_index < x
+    assert leader.progress[2].match == x and leader.commit_index < x  # 2 of 4: not committed
+    assert leader.progress[5].match < x and net.nodes[5].log.last_index < x
+    net.heal()
+    for _ in range(4):  # heartbeats until 3 and 4 have caught up
+        net.heartbeat(1)
+        net.deliver_all()
+    assert leader.commit_index >= x
+    assert net.nodes[5].log.last_index >= x and net.nodes[5].commit_index >= x
+    to_learner = [e.msg for e in net.sent if e.dst == 5 and isinstance(e.msg, AppendEntries) and e.msg.entries]
+    assert to_learner and all(m.entries[-1].index <= m.leader_commit for m in to_learner)
+
+
+def test_a_promoted_learners_earlier_acknowledgements_do_not_commit():
+    """Voters {1,2,3,4} (a quorum of 3), learner 5, one entry per message.
+    Entry x reaches 1 and 2 only: not committed.  The leader promotes 5
+    (a quorum of 3 of 5) and sends it x, then the promotion entry.  5 writes
+    x still as a learner -- without fsync -- and acknowledges it; counted,
+    that would make 1, 2, 5 a quorum for x at once, though 5 may lose x in a
+    power cut and then vote with 3 and 4 for a leader without it.  So 5
+    counts only from its promotion entry on, which it syncs with all before."""
+    net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER,
+                  settings=dataclasses.replace(SETTINGS, max_entries_per_message=1))
+    leader = net.elect(1)
+    net.isolate(3)
+    net.isolate(4)
+    x = leader.propose(b"x")
+    net.flush()
+    net.deliver_all()
+    assert leader.progress[2].match == x and leader.commit_index < x
     promotion = leader.promote(5)
-    net.flush()  # the leader has persisted the promotion; nothing delivered yet
-    assert 5 in leader.config.voters
+    net.flush()
+    net.deliver(lambda e: e.dst == 5 and isinstance(e.msg, AppendEntries) and x in [m.index for m in e.msg.entries])
+    net.flush()
+    net.deliver(lambda e: e.src == 5)  # 5's acknowledgement of x, written unsynced
+    assert 5 in leader.config.voters and leader.progress[5].match >= x
     assert leader.commit_index < x, "a learner's unsynced acknowledgement counted towards commit"
     net.deliver_all()  # 2 and 5 acknowledge the promotion entry
     assert leader.commit_index >= promotion > x
