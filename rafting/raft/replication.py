@@ -10,10 +10,11 @@ majority of voters -- only an entry of its own term, by counting (Figure 8)
 -- and counts itself only once its own disk holds the entry.  Heartbeats go
 every `heartbeat_ticks`; a heartbeat also notices lost messages.
 
-A learner is sent committed entries only (`_horizon`): it counts towards
-no quorum, so an uncommitted entry is of no use to it, and one
-AppendEntries per commit -- entries and commit index together -- replaces
-an append now and a commit notice later: half the messages of a large
+A learner is sent committed entries only (`_horizon`), at the leader's
+next tick after they commit: it counts towards no quorum, so an
+uncommitted entry is of no use to it, and one AppendEntries per commit --
+entries and commit index together -- replaces an append now and a commit
+notice later: half the messages of a large
 swarm, whose leader spends most of its time on its followers' sockets.  A
 learner's log is thus always a prefix of the committed log; it never has
 a suffix to truncate.
@@ -35,12 +36,20 @@ class Replication(NodeState):
     def _tick_leader(self) -> None:
         if self._commit_news:
             # Tell followers with nothing else coming that the commit moved,
-            # so they apply within a tick of the leader.  Waiting for the tick
-            # lets the next AppendEntries carry it instead, under load.
+            # so they apply within a tick of the leader, and send learners
+            # what was committed.  Waiting for the tick lets the next
+            # AppendEntries carry it instead, under load -- and keeps the
+            # leader's own apply, which ends a proposal's commit latency,
+            # ahead of a hundred learners' sockets.
             self._commit_news = False
+            learners = self.config.learners
             for peer, pr in self.progress.items():
-                if (pr.mode is Mode.REPLICATE and pr.next > self._horizon(peer, pr) and not pr.inflight
-                        and pr.commit_sent < min(self.commit_index, pr.match)):
+                if pr.mode is not Mode.REPLICATE:
+                    continue
+                if pr.next <= self._horizon(peer, pr):
+                    if peer in learners:
+                        self._send_append(peer)
+                elif not pr.inflight and pr.commit_sent < min(self.commit_index, pr.match):
                     self._tell_commit(peer, pr)
         self.heartbeat_elapsed += 1
         self.election_elapsed += 1
@@ -104,9 +113,7 @@ class Replication(NodeState):
         if self.log.term_at(candidate) != self.term:
             return
         self._set_commit(candidate)
-        self._commit_news = True
-        if self.config.learners:
-            self._broadcast_due = True  # the learners' share: what has just been committed
+        self._commit_news = True  # at the next tick, the learners get what was committed
         self._hand_over_if_removed(voters)
 
     def _send_append(self, peer: int, heartbeat: bool = False) -> None:
