@@ -46,6 +46,7 @@ log = logging.getLogger(__name__)
 
 LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
 LEARNER_NICE = 19  # how much lower a learner's CPU priority is (see _set_priority)
+AUTOGROUP = Path("/proc/self/autogroup")  # Linux's per-session CPU share (see set_session_nice)
 LATE_TICKS = 2  # how far a late loop turn may move a node's election (or check-quorum) timer
 EXIT_STORAGE_FAILED = 4  # a write or fsync failed: the node stops rather than carrying on
 EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
@@ -212,6 +213,8 @@ class AgentNode:
             self._nice = want
         except OSError as exc:
             log.warning("cannot change this node's CPU priority to nice %d: %s", want, exc)
+            return
+        set_session_nice(want)
 
     def _leave_formation(self, peer: int) -> None:
         """leave_on_failure: a follower found silent leaves the formation."""
@@ -236,3 +239,25 @@ class AgentNode:
             log.error("closing storage: %s", exc)
         self.machine.close()
         self.telemetry.close()
+
+
+def set_session_nice(nice: int) -> None:
+    """Give this node's session the CPU priority `nice`, as far as Linux's
+    autogroup scheduling goes (/proc/sys/kernel/sched_autogroup_enabled, on
+    by default in most distributions): the scheduler shares the CPU between
+    sessions first, and a process's own nice weighs only against the other
+    processes of its session.  Every node the supervisor starts leads a
+    session of its own (cluster/launch.py, cluster/zygote.py), so a
+    learner's nice alone changed nothing: 95 learners each weighed as much
+    as a voter.  Only a session leader does this -- a node started by hand
+    from a shell would otherwise lower the whole shell's priority.  Without
+    autogroup (no file) there is nothing to do; a refusal (raising the
+    priority back needs CAP_SYS_NICE or RLIMIT_NICE) is logged."""
+    if os.getsid(0) != os.getpid():
+        return
+    try:
+        AUTOGROUP.write_text(f"{nice}\n")
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        log.warning("cannot change this node's session CPU priority to nice %d: %s", nice, exc)
