@@ -18,6 +18,7 @@ step; for files changed by anyone else, load the run again.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -41,8 +42,9 @@ class NodeView:
     sequence: list[int] = field(default_factory=list)  # frames in file order, a frame's rows counted once
     unreadable: int = 0
 
-    @property
+    @functools.cached_property
     def last_frame(self) -> int | None:
+        """(Read once: merging a hundred nodes' views asks it millions of times.)"""
         return max(self.frames) if self.frames else None
 
     @classmethod

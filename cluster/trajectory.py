@@ -73,7 +73,9 @@ def merged(views: dict[int, "NodeView"]) -> Trajectory:
 def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -> list[dict]:
     theirs = view.frames[frame]
     out = []
-    for agent in sorted(set(rows) | set(theirs)):
+    # A learner writes its own agent's row alone: that row is all there is to compare.
+    agents = (other,) if len(theirs) == 1 and other in theirs else sorted(set(rows) | set(theirs))
+    for agent in agents:
         mine, yours = rows.get(agent), theirs.get(agent)
         if mine == yours:
             continue
