@@ -170,10 +170,13 @@ def cmd_down(args) -> int:
         return 1 if problems else 0
     busy = [p for p in (settings.cluster.base_port + n for n in run.node_ids())
             if not port_free(settings.cluster.host, p)]
+    finishing = sup is not None and alive(sup)  # past the deadline: not down yet, so not a success
     print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped" + report_note
           + (f"; removed {', '.join(p.name for p in stale)}" if stale else "")
-          + (f"; ports still busy: {busy}" if busy else ""))
-    return 1 if busy else 0
+          + (f"; ports still busy: {busy}" if busy else "")
+          + (f"; the supervisor (pid {sup}) is still running, writing the report: "
+             f"it exits when done (`kill {sup}` to stop it)" if finishing else ""))
+    return 1 if busy or finishing else 0
 
 
 def cmd_chaos(args) -> int:
