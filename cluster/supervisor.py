@@ -1,10 +1,10 @@
 """The supervisor: starts the agent processes, watches them, and injects faults.
 
 It runs in the foreground of `rafting-cluster up` / `run` (or detached). One
-asyncio loop polls every node's status over the admin protocol, notices every
-process exit (its own kills and anybody's `kill -9`) and records it, carries
-out a scenario's schedule when the committed frame reaches each action's
-frame, and answers the other shells' verbs on a UNIX socket in the run
+asyncio loop polls the nodes' status over the admin protocol (the leader about
+once a frame, the others in turn), notices every process exit (its own kills
+and anybody's `kill -9`) and records it, carries out a scenario's schedule
+when the committed frame reaches each action's frame, and answers the other shells' verbs on a UNIX socket in the run
 directory (`control.sock`: one JSON request per line, one JSON answer).
 
 Faults are injected from outside, as a user would: signals to processes,
@@ -43,10 +43,9 @@ from cluster.membership import Membership
 from cluster.process import send_signal
 from cluster.rundir import RunDir
 from cluster.voters import VoterKeeper
-from cluster.watch import POLL_S, NodeProc, Watch
+from cluster.watch import TICK_S, NodeProc, Watch
 from cluster.zygote import Zygote
 from rafting.aio import wait_set
-from rafting.net import NetError, admin_request
 from rafting.records import EventLog
 from rafting.settings import Settings
 
@@ -82,6 +81,10 @@ class Supervisor(Watch, Faults, Membership):
         self._tasks: set[asyncio.Task] = set()
         self._last_line = 0.0
         self._round = 0
+        self._others_at, self._others_owed, self._others_next = 0.0, 0.0, 0
+        self._wake = asyncio.Event()  # a new status, an exit, a stop: the main loop looks at once
+        self._fresh = False
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.keeper = VoterKeeper(settings.cluster.voters)
         self.zygote: Zygote | None = None
         # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
@@ -98,7 +101,7 @@ class Supervisor(Watch, Faults, Membership):
             check_ports(s.host, [s.base_port + i for i in range(s.agents)])
         self.run_dir.supervisor_pid_file.write_text(f"{os.getpid()}\n")
         server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
-        loop = asyncio.get_running_loop()
+        loop = self._loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self._on_signal, sig)
         log.info("supervisor pid %d: starting %d agents on %s:%d.. in %s", os.getpid(), s.agents, s.host,
@@ -124,13 +127,32 @@ class Supervisor(Watch, Faults, Membership):
 
     def _on_signal(self, sig: int) -> None:
         self.signalled = sig
+        self._stop()
+
+    def _stop(self) -> None:
         self.stop_requested.set()
+        self._wake.set()
+
+    def _exit_reported(self) -> None:
+        """The zygote's reader thread saw a node exit (or the zygote itself):
+        wake the main loop, from that thread."""
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self._wake.set)
 
     async def _main_loop(self) -> None:
+        """Woken by a poll round, an exit the zygote reports, a stop, or
+        every TICK_S (cluster/watch.py)."""
+        poller = self._spawn(self._poller())
         while not self.stop_requested.is_set():
-            await self._poll()
+            self._wake.clear()
+            if poller.done():
+                poller.result()  # it failed: say why, and stop
+                raise RuntimeError("the poller stopped")
             self._notice_exits()
-            self.keeper.step(self)
+            if self._fresh:  # the leader's status is new: the voting set may need a change
+                self._fresh = False
+                self.keeper.step(self)
             self._run_schedule()
             self._print_status()
             if self.frames and self.frame >= self.frames:
@@ -139,18 +161,13 @@ class Supervisor(Watch, Faults, Membership):
                 break
             if self.duration and time.monotonic() - self.started >= self.duration:
                 break
-            await wait_set(self.stop_requested, POLL_S)
+            await wait_set(self._wake, TICK_S)
 
     async def _stop_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
         leader = self.nodes.get(self.last_leader) if self.last_leader is not None else None
-        if leader is not None and leader.running and not leader.status:
-            try:  # its last word holds the run's commit latency; a busy leader may have missed the last poll
-                leader.status = await admin_request(self._addr(leader.id), self.settings.cluster.cluster_id,
-                                                    self.token, {"op": "status"}, timeout=2.0)
-            except (NetError, OSError) as exc:
-                log.warning("leader %d gave no last status: %s", leader.id, exc)
+        await self._last_words()  # the leader's holds the run's commit latency
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
             if node.status:
                 (self.run_dir.node_dir(node.id) / "status.json").write_text(json.dumps(node.status, indent=1))
@@ -206,7 +223,7 @@ class Supervisor(Watch, Faults, Membership):
         if self.zygote is None and self.use_zygote:
             self.use_zygote = False  # try once
             try:
-                self.zygote = Zygote(self.run_dir.path)
+                self.zygote = Zygote(self.run_dir.path, on_exit=self._exit_reported)
             except OSError as exc:
                 log.warning("cannot start the zygote (%s); starting nodes as subprocesses", exc)
         return self.zygote
@@ -256,7 +273,7 @@ class Supervisor(Watch, Faults, Membership):
     def _control(self, request: dict) -> dict:
         verb = request.get("verb")
         if verb == "down":
-            self.stop_requested.set()
+            self._stop()
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,

@@ -39,6 +39,11 @@ RETRY_S = 2.0
 """How long a change we asked for may take to show in the leader's status
 before the keeper plans again."""
 
+STEP_S = 0.2
+"""The keeper looks at the membership at most this often (a View of a
+hundred members is no work to do fifty times a second; GRACE_S is counted
+in seconds)."""
+
 
 @dataclass(frozen=True)
 class Change:
@@ -98,7 +103,9 @@ class VoterKeeper:
     grace: float = GRACE_S
     down_since: dict[int, float] = field(default_factory=dict)
     joining: set[int] = field(default_factory=set)  # the supervisor's join decides for these
+    every: float = STEP_S
     _asked: tuple[Change, float] | None = None
+    _stepped: float | None = None  # when step last looked
 
     def size(self, view: View) -> int:
         return target_size(self.voters_setting, len(view.voters | view.learners))
@@ -132,7 +139,12 @@ class VoterKeeper:
                     joining=frozenset(self.joining))
 
     def step(self, sup) -> None:
-        """Called once per supervisor round, after the poll."""
+        """Called when a poll round has brought the leader's status (it looks
+        at most every `every` seconds)."""
+        now = time.monotonic()
+        if self._stepped is not None and now - self._stepped < self.every:
+            return
+        self._stepped = now
         view = self.view(sup)
         if view is None:
             return

@@ -17,6 +17,12 @@ second of the zygote.  The zygote reaps its children and reports each exit
 status (negative: killed by that signal), which `ForkedProc.poll()` returns
 like `subprocess.Popen.poll()`.
 
+The supervisor learns of an exit without asking: a reader thread takes the
+zygote's messages as they come, so `poll()` is a dictionary lookup (no lock,
+no system call -- the supervisor asks it of a hundred nodes several times a
+second), and an `on_exit` callback lets the supervisor's loop wake at once.
+The zygote's own death shows as the end of its output.
+
 The supervisor falls back to plain `subprocess` starts when the zygote cannot
 be started (see `Launcher`).
 """
@@ -34,6 +40,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 log = logging.getLogger(__name__)
 
@@ -164,14 +171,18 @@ class ForkedProc:
 
 
 class Zygote:
-    def __init__(self, run_path: Path) -> None:
+    def __init__(self, run_path: Path, on_exit: Callable[[], None] | None = None) -> None:
+        """`on_exit` is called (in the reader thread) after each exit is
+        recorded, and when the zygote itself is gone."""
         env = dict(os.environ)
         # A forked node keeps the zygote's command line (/proc/<pid>/cmdline), so
         # it names the run: cluster/pids.py knows the run's nodes by it.
         self.proc = subprocess.Popen([sys.executable, "-m", "cluster.zygote", str(os.getpid()), str(run_path)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                      start_new_session=True)
-        self._exits: dict[int, int] = {}
+        self._exits: dict[int, int] = {}  # written by the reader thread only; read without the lock
+        self._gone = False  # the reader saw the end of the zygote's output: it has exited
+        self._on_exit = on_exit
         self._pids: list[int] = []
         self._cond = threading.Condition()
         self._reader = threading.Thread(target=self._read, name="zygote reader", daemon=True)
@@ -193,13 +204,25 @@ class Zygote:
                 elif "exit" in message:
                     self._exits[message["exit"]] = message["code"]
                 self._cond.notify_all()
+            if "exit" in message:
+                self._tell()
         with self._cond:
+            self._gone = True
             self._cond.notify_all()
+        self._tell()
+
+    def _tell(self) -> None:
+        if self._on_exit is not None:
+            try:
+                self._on_exit()
+            except Exception:  # noqa: BLE001 - e.g. the supervisor's loop already closed
+                log.debug("on_exit callback failed", exc_info=True)
 
     def exit_code(self, pid: int) -> int | None:
-        with self._cond:
-            code = self._exits.get(pid)
-        if code is None and self.proc.poll() is not None:
+        """The exit status of child `pid`, None while it runs.  A lookup in
+        what the reader thread recorded: one dict read, atomic under the GIL."""
+        code = self._exits.get(pid)
+        if code is None and self._gone:
             # The zygote is gone: its children stop on their own; we can only ask the kernel.
             try:
                 os.kill(pid, 0)
@@ -212,10 +235,10 @@ class Zygote:
             self._pids.clear()
             self.proc.stdin.write((json.dumps({"argv": argv, "log": str(log_path)}) + "\n").encode())
             self.proc.stdin.flush()
-            if not self._cond.wait_for(lambda: self._pids or self.proc.poll() is not None, timeout):
+            if not self._cond.wait_for(lambda: self._pids or self._gone, timeout):
                 raise OSError("the zygote did not answer")
             if not self._pids:
-                raise OSError(f"the zygote exited (status {self.proc.returncode})")
+                raise OSError(f"the zygote exited (status {self.proc.poll()})")
             return ForkedProc(self, self._pids.pop(0))
 
     def close(self) -> None:
