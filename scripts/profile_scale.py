@@ -7,7 +7,9 @@ the CPU and memory every node spends -- the figures issue 8 is judged by.
 It runs `python -m cluster.cli up` in a fresh run directory on free loopback
 ports, samples every node's /proc (CPU seconds, RSS) while it runs, and prints
 one JSON object.  CPU per frame per node is measured between the first
-committed frame and the last sample, so start-up is not counted in it.
+committed frame and the last sample, so start-up is not counted in it; so is
+the supervisor's per frame (its cpu_s_supervisor also counts the start-up and
+the report it writes at the end, which merges every node's files).
 `--burn` keeps one other process spinning on a core (killed by pid at the
 end); `--py-spy` records the stacks of one process (py-spy's raw format) for 20 s once
 frames flow.  The machine may be shared: the load average and the share of
@@ -123,6 +125,8 @@ def main() -> int:
     last_cpu: dict[int, float] = {}
     spy = None
     sup_cpu = 0.0
+    sup_at_first = sup_last = None  # the supervisor's CPU at the first frame and the last sample in the run
+    t_first = t_last = 0.0
     timed_out = False
     try:
         while sup.poll() is None:
@@ -143,8 +147,10 @@ def main() -> int:
                 if first_frame_s is None:
                     first_frame_s = time.monotonic() - began
                     at_first, first_sample_frame = dict(cpu), frame
+                    sup_at_first, t_first = sup_cpu, time.monotonic()
                 if frame < args.frames:
                     last_cpu, last_sample_frame = dict(cpu), frame
+                    sup_last, t_last = sup_cpu, time.monotonic()
                 if args.py_spy and spy is None and frame >= 20:
                     spy = start_py_spy(args.py_spy, run, sup.pid, out)
             time.sleep(0.2)
@@ -184,7 +190,11 @@ def main() -> int:
         "cpu_ms_per_frame_leader_max": (1000 * max(steady.values()) / frames_between)
         if steady and frames_between > 0 else None,
         "cpu_s_nodes_total": round(sum(cpu.values()), 2),
-        "cpu_s_supervisor": round(sup_cpu, 2),
+        "cpu_s_supervisor": round(sup_cpu, 2),  # start-up and the report (merging every node's files) included
+        "cpu_ms_per_frame_supervisor": (1000 * (sup_last - sup_at_first) / frames_between)
+        if sup_last is not None and sup_at_first is not None and frames_between > 0 else None,
+        "cpu_cores_supervisor_while_framing": round((sup_last - sup_at_first) / (t_last - t_first), 3)
+        if sup_last is not None and sup_at_first is not None and t_last > t_first else None,
         "rss_mib_per_node": {"median": _median(list(rss.values())), "max": max(rss.values(), default=None)},
         "wall_s": round(wall, 1),
         "machine": {"cores": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
