@@ -72,14 +72,19 @@ def merged(views: dict[int, "NodeView"]) -> Trajectory:
 
 def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -> list[dict]:
     theirs = view.frames[frame]
+    at_end = frame == view.last_frame
+    alone = set(theirs) == {other}
     out = []
-    for agent in sorted(set(rows) | set(theirs)):
+    # A learner's frame holds its own agent alone: the other agents' rows are
+    # not missing there, so only its own is compared (a hundred learners'
+    # files are merged agent by agent otherwise: minutes of CPU at 100 agents).
+    for agent in sorted(theirs) if alone else sorted(set(rows) | set(theirs)):
         mine, yours = rows.get(agent), theirs.get(agent)
         if mine == yours:
             continue
-        if yours is None and frame == view.last_frame:
+        if yours is None and at_end:
             continue  # that node's file ends in the middle of this frame (killed while writing)
-        if yours is None and set(theirs) == {other}:
+        if yours is None and alone:
             continue  # a learner writes its own agent's row alone
         what = ("agent missing" if yours is None or mine is None else
                 "differs in " + ", ".join(f for f, a, b in zip(VALUE_FIELDS, mine.values, yours.values) if a != b))
