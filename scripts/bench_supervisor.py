@@ -57,10 +57,12 @@ async def serve(agents: int, voters: int, base_port: int, counts_file: Path) -> 
 
     began = time.monotonic()
     counts = [0] * agents
+    dials = [0] * agents
 
     def handler(node: int):
         async def accept(reader, writer):
             conn = Connection(reader, writer)
+            dials[node] += 1
             try:
                 await server_handshake(conn, cluster_id=CLUSTER_ID, token=TOKEN, node_id=node, admin_allowed=True)
                 conn.authenticated()
@@ -83,7 +85,7 @@ async def serve(agents: int, voters: int, base_port: int, counts_file: Path) -> 
     await stop.wait()
     for s in servers:
         s.close()
-    counts_file.write_text(json.dumps({"counts": counts, "seconds": time.monotonic() - began}))
+    counts_file.write_text(json.dumps({"counts": counts, "dials": dials, "seconds": time.monotonic() - began}))
 
 
 # --- the supervisor (this process) ------------------------------------------------------------
@@ -157,6 +159,7 @@ def main() -> int:
         "supervisor_cores": round(result["cpu_s"] / wall, 4),
         "leader_requests_per_s": round(counts[0] / wall, 1),
         "other_requests_per_s": round(sum(counts[1:]) / wall, 1),
+        "dials": sum(seen["dials"]),  # connections the supervisor opened (one per node is the least)
         "loadavg": os.getloadavg()[0],
         "pythonpath": os.environ.get("PYTHONPATH", ""),
     }, indent=1))

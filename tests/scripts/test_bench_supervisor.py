@@ -22,5 +22,5 @@ def test_bench_supervisor_watches_stand_ins_and_reports_its_cost():
     out = json.loads(done.stdout)
     assert out["leader_seen"] == 0 and out["frame_seen"] > 0
     assert out["leader_requests_per_s"] > 0 and out["cpu_s"] > 0
-    for key in ("supervisor_cores", "other_requests_per_s", "loadavg", "wall_s"):
+    for key in ("supervisor_cores", "other_requests_per_s", "dials", "loadavg", "wall_s"):
         assert key in out
