@@ -15,7 +15,7 @@ One definition read by the CLI, the scenario loader, the node and snapshots.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from rafting.formation.graph import GRAPHS, lambda_max, max_stable_gain
@@ -99,7 +99,11 @@ class FormationSettings:
                 )
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
+        """The fields in their order (snapshots pack this dict: the order is
+        part of their bytes).  Not `dataclasses.asdict`, whose deep copy was
+        a tenth of a learner's work per frame (every digest packs a snapshot);
+        every field is a scalar but the centre."""
+        d = {name: getattr(self, name) for name in _FIELD_NAMES}
         d["center"] = list(self.center)
         return d
 
@@ -111,6 +115,9 @@ class FormationSettings:
         if unknown:
             raise ValueError(f"unknown formation setting(s): {', '.join(map(str, unknown))}")
         return cls(**dict(data))
+
+
+_FIELD_NAMES = tuple(f.name for f in fields(FormationSettings))
 
 
 def _is_real(value: object) -> bool:

@@ -15,8 +15,8 @@ bytes that are not a command at all — is ignored, leaves the state as it
 was, and is reported in the returned Outcome: a node must never crash on
 an entry it has already committed.
 
-The controller side (`control_inputs`, `agent_input`, `next_*_command`)
-reads only this committed state.
+The controller side (control.py: `goals`, `control_inputs`, `agent_input`,
+`next_*_command`, `rows`) reads only this committed state.
 """
 
 from __future__ import annotations
@@ -28,9 +28,8 @@ from typing import Any, Callable
 import numpy as np
 
 from rafting.formation import commands as cmds
-from rafting.formation import laws, wire
-from rafting.formation.graph import laplacian
-from rafting.formation.polygon import vertices
+from rafting.formation import wire
+from rafting.formation.control import Controller
 from rafting.formation.settings import FormationSettings
 
 _SNAPSHOT_VERSION = 1
@@ -52,7 +51,7 @@ class Outcome:
         return self.applied
 
 
-class Swarm:
+class Swarm(Controller):
     def __init__(self, settings: FormationSettings | None = None) -> None:
         settings = settings or FormationSettings()
         settings.validate()
@@ -64,6 +63,7 @@ class Swarm:
         self._positions = np.zeros((0, 2), dtype=np.float64)
         self._formation: tuple[int, ...] = ()
         self._pending: dict[int, np.ndarray] = {}
+        self._digest: str | None = None  # of this state, once asked for (see digest)
         self._handlers: dict[type, Callable[[Any], Outcome]] = {
             cmds.Init: self._init,
             cmds.Step: self._step,
@@ -131,9 +131,13 @@ class Swarm:
             return Outcome("invalid", False, str(exc))
         kind = cmds.tag(cmd)
         try:
-            return self._handlers[type(cmd)](cmd)
+            outcome = self._handlers[type(cmd)](cmd)
         except Exception as exc:  # a bug, not bad input; handlers assign state last
+            self._digest = None  # (a bug may have assigned some of it: hash afresh)
             return Outcome(kind, False, f"internal error: {type(exc).__name__}: {exc}")
+        if outcome.applied:
+            self._digest = None  # a command that was refused left the state as it was
+        return outcome
 
     def _init(self, c: cmds.Init) -> Outcome:
         if self._initialized:
@@ -258,86 +262,11 @@ class Swarm:
         self._epoch += 1
         self._pending = {}
 
-    # ---- the controller side: reads committed state only ----------------------
-
-    def goals(self) -> np.ndarray:
-        """n×2 goal of each agent; NaN for agents outside the formation.
-
-        Goal law: the polygon's vertices. Consensus law: the polygon moved
-        onto the formation's centroid, which the law keeps fixed, i.e. the
-        point the agent converges to.
-        """
-        g = np.full_like(self._positions, np.nan)
-        idx = self._formation_rows()
-        if len(idx):
-            s = self._settings
-            star = vertices(len(idx), s.radius, s.center)
-            if s.law == "consensus":
-                star = star - star.mean(axis=0) + self._positions[idx].mean(axis=0)
-            g[idx] = star
-        return g
-
-    def errors(self) -> np.ndarray:
-        """‖x_i − g_i‖ per agent (NaN outside the formation)."""
-        return np.linalg.norm(self._positions - self.goals(), axis=1)
-
-    def control_inputs(self) -> np.ndarray:
-        """n×2 inputs u from the committed state; zero for agents outside the formation."""
-        u = np.zeros_like(self._positions)
-        idx = self._formation_rows()
-        if not len(idx):
-            return u
-        s = self._settings
-        x = self._positions[idx]
-        star = vertices(len(idx), s.radius, s.center)
-        if s.law == "goal":
-            u[idx] = laws.goal_tracking(x, star, s.k)
-        else:
-            u[idx] = laws.consensus(x, star, laplacian(s.graph, len(idx)), s.k)
-        return u
-
-    def agent_input(self, agent: int) -> np.ndarray:
-        """This agent's own u (the same bits as its row of control_inputs)."""
-        return self.control_inputs()[self._index(agent)]
-
-    def next_step_command(self) -> bytes:
-        """Leader control: the step to the next frame, computed from this state."""
-        return cmds.step_command(self._frame + 1, self._epoch, self.control_inputs())
-
-    def next_input_command(self, agent: int) -> bytes:
-        """Agent control: `agent`'s input for the next frame."""
-        return cmds.input_command(self._frame + 1, self._epoch, agent, self.agent_input(agent))
-
-    def next_close_command(self) -> bytes:
-        """Agent control: close the next frame with whatever inputs have arrived."""
-        return cmds.close_command(self._frame + 1, self._epoch)
-
-    def rows(self, only: int | None = None) -> list[tuple]:
-        """positions.csv rows for the current frame (the columns of
-        rafting/records.py's PositionRow, in its order), one per
-        agent -- or only agent `only`'s, with the same bits as its row among
-        all (the same array operations, on its slice), at the cost of one."""
-        g = self.goals()
-        agents, x = self._agents, self._positions
-        if only is not None:
-            i = self._index(only)
-            agents, x, g = (only,), x[i:i + 1], g[i:i + 1]
-        e = np.linalg.norm(x - g, axis=1)  # errors(), row by row
-        return [
-            (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei)
-            for a, xi, gi, ei in zip(agents, x.tolist(), g.tolist(), e.tolist())
-        ]
-
     def _index(self, agent: int) -> int:
         try:
             return self._agents.index(agent)
         except ValueError:
             raise KeyError(f"unknown agent {agent}") from None
-
-    def _formation_rows(self) -> list[int]:
-        # Formation and agents are both ascending, so rows come in rank order.
-        row = {a: i for i, a in enumerate(self._agents)}  # linear, not a search per agent
-        return [row[a] for a in self._formation]
 
     # ---- snapshots ------------------------------------------------------------
 
@@ -390,8 +319,12 @@ class Swarm:
             raise SnapshotError(f"corrupt swarm snapshot: {type(exc).__name__}: {exc}") from None
 
     def digest(self) -> str:
-        """Short hash of the state, for comparing nodes' views (applied.csv)."""
-        return hashlib.blake2b(self.snapshot(), digest_size=8).hexdigest()
+        """Short hash of the state, for comparing nodes' views (applied.csv):
+        of the snapshot's bytes, kept until a command changes the state (every
+        node writes one for every entry it applies)."""
+        if self._digest is None:
+            self._digest = hashlib.blake2b(self.snapshot(), digest_size=8).hexdigest()
+        return self._digest
 
     def __repr__(self) -> str:
         return (f"Swarm(frame={self._frame}, epoch={self._epoch}, agents={list(self._agents)}, "

@@ -1,0 +1,124 @@
+"""The controller side of the swarm: goals, control inputs and the commands
+that advance time, computed from the committed state only (swarm.py holds
+that state; `Swarm` is built on this mixin).
+
+Every node asks for its goals every frame (positions.csv's goal columns) and
+a leader for every agent's input.  Under the goal law the goals depend on
+the formation alone, not on the positions, so they are computed once per
+formation: the agents and the formation are tuples that every init, join,
+leave and formation change replaces, so while both are the very same
+objects the goals are the same.  Caching changes no bit: the same
+operations run on the same values, only less often.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rafting.formation import commands as cmds
+from rafting.formation import laws
+from rafting.formation.graph import laplacian
+from rafting.formation.polygon import vertices
+from rafting.formation.settings import FormationSettings
+
+
+class Controller:
+    _settings: FormationSettings
+    _frame: int
+    _epoch: int
+    _agents: tuple[int, ...]
+    _formation: tuple[int, ...]
+    _positions: np.ndarray
+    _rows_of: tuple[tuple[int, ...], tuple[int, ...], list[int]] | None = None
+    _goals_of: tuple[tuple[int, ...], tuple[int, ...], np.ndarray] | None = None
+
+    def _index(self, agent: int) -> int: ...  # swarm.py
+
+    def goals(self) -> np.ndarray:
+        """n×2 goal of each agent; NaN for agents outside the formation.
+
+        Goal law: the polygon's vertices. Consensus law: the polygon moved
+        onto the formation's centroid, which the law keeps fixed, i.e. the
+        point the agent converges to.
+        """
+        return self._goals().copy()
+
+    def _goals(self) -> np.ndarray:
+        """goals(), read-only: under the goal law the same array while the formation stays."""
+        cached = self._goals_of
+        if cached is not None and cached[0] is self._agents and cached[1] is self._formation:
+            return cached[2]
+        g = np.full_like(self._positions, np.nan)
+        idx = self._formation_rows()
+        s = self._settings
+        if len(idx):
+            star = vertices(len(idx), s.radius, s.center)
+            if s.law == "consensus":
+                star = star - star.mean(axis=0) + self._positions[idx].mean(axis=0)
+            g[idx] = star
+        g.setflags(write=False)
+        if s.law == "goal":
+            self._goals_of = (self._agents, self._formation, g)
+        return g
+
+    def errors(self) -> np.ndarray:
+        """‖x_i − g_i‖ per agent (NaN outside the formation)."""
+        return np.linalg.norm(self._positions - self._goals(), axis=1)
+
+    def control_inputs(self) -> np.ndarray:
+        """n×2 inputs u from the committed state; zero for agents outside the formation."""
+        u = np.zeros_like(self._positions)
+        idx = self._formation_rows()
+        if not len(idx):
+            return u
+        s = self._settings
+        x = self._positions[idx]
+        star = vertices(len(idx), s.radius, s.center)
+        if s.law == "goal":
+            u[idx] = laws.goal_tracking(x, star, s.k)
+        else:
+            u[idx] = laws.consensus(x, star, laplacian(s.graph, len(idx)), s.k)
+        return u
+
+    def agent_input(self, agent: int) -> np.ndarray:
+        """This agent's own u (the same bits as its row of control_inputs)."""
+        return self.control_inputs()[self._index(agent)]
+
+    def next_step_command(self) -> bytes:
+        """Leader control: the step to the next frame, computed from this state."""
+        return cmds.step_command(self._frame + 1, self._epoch, self.control_inputs())
+
+    def next_input_command(self, agent: int) -> bytes:
+        """Agent control: `agent`'s input for the next frame."""
+        return cmds.input_command(self._frame + 1, self._epoch, agent, self.agent_input(agent))
+
+    def next_close_command(self) -> bytes:
+        """Agent control: close the next frame with whatever inputs have arrived."""
+        return cmds.close_command(self._frame + 1, self._epoch)
+
+    def rows(self, only: int | None = None) -> list[tuple]:
+        """positions.csv rows for the current frame (the columns of
+        rafting/records.py's PositionRow, in its order), one per
+        agent -- or only agent `only`'s, with the same bits as its row among
+        all (the same array operations, on its slice), at the cost of one."""
+        g = self._goals()
+        agents, x = self._agents, self._positions
+        if only is not None:
+            i = self._index(only)
+            agents, x, g = (only,), x[i:i + 1], g[i:i + 1]
+        e = np.linalg.norm(x - g, axis=1)  # errors(), row by row
+        return [
+            (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei)
+            for a, xi, gi, ei in zip(agents, x.tolist(), g.tolist(), e.tolist())
+        ]
+
+    def _formation_rows(self) -> list[int]:
+        """The formation's rows among the agents', in rank order (formation
+        and agents are both ascending); computed once per formation."""
+        cached = self._rows_of
+        if cached is not None and cached[0] is self._agents and cached[1] is self._formation:
+            return cached[2]
+        row = {a: i for i, a in enumerate(self._agents)}  # linear, not a search per agent
+        rows = [row[a] for a in self._formation]
+        self._rows_of = (self._agents, self._formation, rows)
+        return rows
