@@ -42,15 +42,23 @@ class FramePacer:
         self._init_proposed_term = -1
 
     async def run(self) -> None:
-        """The leader looks ten times a frame whether the next is due; the
-        others only need to send their own input once a frame is applied
-        (agent control), so they sleep until woken (see frame_written)."""
+        """The leader looks ten times a frame whether the next is due.  The
+        others sleep until woken (see frame_written; the node wakes us when
+        we become leader): under agent control an agent sends its own input
+        once a frame is applied, and looks again every half period (a
+        forwarded input that failed is sent again); under leader control a
+        follower has nothing to do at all, so it sleeps without a timeout --
+        on a learner of a large swarm, twenty wake-ups a second for nothing
+        were a good share of its CPU."""
         period = self._settings.formation.dt
         while True:
             if self._raft.role is Role.LEADER:
                 await asyncio.sleep(period / 10)
-            else:
+            elif self._settings.formation.control == "agents":
                 await wait_set(self.wake, period / 2)
+                self.wake.clear()
+            else:
+                await self.wake.wait()
                 self.wake.clear()
             try:
                 self.drive(period)
@@ -61,7 +69,7 @@ class FramePacer:
     def drive(self, period: float) -> None:
         raft, swarm, now = self._raft, self._machine.swarm, time.monotonic()
         limit = self._settings.cluster.frames
-        if self._settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents:
+        if self._sends_input():
             self._inputs.send_own_input()
         if not raft.term_started:
             return  # only a leader whose term has begun (its no-op committed) drives
@@ -81,8 +89,14 @@ class FramePacer:
         raft.propose(command)
         self._proposed_frame, self._proposed_at = swarm.frame + 1, now
 
+    def _sends_input(self) -> bool:
+        """Agent control: this node's agent sends its own input each frame."""
+        swarm = self._machine.swarm
+        return self._settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents
+
     def frame_written(self, frame: int) -> None:
         """The state machine applied (and wrote) `frame`."""
-        self.wake.set()  # agent control: our input for the next frame is due
+        if self._settings.formation.control == "agents":
+            self.wake.set()  # our input for the next frame is due
         if self._proposed_frame == frame and self._raft.role is Role.LEADER:
             self._telemetry.frame_latency(time.monotonic() - self._proposed_at)

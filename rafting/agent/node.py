@@ -33,6 +33,7 @@ from rafting.agent.inputs import InputForwarder
 from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Address, Peers, WireTransport
 from rafting.agent.telemetry import Telemetry
+from rafting.aio import wait_set
 from rafting.driver import ReadyDriver
 from rafting.formation import formation_command
 from rafting.net import ProtocolError, Transport as NetTransport
@@ -44,7 +45,7 @@ from rafting.waiters import Waiters
 
 log = logging.getLogger(__name__)
 
-LEARNER_TICK_S = 0.1  # how often a node whose ticks do not matter (a learner) wakes
+LEARNER_TICK_S = 1.0  # how often a node whose ticks do not matter (a learner) wakes
 LEARNER_NICE = 19  # how much lower a learner's CPU priority is (see _set_priority)
 LATE_TICKS = 2  # how far a late loop turn may move a node's election (or check-quorum) timer
 EXIT_STORAGE_FAILED = 4  # a write or fsync failed: the node stops rather than carrying on
@@ -93,6 +94,7 @@ class AgentNode:
         self.admin = AdminHandlers(self.raft, self.machine, self.telemetry, self.net, self.waiters,
                                    self._schedule, lambda: self._stop(0))
         self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._tick_wake = asyncio.Event()  # the ticker of a learner sleeps on it (see ticker)
         self._process_scheduled = False
         self._failed = False  # a Ready could not be carried out: touch nothing more
 
@@ -129,16 +131,20 @@ class AgentNode:
             self._schedule()
 
     async def ticker(self) -> None:
-        """Feed the core one tick per `tick_ms` of wall time.  A learner (or
-        a node outside the cluster) never campaigns, so it wakes ten times
-        less often and is fed its ticks in a batch: in a swarm of a hundred
-        processes on two cores, idle wake-ups are what starves the voters."""
+        """Feed the core one tick per `tick_ms` of wall time.  A node whose
+        ticks do not matter now (a learner, or a node outside the cluster:
+        it never campaigns) wakes once every LEARNER_TICK_S and is fed the
+        ticks due in a batch: in a swarm of a hundred processes on two cores,
+        idle wake-ups are what starves the voters.  A configuration change
+        (a learner promoted, its own removal appended) wakes it at once
+        (`_observe`), so the ticks count again from that moment."""
         tick = self.settings.raft.tick_ms / 1000
-        start, done = time.monotonic(), 0
+        start, done, expected = time.monotonic(), 0, 1
         while True:
             due = int((time.monotonic() - start) / tick)
             late = due - done
-            if late > 1 and self._counts_time():
+            counts = self._counts_time()
+            if late > 1 and counts:
                 # The loop was late (starved, or stopped).  What arrived meanwhile
                 # -- the leader's heartbeats, the followers' answers -- is stepped
                 # first: the readers were woken in this same turn, one yield lets
@@ -146,19 +152,30 @@ class AgentNode:
                 # own lateness is not the leader's silence (no storms under load).
                 await asyncio.sleep(0)
                 late = min(late, LATE_TICKS)
-            for _ in range(min(late, 10)):
+            for _ in range(min(late, max(10, 2 * expected))):
                 self.raft.tick()
-            if due - done > self.raft.settings.election_ticks_min:
+            if due - done > self.raft.settings.election_ticks_min + expected - 1:
                 self.telemetry.forget_silence()  # we were stopped (SIGSTOP) or starved
             done = due
             self.telemetry.watch_followers(self._leave_formation if self.settings.cluster.leave_on_failure else None)
             self.process()
-            step = tick if self._counts_time() else LEARNER_TICK_S
-            await asyncio.sleep(max(0.0, start + done * tick + step - time.monotonic()))
+            if self._counts_time():
+                expected = 1
+                await asyncio.sleep(max(0.0, start + (done + 1) * tick - time.monotonic()))
+            else:
+                expected = max(1, round(LEARNER_TICK_S / tick))
+                await wait_set(self._tick_wake, max(0.0, start + done * tick + LEARNER_TICK_S - time.monotonic()))
+                self._tick_wake.clear()
 
     def _counts_time(self) -> bool:
-        """Do this node's ticks matter now: is it a voter (it may campaign) or the leader?"""
-        return self.raft.is_voter or self.raft.role is not Role.FOLLOWER
+        """Do this node's ticks matter now: is it a voter (it may campaign), the
+        leader, or a voter whose removal is appended but not committed (it
+        still campaigns: rafting/raft/elections.py `_may_campaign`)?"""
+        raft = self.raft
+        if raft.is_voter or raft.role is not Role.FOLLOWER:
+            return True
+        log = raft.log
+        return log.config_index > raft.commit_index and self.id in log.config_at(log.config_index - 1).voters
 
     # --- the Ready ----------------------------------------------------------------
 
@@ -194,6 +211,8 @@ class AgentNode:
         if changes.leader:
             self.frames.wake.set()
         if changes.config:
+            if self._counts_time():
+                self._tick_wake.set()  # promoted (say): a learner's ticker sleeps long, wake it
             self.net.set_peers(self.peers.wanted())
             self._set_priority()
 

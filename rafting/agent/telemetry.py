@@ -97,11 +97,13 @@ class Telemetry:
             elif old is Role.LEADER:
                 self.event("stepdown")
             self._role = role
-        if raft.config != self._config:
-            if self._config is not None:
-                self.event("config", f"voters {sorted(raft.config.voters)} learners {sorted(raft.config.learners)}")
+        if raft.config is not self._config:  # the same object most of the time: no need to compare its sets
+            if raft.config != self._config:
+                if self._config is not None:
+                    self.event("config", f"voters {sorted(raft.config.voters)} "
+                               f"learners {sorted(raft.config.learners)}")
+                config = True
             self._config = raft.config
-            config = True
         return Changes(leader, config)
 
     def watch_followers(self, on_failure: Callable[[int], None] | None = None) -> None:
