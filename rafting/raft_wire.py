@@ -18,6 +18,8 @@ malformed message and a malformed configuration inside one.
 from __future__ import annotations
 
 import dataclasses
+import operator
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
@@ -41,6 +43,14 @@ from rafting.raft.messages import (
 __all__ = ["CodecError", "decode", "decode_entry", "encode", "encode_entry", "max_append_entries_size"]
 
 
+def _encode_entries(entries: tuple[Entry, ...]) -> list[list[object]]:
+    return [[e.index, e.term, int(e.kind), e.data] for e in entries]
+
+
+def _encode_config_field(config: ClusterConfig) -> object:
+    return encode_config(config)
+
+
 # The one table of wire tags.  Tags are never reused.
 _TAGS: dict[type[Any], int] = {
     RequestVote: 1,
@@ -53,23 +63,30 @@ _TAGS: dict[type[Any], int] = {
 }
 _CLASSES = {tag: cls for cls, tag in _TAGS.items()}
 _FIELDS = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in _TAGS}
+# Every node encodes and decodes a message or two per frame, and field by
+# field, by name, that was a third of a learner's own work: what each field
+# needs is worked out once per class, from its declared type.
+_GETTERS = {cls: operator.attrgetter(*names) for cls, names in _FIELDS.items()}
+_PACKED: dict[type[Any], tuple[tuple[int, Callable[[Any], object]], ...]] = {
+    cls: tuple((i, _encode_config_field if f.type == "ClusterConfig" else _encode_entries)
+               for i, f in enumerate(dataclasses.fields(cls))
+               if f.type == "ClusterConfig" or str(f.type).startswith("tuple"))
+    for cls in _TAGS
+}
 
 
 def encode_entry(entry: Entry) -> list[object]:
     return [entry.index, entry.term, int(entry.kind), entry.data]
 
 
-def _pack_field(value: object) -> object:
-    if isinstance(value, ClusterConfig):
-        return encode_config(value)
-    if isinstance(value, tuple):
-        return [encode_entry(e) for e in value]
-    return value
-
-
 def encode(message: Message) -> bytes:
+    """[tag, field, ...]: the fields in the dataclass's order, entries as
+    lists, a configuration as the core's lists."""
     cls = type(message)
-    fields = [_pack_field(getattr(message, name)) for name in _FIELDS[cls]]
+    got = _GETTERS[cls](message)
+    fields = list(got) if len(_FIELDS[cls]) > 1 else [got]
+    for i, pack in _PACKED[cls]:
+        fields[i] = pack(fields[i])
     data: bytes = msgpack.packb([_TAGS[cls], *fields], use_bin_type=True)
     return data
 
@@ -112,16 +129,20 @@ def decode_entry(value: object) -> Entry:
     return Entry(_int(index, "entry index"), _int(term, "entry term"), kind, _bytes(data, "entry data"))
 
 
-def _decode_field(name: str, value: object) -> object:
+def _field_decoder(name: str) -> Callable[[object], object]:
+    """How the field called `name` is read and checked."""
     if name == "entries":
-        return tuple(decode_entry(e) for e in _list(value, "entries"))
+        return lambda value: tuple(decode_entry(e) for e in _list(value, "entries"))
     if name == "config":
-        return decode_config(value)
+        return decode_config
     if name == "data":
-        return _bytes(value, name)
+        return lambda value: _bytes(value, name)
     if name in ("vote_granted", "success", "done", "pre_vote", "transfer"):
-        return _bool(value, name)
-    return _int(value, name)
+        return lambda value: _bool(value, name)
+    return lambda value: _int(value, name)
+
+
+_DECODERS = {cls: tuple(_field_decoder(name) for name in names) for cls, names in _FIELDS.items()}
 
 
 def decode(payload: bytes) -> Message:
@@ -134,8 +155,8 @@ def decode(payload: bytes) -> Message:
     cls = _CLASSES.get(obj[0]) if type(obj[0]) is int else None
     if cls is None:
         raise CodecError(f"unknown message tag {obj[0]!r:.20}")
-    names = _FIELDS[cls]
-    if len(obj) != len(names) + 1:
-        raise CodecError(f"{cls.__name__}: expected {len(names)} fields, got {len(obj) - 1}")
-    message: Message = cls(*(_decode_field(n, v) for n, v in zip(names, obj[1:])))
+    decoders = _DECODERS[cls]
+    if len(obj) != len(decoders) + 1:
+        raise CodecError(f"{cls.__name__}: expected {len(decoders)} fields, got {len(obj) - 1}")
+    message: Message = cls(*[read(v) for read, v in zip(decoders, obj[1:])])
     return message

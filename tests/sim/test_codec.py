@@ -69,3 +69,27 @@ def test_a_mangled_message_gives_only_codec_error(message, data):
 def test_malformed_messages_name_the_reason(payload, reason):
     with pytest.raises(CodecError, match=reason):
         decode(payload)
+
+
+def _fields_by_name(message):
+    """The wire form as it was first written (before the per-class tables):
+    each field by name; a configuration as the core's lists, entries as lists."""
+    import dataclasses
+
+    from rafting.raft.codec import encode_config
+    tag = {RequestVote: 1, RequestVoteResponse: 2, AppendEntries: 3, AppendEntriesResponse: 4, InstallSnapshot: 5,
+           InstallSnapshotResponse: 6, TimeoutNow: 7}[type(message)]
+    out = [tag]
+    for f in dataclasses.fields(message):
+        value = getattr(message, f.name)
+        if isinstance(value, ClusterConfig):
+            value = encode_config(value)
+        elif isinstance(value, tuple):
+            value = [[e.index, e.term, int(e.kind), e.data] for e in value]
+        out.append(value)
+    return msgpack.packb(out, use_bin_type=True)
+
+
+@given(messages)
+def test_every_message_keeps_its_bytes_field_by_field(message):
+    assert encode(message) == _fields_by_name(message)
