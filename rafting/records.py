@@ -135,6 +135,7 @@ class CsvLog:
         fresh = not self.path.exists() or self.path.stat().st_size == 0
         self._last = None if fresh else _last_complete_row(self.path)
         self._file = open(self.path, "a", encoding="utf-8", newline="")
+        self._writer = csv.writer(self._file, lineterminator="\n")  # into the file's buffer, flushed per call
         if fresh:
             self._write(columns)
 
@@ -149,16 +150,11 @@ class CsvLog:
         self._write(row)
 
     def write_many(self, rows: Iterable[Iterable]) -> None:
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerows(rows)
-        self._file.write(buf.getvalue())
+        self._writer.writerows(rows)
         self._file.flush()
 
     def _write(self, row: Iterable) -> None:
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="\n").writerow(row)
-        self._file.write(buf.getvalue())
+        self._writer.writerow(row)
         self._file.flush()
 
     def close(self) -> None:
