@@ -26,6 +26,7 @@ import cProfile
 import json
 import random
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -125,9 +126,11 @@ def main() -> int:
         leader_turn()
         learner_turn()
         warmup = 20
+        per_frame: list[float] = []
         for frame in range(args.frames + warmup):
             if frame == warmup:
                 spent, first = 0.0, learner.machine.swarm.frame
+            before = spent
             leader.propose(swarm.next_step_command())
             leader_turn()
             learner_turn()   # the entry
@@ -137,6 +140,8 @@ def main() -> int:
             learner_turn()
             leader_turn()
             learner_turn()
+            if frame >= warmup:
+                per_frame.append(spent - before)
         frames_timed = learner.machine.swarm.frame - first
     finally:
         learner.storage.close()
@@ -149,6 +154,8 @@ def main() -> int:
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
         "agents": args.agents, "fsync": args.fsync, "frames_timed": frames_timed,
         "learner_cpu_ms_per_frame": round(1000 * spent / frames_timed, 3) if frames_timed else None,
+        # A crowded machine makes some frames dear (caches, the disk's queue): the median frame too.
+        "learner_cpu_ms_per_frame_median": round(1000 * statistics.median(per_frame), 3) if per_frame else None,
         "profile": str(args.cprofile) if args.cprofile else None,
     }, indent=1))
     return 0 if frames_timed == args.frames else 1
