@@ -117,9 +117,13 @@ def main() -> int:
         leader_driver.process()
 
     try:
-        while leader.role.name != "LEADER" or not leader.term_started:
+        for _ in range(10000):  # an election timeout of ticks, then the no-op
+            if leader.role.name == "LEADER" and leader.term_started:
+                break
             leader_turn(ticks=1)
             learner_turn()
+        else:
+            raise SystemExit("the leader never began its term")
         leader.propose(init_command(sorted(ids), settings=swarm.settings))
         leader_turn()
         learner_turn()
