@@ -55,7 +55,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from cluster.launch import free_base_port  # noqa: E402
 

@@ -20,8 +20,7 @@ import time
 from pathlib import Path
 
 code, run = Path(sys.argv[1]), Path(sys.argv[2])
-sys.path.insert(0, str(code))
-from cluster.launch import free_base_port  # noqa: E402
+from cluster.launch import free_base_port  # noqa: E402  (the installed project; the nodes run `code`)
 
 base = free_base_port("127.0.0.1", 110)
 env = dict(os.environ, PYTHONPATH=str(code))

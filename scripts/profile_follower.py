@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from rafting import node_cli  # noqa: E402
 from rafting.agent.node import AgentNode  # noqa: E402

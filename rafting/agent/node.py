@@ -56,16 +56,22 @@ EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background t
 class AgentNode:
     @classmethod
     def open(cls, node_id: int, settings: Settings, data_dir: Path, token: str, founders: dict[int, Address],
-             join: bool, started: float, stop: Callable[[int], None]) -> AgentNode:
+             join: bool, started: float, stop: Callable[[int], None], *, owns_process: bool = False) -> AgentNode:
         """Open (recovering) the node's storage in `data_dir` and wire the
-        rest around it.  Raises StorageError if the disk cannot be opened."""
+        rest around it.  Raises StorageError if the disk cannot be opened.
+        `owns_process`: the node is the process (rafting/agent/process.py)
+        and may set its CPU priority; a node run inside a test or a
+        benchmark must not renice its host."""
         data_dir.mkdir(parents=True, exist_ok=True)
         storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
-        return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop)
+        return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
+                   owns_process=owns_process)
 
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str, storage: DiskStorage,
-                 founders: dict[int, Address], join: bool, started: float, stop: Callable[[int], None]) -> None:
+                 founders: dict[int, Address], join: bool, started: float, stop: Callable[[int], None],
+                 *, owns_process: bool = False) -> None:
         s = settings
+        self._owns_process = owns_process
         self.id = node_id
         self.settings = settings
         self._stop = stop
@@ -225,7 +231,7 @@ class AgentNode:
         refused, the node says so and runs on)."""
         want = self._base_nice if self.raft.is_voter or not self.raft.config.voters else \
             min(19, self._base_nice + LEARNER_NICE)
-        if want == self._nice:
+        if want == self._nice or not self._owns_process:
             return
         try:
             os.setpriority(os.PRIO_PROCESS, 0, want)

@@ -54,7 +54,7 @@ class Agent:
     async def run(self) -> int:
         try:
             node = AgentNode.open(self.id, self.settings, self.dir, self.token, self._peers, self._join,
-                                  self._started, self.stop)
+                                  self._started, self.stop, owns_process=True)
         except StorageError as exc:
             log.error("cannot open storage: %s", exc)
             return EXIT_STORAGE
