@@ -62,13 +62,37 @@ class Replication(NodeState):
         if self.heartbeat_elapsed >= self.settings.heartbeat_ticks:
             self.heartbeat_elapsed = 0
             learners = self.config.learners
+            # A learner answers late when it is starved of CPU (nice 19 among a
+            # hundred agents), not only when a message was lost: it is given an
+            # election timeout's worth of heartbeats before it is probed again.
+            patient = max(1, self.settings.election_ticks_max // self.settings.heartbeat_ticks)
             for peer, pr in self.progress.items():
-                if pr.mode is Mode.REPLICATE and pr.inflight and not pr.progressed:
-                    pr.probe(pr.match + 1)  # a message was lost: resend from what we know
+                stalled = pr.mode is Mode.REPLICATE and pr.inflight and not pr.progressed
+                pr.idle_beats = pr.idle_beats + 1 if stalled else 0
+                if stalled and pr.idle_beats >= (patient if peer in learners else 1):
+                    # A message may have been lost: probe from what we know --
+                    # with a bare AppendEntries; the entries follow its answer.
+                    # A follower that is slow rather than deaf would otherwise be
+                    # sent all of them again while the first copies still wait
+                    # in the leader's queue to it: at 100 agents that grew the
+                    # leader by 17 MB a second.
+                    pr.idle_beats = 0
+                    pr.probe(pr.match + 1)
+                    self._tell_commit(peer, pr)
+                    pr.paused = True
+                    pr.progressed = pr.sent = False
+                    continue
                 elif pr.sent and peer in learners and pr.mode is Mode.REPLICATE:
                     # A learner never campaigns, so a heartbeat only tells it the
                     # commit index -- which what we sent it this period already did.
                     pr.sent = pr.progressed = False
+                    continue
+                elif pr.mode is Mode.PROBE and pr.paused and pr.next > self.log.snapshot_index:
+                    # Its probe is unanswered: ask again, bare, for the same reason.
+                    prev = pr.next - 1
+                    self._send(peer, AppendEntries(self.term, self.id, prev, self.log.term_of(prev), (),
+                                                   min(self.commit_index, prev)))
+                    pr.progressed = pr.sent = False
                     continue
                 pr.progressed = False
                 pr.paused = False

@@ -78,3 +78,37 @@ def test_a_promoted_learners_earlier_acknowledgements_do_not_commit():
     assert leader.commit_index < x, "a learner's unsynced acknowledgement counted towards commit"
     net.deliver_all()  # 2 and 5 acknowledge the promotion entry
     assert leader.commit_index >= promotion > x
+
+
+def test_a_slow_learner_is_not_sent_its_entries_again_every_heartbeat():
+    """A learner starved of CPU answers late; TCP has lost nothing.  Within an
+    election timeout's worth of heartbeats the leader resends it nothing, and
+    when it does probe, the probe is bare: the entries follow its answer."""
+    net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER)
+    leader = net.elect(1)
+    net.deliver_all()
+    to_learner = lambda e: e.dst == 5 and isinstance(e.msg, AppendEntries)  # noqa: E731
+    others = lambda e: 5 not in (e.src, e.dst)  # noqa: E731
+
+    def beat() -> None:  # one heartbeat period; what goes to the learner stays in flight
+        net.tick(1, SETTINGS.heartbeat_ticks)
+        net.deliver_all(others)
+
+    for n in range(3):
+        leader.propose(b"cmd %d" % n)
+        net.flush()
+        net.deliver_all(others)
+        beat()
+    assert leader.commit_index > net.nodes[5].log.last_index
+    with_entries = lambda: [e for e in net.sent if to_learner(e) and e.msg.entries]  # noqa: E731
+    sent_before = len(with_entries())
+    patient = SETTINGS.election_ticks_max // SETTINGS.heartbeat_ticks
+    for _ in range(patient - 2):
+        beat()
+    assert len(with_entries()) == sent_before, "entries sent again to a learner that is only slow"
+    for _ in range(2):
+        beat()  # an election timeout without progress: probe it
+    last = [e.msg for e in net.sent if to_learner(e)][-1]
+    assert last.entries == () and leader.progress[5].mode.value == "probe"
+    net.deliver_all()  # it answers at last: the entries follow
+    assert net.nodes[5].log.last_index == leader.commit_index
