@@ -56,6 +56,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
+from benchlib import last_frame  # noqa: E402
 from cluster.launch import free_base_port  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -84,22 +85,6 @@ def proc_cpu(pid: int) -> tuple[float, float, float] | None:
         return int(fields[11]) / TICKS, int(fields[12]) / TICKS, ran
     except (OSError, IndexError, ValueError):
         return None
-
-
-def last_frame(path: Path) -> int | None:
-    """The frame of the last complete row of a node's positions.csv."""
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, 2)
-            f.seek(max(0, f.tell() - 4096))
-            lines = f.read().split(b"\n")[:-1]
-    except OSError:
-        return None
-    for line in reversed(lines):
-        head = line.split(b",", 1)[0]
-        if head.isdigit():
-            return int(head)
-    return None
 
 
 def poll_status(addresses: list[tuple[str, int]], token: str, every: float, stop: threading.Event) -> None:

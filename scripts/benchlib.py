@@ -1,5 +1,6 @@
-"""What the benchmark scripts share: percentiles, the command line they ran,
-the machine they ran on, JSON results, and stopping processes by pid.
+"""What the benchmark scripts share: a node's last written frame,
+percentiles, the command line they ran, the machine they ran on, JSON
+results, and stopping processes by pid.
 
 The scripts import it as `from benchlib import ...`: `python scripts/X.py`
 puts the script's own directory first on sys.path, and `rafting` and
@@ -26,6 +27,23 @@ PACKAGES = ("rafting", "numpy", "msgpack", "uvloop", "matplotlib", "pysyncobj")
 
 
 # --- figures ------------------------------------------------------------------------
+
+
+def last_frame(path: Path) -> int | None:
+    """The frame of the last complete row of a node's positions.csv (its
+    tail is read: the file grows by a row per agent per frame)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().split(b"\n")[:-1]
+    except OSError:
+        return None
+    for line in reversed(lines):
+        head = line.split(b",", 1)[0]
+        if head.isdigit():
+            return int(head)
+    return None
 
 
 def percentile(values: list[float], q: float) -> float:

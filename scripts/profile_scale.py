@@ -31,6 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
+from benchlib import last_frame
 from cluster.launch import free_base_port
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -61,23 +62,6 @@ def machine_busy() -> tuple[int, int]:
         cpu = [int(x) for x in f.readline().split()[1:]]
     idle = cpu[3] + cpu[4]
     return sum(cpu) - idle, sum(cpu)
-
-
-def last_frame(path: Path) -> int | None:
-    """The last complete row's frame of a node's positions.csv."""
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, 2)
-            size = f.tell()
-            f.seek(max(0, size - 4096))
-            lines = f.read().split(b"\n")[:-1]
-    except OSError:
-        return None
-    for line in reversed(lines):
-        head = line.split(b",", 1)[0]
-        if head.isdigit():
-            return int(head)
-    return None
 
 
 def pids(run: Path) -> dict[int, int]:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.scripts.procs import pids_running
+
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts"))  # what `python scripts/X.py` does for the script
 
@@ -26,31 +28,16 @@ from bench_scale import FrameWatch  # noqa: E402
 HAVE_PYSYNCOBJ = util.find_spec("pysyncobj") is not None
 
 
-def _pids_running(needle: str) -> set[int]:
-    out = set()
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if needle in cmdline and state != "Z":
-            out.add(int(proc.name))
-    return out
-
-
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     """One `bench_all --smoke` run: (its completed process, results dir, report path)."""
     tmp = tmp_path_factory.mktemp("bench")
     results, out = tmp / "results", tmp / "BENCHMARKS.md"
-    peers_before = _pids_running("pysyncobj_node.py")
+    peers_before = pids_running("pysyncobj_node.py")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     done = subprocess.run([sys.executable, "scripts/bench_all.py", "--smoke", "--results", str(results),
                            "--out", str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=280)
-    left = (_pids_running(str(tmp)) | (_pids_running("pysyncobj_node.py") - peers_before))
+    left = (pids_running(str(tmp)) | (pids_running("pysyncobj_node.py") - peers_before))
     return done, results, out, left
 
 

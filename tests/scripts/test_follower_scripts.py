@@ -10,22 +10,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.scripts.procs import pids_running
+
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _running(needle: str) -> list[int]:
-    out = []
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if needle in cmdline and state != "Z":
-            out.append(int(proc.name))
-    return out
 
 
 def _run(*argv: str, timeout: float) -> dict:
@@ -43,7 +30,7 @@ def test_bench_follower_measures_a_learners_cpu_per_frame_and_stops_its_nodes(tm
     assert result["learner_cpu_ms_per_frame"]["5"] > 0 and result["learner_cpu_ms_per_frame_median"] > 0
     assert set(result["voter_cpu_ms_per_frame"]) == {"0", "1", "2"}
     assert (out / "nodes" / "5" / "positions.csv").is_file()
-    assert _running(str(out)) == []
+    assert pids_running(str(out)) == set()
 
 
 def test_profile_follower_times_the_learners_part_of_each_frame(tmp_path):
