@@ -70,29 +70,21 @@ class Replication(NodeState):
                 stalled = pr.mode is Mode.REPLICATE and pr.inflight and not pr.progressed
                 pr.idle_beats = pr.idle_beats + 1 if stalled else 0
                 if stalled and pr.idle_beats >= (patient if peer in learners else 1):
-                    # A message may have been lost: probe from what we know --
-                    # with a bare AppendEntries; the entries follow its answer.
-                    # A follower that is slow rather than deaf would otherwise be
+                    pr.probe(pr.match + 1)  # a message may have been lost: probe from what we know
+                    pr.paused = True  # ... asked below, as an unanswered probe is
+                if pr.mode is Mode.PROBE and pr.paused and pr.next > self.log.snapshot_index:
+                    # A probe is asked bare; the entries follow its answer.  A
+                    # follower that is slow rather than deaf would otherwise be
                     # sent all of them again while the first copies still wait
                     # in the leader's queue to it: at 100 agents that grew the
                     # leader by 17 MB a second.
-                    pr.idle_beats = 0
-                    pr.probe(pr.match + 1)
-                    self._tell_commit(peer, pr)
-                    pr.paused = True
+                    self._bare_append(peer, pr.next - 1)
                     pr.progressed = pr.sent = False
                     continue
-                elif pr.sent and peer in learners and pr.mode is Mode.REPLICATE:
+                if pr.sent and peer in learners and pr.mode is Mode.REPLICATE:
                     # A learner never campaigns, so a heartbeat only tells it the
                     # commit index -- which what we sent it this period already did.
                     pr.sent = pr.progressed = False
-                    continue
-                elif pr.mode is Mode.PROBE and pr.paused and pr.next > self.log.snapshot_index:
-                    # Its probe is unanswered: ask again, bare, for the same reason.
-                    prev = pr.next - 1
-                    self._send(peer, AppendEntries(self.term, self.id, prev, self.log.term_of(prev), (),
-                                                   min(self.commit_index, prev)))
-                    pr.progressed = pr.sent = False
                     continue
                 pr.progressed = False
                 pr.paused = False
@@ -184,10 +176,15 @@ class Replication(NodeState):
         """A bare heartbeat at what the follower surely has, carrying the
         commit index as far as that goes."""
         prev = max(pr.match, self.log.snapshot_index)
+        pr.commit_sent = max(pr.commit_sent, self._bare_append(peer, prev))
+        pr.sent = True
+
+    def _bare_append(self, peer: int, prev: int) -> int:
+        """An AppendEntries without entries at `prev` (a heartbeat, or a
+        probe), carrying the commit index as far as `prev`; returns that."""
         commit = min(self.commit_index, prev)
         self._send(peer, AppendEntries(self.term, self.id, prev, self.log.term_of(prev), (), commit))
-        pr.commit_sent = max(pr.commit_sent, commit)
-        pr.sent = True
+        return commit
 
     def _batch(self, start: int, last: int) -> list[Entry]:
         s = self.settings
