@@ -7,10 +7,23 @@ its acknowledgements count from its promotion entry on, which it persisted
 
 import dataclasses
 
-from rafting.raft import AppendEntries, ClusterConfig
+from rafting.raft import AppendEntries, ClusterConfig, RaftNode
 from tests.raft.harness import SETTINGS, Network
 
 FOUR_AND_A_LEARNER = ClusterConfig(frozenset({1, 2, 3, 4}), frozenset({5}))
+
+
+def _x_on_two_of_four(net: Network) -> tuple[RaftNode, int]:
+    """Leader 1 proposes x while voters 3 and 4 are cut off: x reaches 1 and
+    2 -- two of four voters, so it is not committed."""
+    leader = net.elect(1)
+    net.isolate(3)
+    net.isolate(4)
+    x = leader.propose(b"x")
+    net.flush()
+    net.deliver_all()
+    assert leader.progress[2].match == x and leader.commit_index < x
+    return leader, x
 
 
 def test_a_learner_persists_without_sync_until_it_is_a_voter():
@@ -34,13 +47,7 @@ def test_a_learner_is_sent_committed_entries_only():
     instead of an append now and a commit notice later; and a learner's
     unsynced log never holds an entry that a quorum might depend on."""
     net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER)
-    leader = net.elect(1)
-    net.isolate(3)
-    net.isolate(4)
-    x = leader.propose(b"x")
-    net.flush()
-    net.deliver_all()
-    assert leader.progress[2].match == x and leader.commit_index < x  # 2 of 4: not committed
+    leader, x = _x_on_two_of_four(net)
     assert leader.progress[5].match < x and net.nodes[5].log.last_index < x
     net.heal()
     for _ in range(4):  # heartbeats until 3 and 4 have caught up
@@ -62,13 +69,7 @@ def test_a_promoted_learners_earlier_acknowledgements_do_not_commit():
     counts only from its promotion entry on, which it syncs with all before."""
     net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER,
                   settings=dataclasses.replace(SETTINGS, max_entries_per_message=1))
-    leader = net.elect(1)
-    net.isolate(3)
-    net.isolate(4)
-    x = leader.propose(b"x")
-    net.flush()
-    net.deliver_all()
-    assert leader.progress[2].match == x and leader.commit_index < x
+    leader, x = _x_on_two_of_four(net)
     promotion = leader.promote(5)
     net.flush()
     net.deliver(lambda e: e.dst == 5 and isinstance(e.msg, AppendEntries) and x in [m.index for m in e.msg.entries])
