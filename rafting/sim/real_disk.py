@@ -17,9 +17,10 @@ from pathlib import Path
 
 from rafting.raft import Entry, HardState, Snapshot
 from rafting.storage import DiskStorage
+from rafting.storage.log_view import LogView
 
 
-class RealDisk:
+class RealDisk(LogView):
     def __init__(self, directory: Path) -> None:
         self.directory = directory
         self.store = DiskStorage.open(directory, fsync="never")
@@ -55,10 +56,6 @@ class RealDisk:
         return self.store.snapshot
 
     @property
-    def snapshot_index(self) -> int:
-        return self.store.snapshot.meta.last_included_index if self.store.snapshot else 0
-
-    @property
     def entries(self) -> list[Entry]:
         return self._view if self._view is not None else self.store.entries
 
@@ -69,16 +66,6 @@ class RealDisk:
     def sync(self) -> None:
         self.store.sync()
         self._synced = len(self.store.entries)
-
-    def term_at(self, index: int) -> int | None:
-        pos = index - self.snapshot_index - 1
-        return self.entries[pos].term if 0 <= pos < len(self.entries) else None
-
-    def holds(self, entry: Entry) -> bool:
-        if entry.index <= self.snapshot_index:
-            return True
-        pos = entry.index - self.snapshot_index - 1
-        return pos < self._synced and self.entries[pos].term == entry.term
 
     # --- what the node writes ------------------------------------------------
 

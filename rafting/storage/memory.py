@@ -18,10 +18,11 @@ from rafting.raft.messages import Entry, HardState, Snapshot
 from rafting.raft.node import Ready
 
 from .errors import StorageError
+from .log_view import LogView
 from .persist import persist_ready
 
 
-class MemoryStorage:
+class MemoryStorage(LogView):
     """Hard state, snapshot and the entries after it, in memory.  `entries`
     is the store's own list, as DiskStorage's is: read it, never change it."""
 
@@ -47,44 +48,9 @@ class MemoryStorage:
         return self._entries
 
     @property
-    def snapshot_index(self) -> int:
-        return self._snapshot.meta.last_included_index if self._snapshot else 0
-
-    @property
-    def first_index(self) -> int:
-        """Index of the first entry in `entries` (the snapshot's last + 1)."""
-        return self.snapshot_index + 1
-
-    @property
-    def last_index(self) -> int:
-        """Index of the last entry in the log, or the snapshot's last."""
-        return self.snapshot_index + len(self._entries)
-
-    @property
-    def last_term(self) -> int:
-        return self.term_at(self.last_index) or 0
-
-    def term_at(self, index: int) -> int | None:
-        """Term of the entry at `index` if the log or the snapshot knows it
-        (0 for index 0), else None."""
-        if index == 0:
-            return 0
-        if self._snapshot is not None and index == self.snapshot_index:
-            return self._snapshot.meta.last_included_term
-        pos = index - self.first_index
-        return self._entries[pos].term if 0 <= pos < len(self._entries) else None
-
-    @property
     def synced(self) -> int:
         """How many of `entries` were synced: a crash keeps at least these."""
         return self._synced
-
-    def holds(self, entry: Entry) -> bool:
-        """Is `entry` durable here: inside the snapshot, or synced with its term?"""
-        if entry.index <= self.snapshot_index:
-            return True
-        pos = entry.index - self.first_index
-        return pos < self._synced and self._entries[pos].term == entry.term
 
     # --- writing ----------------------------------------------------------
 
