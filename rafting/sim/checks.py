@@ -53,7 +53,6 @@ class Checker:
         self._commit: dict[tuple[int, int], int] = {}  # (node, incarnation) -> commit index
         self._was_leader: dict[int, int] = {}  # node -> term it last led
         self.elections = 0
-        self.learner_writes: dict[int, set[tuple[int, int]]] = {}  # node -> (index, term) written unsynced
 
     def fail(self, what: str) -> None:
         raise Violation(f"seed {self.world.seed}, tick {self.world.now}: {what}")
@@ -81,18 +80,17 @@ class Checker:
                           f"as {here}, another log as {seen}")
 
     def wrote_unsynced(self, node, entries) -> None:
-        """A Ready with `sync` False was persisted: only a non-voter may."""
+        """A Ready with `sync` False was persisted: only a non-voter may.
+        (So an entry written but not synced was written by a learner.)"""
         if node.raft.id in node.raft.config.voters:
             self.fail(f"node {node.id}, a voter, writes entries {entries[0].index}..{entries[-1].index} "
                       f"without syncing them")
-        self.learner_writes.setdefault(node.id, set()).update((e.index, e.term) for e in entries)
 
     def applying(self, node, entry) -> None:
         if node.disk.holds(entry):
             return
-        written_as_learner = ((entry.index, entry.term) in self.learner_writes.get(node.id, ())
-                              and node.disk.term_at(entry.index) == entry.term)
-        if not written_as_learner or node.raft.commit_index < entry.index:
+        written = node.disk.term_at(entry.index) == entry.term  # by a learner: see wrote_unsynced
+        if not written or node.raft.commit_index < entry.index:
             self.fail(f"node {node.id} applies entry {entry.index} before it is durable")
 
     def applied(self, node, entry) -> None:
