@@ -34,6 +34,7 @@ class Progress:
     recent_active: bool = False  # heard from within this Check-Quorum period
     progressed: bool = False  # match moved since the last heartbeat
     idle_beats: int = 0  # heartbeats in a row with AppendEntries out and no progress
+    quiet_beats: int = 0  # a learner: heartbeats in a row with nothing sent to it
     snapshot_index: int = 0  # SNAPSHOT: which snapshot we are sending
     snapshot_offset: int = 0  # SNAPSHOT: the next chunk's offset
     commit_sent: int = 0  # the highest leader_commit we told it

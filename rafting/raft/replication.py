@@ -81,11 +81,17 @@ class Replication(NodeState):
                     self._bare_append(peer, pr.next - 1)
                     pr.progressed = pr.sent = False
                     continue
-                if pr.sent and peer in learners and pr.mode is Mode.REPLICATE:
+                if peer in learners and pr.mode is Mode.REPLICATE:
                     # A learner never campaigns, so a heartbeat only tells it the
-                    # commit index -- which what we sent it this period already did.
-                    pr.sent = pr.progressed = False
-                    continue
+                    # commit index -- which the committed entries we send it carry --
+                    # and that we still lead: once an election timeout is enough.  At
+                    # 10 frames/s and a beat every 50 ms this halves what a hundred
+                    # learners are sent (and answer).
+                    pr.quiet_beats = 0 if pr.sent else pr.quiet_beats + 1
+                    if pr.quiet_beats < patient:
+                        pr.sent = pr.progressed = False
+                        continue
+                    pr.quiet_beats = 0
                 pr.progressed = False
                 pr.paused = False
                 self._send_append(peer, heartbeat=True)

@@ -113,3 +113,24 @@ def test_a_slow_learner_is_not_sent_its_entries_again_every_heartbeat():
     assert last.entries == () and leader.progress[5].mode.value == "probe"
     net.deliver_all()  # it answers at last: the entries follow
     assert net.nodes[5].log.last_index == leader.commit_index
+
+
+def test_an_idle_learner_gets_a_heartbeat_once_an_election_timeout_a_voter_every_period():
+    """A learner never campaigns: a heartbeat tells it only the commit index
+    (which the committed entries it is sent carry) and that the leader lives,
+    so one an election timeout is enough; voters still get one every period
+    (their election timers, Check-Quorum)."""
+    net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER)
+    leader = net.elect(1)
+    net.heartbeat(1)  # the commit notices of the leader's no-op go out
+    assert leader.progress[5].mode.value == "replicate"
+    net.sent.clear()
+    patient = SETTINGS.election_ticks_max // SETTINGS.heartbeat_ticks
+    periods = 3 * patient
+    for _ in range(periods):
+        net.tick(1, SETTINGS.heartbeat_ticks)
+        net.deliver_all()
+    beats = lambda dst: sum(1 for e in net.sent if e.src == 1 and e.dst == dst  # noqa: E731
+                            and isinstance(e.msg, AppendEntries))
+    assert beats(2) == periods
+    assert beats(5) == periods // patient
