@@ -161,6 +161,23 @@ class CsvLog:
         self._file.close()
 
 
+class NumberLog(CsvLog):
+    """A CsvLog whose rows hold numbers only (positions.csv): the same bytes
+    the csv module writes for them -- str() of each value, and a number never
+    needs quoting -- from one %-format per row.  A voter writes every agent
+    each frame, and csv.writer took 4.3 ms for a hundred rows, the largest
+    cost of a voter's frame at 100 agents; this takes a third of that."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]) -> None:
+        super().__init__(path, columns)
+        self._format = ",".join(["%s"] * len(columns)) + "\n"
+
+    def write_many(self, rows: Iterable[Iterable]) -> None:
+        fmt = self._format
+        self._file.write("".join([fmt % (r if type(r) is tuple else tuple(r)) for r in rows]))
+        self._file.flush()
+
+
 def _last_complete_row(path: Path) -> list[str] | None:
     with open(path, "rb") as f:
         f.seek(0, 2)

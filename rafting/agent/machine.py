@@ -17,7 +17,7 @@ from pathlib import Path
 
 from rafting.formation import FormationSettings, Swarm
 from rafting.raft import Entry, EntryKind, RaftNode, Snapshot
-from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, NumberLog
 from rafting.waiters import Waiters
 
 
@@ -29,7 +29,7 @@ class FormationMachine:
         self._waiters = waiters
         self.swarm = Swarm.restore(snapshot.data) if snapshot and snapshot.data else Swarm(settings)
         self.applied_csv = CsvLog(data_dir / "applied.csv", APPLIED_FIELDS)
-        self.positions_csv = CsvLog(data_dir / "positions.csv", POSITION_FIELDS)
+        self.positions_csv = NumberLog(data_dir / "positions.csv", POSITION_FIELDS)
         self._applied_written = self.applied_csv.last_key() or 0
         self._frame_written = self.positions_csv.last_key()
         self.on_frame: Callable[[int], None] = lambda frame: None  # a frame was written (frame pacing listens)
