@@ -85,6 +85,11 @@ class AgentNode:
             initial_config=initial, hard_state=storage.hard_state,
             snapshot=storage.snapshot, entries=list(storage.entries),
         )
+        # A learner of a large swarm takes its low priority before it does
+        # anything else: a hundred processes starting at once at the voters'
+        # priority starved the voters into a second election.
+        self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._set_priority()
         self.waiters = Waiters()  # proposals with `wait`, by (index, term)
         self.peers = Peers(node_id, s, founders, self.raft)
         self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
@@ -100,7 +105,6 @@ class AgentNode:
         self.machine.on_frame = self.frames.frame_written
         self.admin = AdminHandlers(self.raft, self.machine, self.telemetry, self.net, self.waiters,
                                    self._schedule, lambda: self._stop(0))
-        self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
         self._tick_wake = asyncio.Event()  # the ticker of a learner sleeps on it (see ticker)
         self._process_scheduled = False
         self._failed = False  # a Ready could not be carried out: touch nothing more
