@@ -6,8 +6,9 @@ the CPU and memory every node spends -- the figures issue 8 is judged by.
 
 It runs `python -m cluster.cli up` in a fresh run directory on free loopback
 ports, samples every node's /proc (CPU seconds, RSS) while it runs, and prints
-one JSON object.  CPU per frame per node is measured between the first
-committed frame and the last sample, so start-up is not counted in it; so is
+one JSON object.  frames/s and CPU per frame per node are measured between
+the first committed frame and the last sample, so start-up is not counted in
+them (summary.json's frames/s, which counts it, is given beside); so is
 the supervisor's per frame (its cpu_s_supervisor also counts the start-up and
 the report it writes at the end, which merges every node's files).
 `--burn` keeps one other process spinning on a core (killed by pid at the
@@ -165,7 +166,11 @@ def main() -> int:
         "agents": args.agents, "voters": args.voters or "default", "burn": args.burn,
         "first_frame_s": first_frame_s,
         "frames": summary.get("frames"),
-        "frames_per_second": summary.get("frames_per_second"),
+        # While framing (between the samples at the first committed frame and the
+        # last before the end), as bench_scale.py counts; summary.json's figure
+        # runs from the first node's start, so it counts the start-up too.
+        "frames_per_second": frames_between / (t_last - t_first) if t_last > t_first else None,
+        "frames_per_second_summary": summary.get("frames_per_second"),
         "commit_latency_ms": {k: (summary.get("commit_latency_ms") or {}).get(k) for k in ("p50", "p99")},
         "elections": summary.get("elections"),
         "candidate_events": events.get("candidate"),
