@@ -42,7 +42,9 @@ class FramePacer:
         self._init_proposed_term = -1
 
     async def run(self) -> None:
-        """The leader looks ten times a frame whether the next is due.  The
+        """The leader sleeps until the next frame is due, or until the frame
+        it proposed is applied (frame_written wakes it: the next may be due at
+        once); before its term has begun it looks ten times a period.  The
         others sleep until woken (see frame_written; the node wakes us when
         we become leader): under agent control an agent sends its own input
         once a frame is applied, and looks again every half period (a
@@ -53,7 +55,8 @@ class FramePacer:
         period = self._settings.formation.dt
         while True:
             if self._raft.role is Role.LEADER:
-                await asyncio.sleep(period / 10)
+                await wait_set(self.wake, self._until_due(period))
+                self.wake.clear()
             elif self._settings.formation.control == "agents":
                 await wait_set(self.wake, period / 2)
                 self.wake.clear()
@@ -89,6 +92,19 @@ class FramePacer:
         raft.propose(command)
         self._proposed_frame, self._proposed_at = swarm.frame + 1, now
 
+    def _until_due(self, period: float) -> float:
+        """How long the leader may sleep, a period at most: a tenth of one
+        while its term has not begun or the swarm is not initialised (the
+        start, or a new leader); while its last frame waits to be applied,
+        until that wait would time out (drive: 1 s) -- frame_written wakes
+        it first; else until the next frame is due."""
+        raft, swarm, now = self._raft, self._machine.swarm, time.monotonic()
+        if not raft.term_started or not swarm.initialized:
+            return period / 10
+        if self._proposed_frame > swarm.frame:
+            return min(period, max(0.0, self._proposed_at + 1.0 - now))
+        return min(period, max(0.0, self._frame_started + period - now))
+
     def _sends_input(self) -> bool:
         """Agent control: this node's agent sends its own input each frame."""
         swarm = self._machine.swarm
@@ -100,3 +116,4 @@ class FramePacer:
             self.wake.set()  # our input for the next frame is due
         if self._proposed_frame == frame and self._raft.role is Role.LEADER:
             self._telemetry.frame_latency(time.monotonic() - self._proposed_at)
+            self.wake.set()  # the next frame may be due already

@@ -141,3 +141,26 @@ def test_a_follower_under_agent_control_looks_for_its_input_every_half_period(op
         await asyncio.gather(task, return_exceptions=True)
         return looked
     assert asyncio.run(body())
+
+
+def test_the_leaders_frame_pacer_wakes_about_once_a_frame_not_ten_times(open_node):
+    """Node 0 is the only voter: it elects itself and commits alone.  Its
+    pacer sleeps until the next frame is due or its last frame is applied;
+    it used to look ten times a period."""
+    leader = open_node(0, "--frames", "0")
+    calls = _count_calls(leader.frames, "_process")
+
+    async def body():
+        tasks = [asyncio.create_task(leader.ticker()), asyncio.create_task(leader.frames.run())]
+        framing = await _until(lambda: leader.machine.swarm.frame >= 2, 10.0)
+        first, looked = leader.machine.swarm.frame, calls[0]
+        await asyncio.sleep(1.0)
+        frames, looks = leader.machine.swarm.frame - first, calls[0] - looked
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        return framing, frames, looks
+    framing, frames, looks = asyncio.run(body())
+    assert framing and leader.raft.role is Role.LEADER
+    assert frames >= 3  # dt = 0.1: about ten in the second, fewer on a loaded machine
+    assert looks <= 3 * frames + 2, f"{looks} looks for {frames} frames"
