@@ -33,8 +33,9 @@ def cmd_status(args) -> int:
     if not args.watch:
         if not running:
             raise Failed(_no_supervisor(run))
-        rows = status.snapshot(run, addresses, cluster_id, token, args.bound)
-        print(status.dumps(rows) if args.json else status.table(rows, args.bound))
+        bound = _bound(args, addresses)
+        rows = status.snapshot(run, addresses, cluster_id, token, bound)
+        print(status.dumps(rows) if args.json else status.table(rows, bound))
         return 0
     tty = sys.stdout.isatty()
     while True:
@@ -43,13 +44,20 @@ def cmd_status(args) -> int:
             return 1
         if run is not None and not run.hand_started:
             addresses = _addresses(run, run.settings())  # joins add nodes
-        rows = status.snapshot(run, addresses, cluster_id, token, args.bound)
-        text = status.dumps(rows) if args.json else status.table(rows, args.bound)
+        bound = _bound(args, addresses)
+        rows = status.snapshot(run, addresses, cluster_id, token, bound)
+        text = status.dumps(rows) if args.json else status.table(rows, bound)
         stamp = time.strftime("%H:%M:%S")
         head = f"every {args.interval:g} s: rafting-cluster status --run-dir {run.path}    {stamp}"
         # In place on a terminal (like watch / kubectl get -w); one block after another in a file.
         print(("\x1b[H\x1b[2J" if tty else "") + head + "\n" + text + ("" if tty else "\n"), flush=True)
         time.sleep(args.interval)
+
+
+def _bound(args, addresses: dict) -> float:
+    from cluster import status
+
+    return args.bound if args.bound is not None else status.bound_for(len(addresses))
 
 
 def _addresses(run: RunDir, settings: Settings) -> dict[int, tuple[str, int]]:

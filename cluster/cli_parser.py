@@ -64,15 +64,16 @@ def build_parser(doc: str) -> argparse.ArgumentParser:
     run.add_argument("--timeout", type=float, default=120.0, help="give up after this many seconds (default: 120)")
     run.add_argument("--quiet", action="store_true", help="no live status line")
 
-    from cluster.status import BOUND_S
+    from cluster.status import BOUND_PER_NODE_S, BOUND_S
 
     status = verb("status", cmd_status, "each node's address, pid, state, role, term, leader, commit, applied, "
                                         "frame, and why it does not answer")
     status.add_argument("--json", action="store_true", help="print a JSON list, one object per node")
     status.add_argument("--watch", action="store_true", help="refresh every --interval seconds until Ctrl-C")
     status.add_argument("--interval", type=float, default=1.0, help="seconds between refreshes (default: 1)")
-    status.add_argument("--bound", type=float, default=BOUND_S,
-                        help=f"seconds to wait for each node, all asked at once (default: {BOUND_S:g})")
+    status.add_argument("--bound", type=float, default=None,
+                        help=f"seconds to wait for each node, all asked at once (default: {BOUND_S:g}, "
+                             f"or {BOUND_PER_NODE_S:g} per node if more)")
     status.add_argument("--peers", metavar="ID=HOST:PORT,...",
                         help="ask these nodes (e.g. started by hand) instead of the run directory's")
     status.add_argument("--token-file", type=Path, help="the cluster token (default: the run directory's token, "

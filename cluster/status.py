@@ -22,7 +22,18 @@ from rafting.net import AdminClient
 from rafting.net.errors import HandshakeError
 
 BOUND_S = 0.5
-"""How long status waits for any one node (all are asked at once)."""
+"""How long status waits for any one node (all are asked at once) -- at least."""
+
+BOUND_PER_NODE_S = 0.02
+"""... and this much per node asked: the nodes share the machine's cores with
+each other and with the client, which does every handshake itself.  On two
+cores, 100 nodes (95 learners at nice 19) answered in 0.3-0.8 s: with 0.5 s
+for all, 18-95 of them were listed as timed out."""
+
+
+def bound_for(nodes: int) -> float:
+    """The default bound when `nodes` nodes are asked."""
+    return max(BOUND_S, BOUND_PER_NODE_S * nodes)
 
 FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error", "latency_ms")
 """What a row takes from the node's own status."""

@@ -5,6 +5,7 @@ run whose supervisor died, and the data fixes of events.csv and summary.json."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -331,3 +332,16 @@ def test_status_says_why_a_node_does_not_answer_and_asks_all_at_once(capsys, tmp
     rows = json.loads(out)
     assert code == 0 and [r["why"] for r in rows] == ["timeout: no answer within 1 s"] * 3 + ["connection refused"]
     assert took < 2.9  # three nodes hanging for 1 s each, asked at once: not 3 s
+
+
+def test_status_waits_longer_by_default_the_more_nodes_it_asks():
+    """All nodes are asked at once and share the machine with the client: a
+    hundred of them on two cores answered in up to 0.8 s, so the default
+    bound grows with their number (an explicit --bound is kept)."""
+    from cluster.cli_live import _bound
+    from cluster.status import BOUND_S, bound_for
+
+    assert bound_for(5) == BOUND_S
+    assert bound_for(100) == pytest.approx(2.0)
+    assert _bound(argparse.Namespace(bound=None), dict.fromkeys(range(100))) == pytest.approx(2.0)
+    assert _bound(argparse.Namespace(bound=0.7), dict.fromkeys(range(100))) == 0.7
