@@ -122,8 +122,9 @@ class Replication(NodeState):
     def _maybe_commit(self) -> None:
         """§5.3/§5.4.2: the highest index stored on a majority of voters is
         committed -- if it is of the current term (Figure 8)."""
-        voters = self.config.voters
-        matches = [pr.match if pr.match >= pr.counts_from else 0 for p, pr in self.progress.items() if p in voters]
+        voters, progress = self.config.voters, self.progress
+        matches = [pr.match if pr.match >= pr.counts_from else 0
+                   for pr in (progress.get(p) for p in voters) if pr is not None]
         if self.id in voters:
             matches.append(self.stable_index)  # count ourselves only once durable
         if len(matches) < self.config.quorum():
@@ -212,9 +213,10 @@ class Replication(NodeState):
                 if pr.mode is Mode.PROBE:
                     pr.mode = Mode.REPLICATE
                     pr.paused = False
-                self._maybe_commit()
-                if self.role is not Role.LEADER:
-                    return
+                if sender in self.config.voters:  # a learner's match commits nothing
+                    self._maybe_commit()
+                    if self.role is not Role.LEADER:
+                        return
             elif pr.mode is Mode.PROBE:
                 pr.paused = False
             if pr.mode is Mode.SNAPSHOT:
