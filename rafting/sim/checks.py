@@ -135,8 +135,13 @@ class Checker:
                     self.fail(f"node {node.id} acknowledges index {msg.match_index} to leader {dst} holding "
                               f"term {mine} there, the leader term {theirs}")
         if isinstance(msg, RequestVoteResponse) and msg.vote_granted and not msg.pre_vote:
+            # Figure 2: votedFor is on stable storage before the grant leaves --
+            # or a later term is, which rules out a second vote in msg.term as
+            # surely (a node never votes in a term below its own).  That happens
+            # when one batch grants the vote and then meets a later term: the
+            # Ready persists only the newest hard state (seed 32670).
             hs = node.disk.hard_state
-            if (hs.term, hs.voted_for) != (msg.term, dst):
+            if (hs.term, hs.voted_for) != (msg.term, dst) and hs.term <= msg.term:
                 self.fail(f"node {node.id} grants its term-{msg.term} vote to {dst} "
                           f"with ({hs.term}, {hs.voted_for}) on disk")
 

@@ -61,3 +61,13 @@ def test_canaries_stack_over_the_real_core():
         node_class(frozenset({"no_such_bug"}))
     with pytest.raises(Violation):
         run_seed(0, SimOptions(canaries=frozenset({"vote_not_persisted", "apply_before_durable"})))
+
+
+def test_a_vote_overtaken_by_a_later_term_in_the_same_batch_is_not_taken_for_an_unpersisted_one():
+    """Seed 32670 (found by a 3,000-seed soak): node 4 grants its term-8 vote,
+    then -- in the same batch -- meets term 9; the Ready persists (9, no vote)
+    and sends the term-8 grant.  Safe: with term 9 on disk it can never vote in
+    term 8 again.  The checker used to call it a vote sent before it was
+    persisted.  (If the core's schedules change, this seed may no longer
+    reach the case; the vote_not_persisted canary keeps the check honest.)"""
+    run_seed(32670)
