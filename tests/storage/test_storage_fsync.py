@@ -1,5 +1,7 @@
 """Durability policy: group commit (one fsync per sync), "never" means no
-fsync at all, and a failed write or fsync stops the store for good."""
+fsync at all, and a failed write or fsync stops the store for good.  A log
+segment is flushed with fdatasync (its data, size and block map), the small
+whole-file replacements and directories with fsync: `fsyncs` counts both."""
 
 from __future__ import annotations
 
@@ -20,9 +22,28 @@ def make(lo: int, hi: int) -> list[Entry]:
 @pytest.fixture
 def fsyncs(monkeypatch):
     calls: list[int] = []
-    real = os.fsync
-    monkeypatch.setattr(os, "fsync", lambda fd: calls.append(fd) or real(fd))
+    for name in ("fsync", "fdatasync"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda fd, real=real: calls.append(fd) or real(fd))
     return calls
+
+
+def test_a_segment_is_flushed_with_fdatasync_and_survives_reopening(tmp_path, monkeypatch):
+    """The timestamps fsync would add are never read back; the data, the
+    size and the block map -- what fdatasync flushes -- are all recovery needs."""
+    calls: list[str] = []
+    for name in ("fsync", "fdatasync"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda fd, real=real, name=name: calls.append(name) or real(fd))
+    with DiskStorage.open(tmp_path) as store:
+        store.append(make(1, 1))
+        store.sync()  # a new segment: its data, then the directory's new name
+        calls.clear()
+        store.append(make(2, 5))
+        store.sync()
+        assert calls == ["fdatasync"]
+    with DiskStorage.open(tmp_path) as store:
+        assert store.entries == make(1, 5)
 
 
 def test_many_appends_share_one_fsync(tmp_path, fsyncs):
@@ -56,6 +77,7 @@ def test_fsync_never_calls_no_fsync(tmp_path, monkeypatch):
         raise AssertionError("fsync called under fsync='never'")
 
     monkeypatch.setattr(os, "fsync", refuse)
+    monkeypatch.setattr(os, "fdatasync", refuse)
     with DiskStorage.open(tmp_path / "node", fsync="never", segment_bytes=64) as store:
         store.save_hard_state(HardState(term=1, voted_for=1))
         store.append(make(1, 20))
@@ -74,7 +96,8 @@ def test_a_failed_write_or_fsync_raises_and_every_later_write_is_refused(tmp_pat
     store = DiskStorage.open(tmp_path)
     store.append(make(1, 3))
     store.sync()
-    monkeypatch.setattr(os, failing, _eio)
+    for name in ("fsync", "fdatasync") if failing == "fsync" else (failing,):
+        monkeypatch.setattr(os, name, _eio)
     with pytest.raises(StorageError, match="simulated I/O error"):
         store.append(make(4, 5))
         store.sync()
