@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from rafting.agent.machine import FormationMachine
@@ -37,20 +37,21 @@ class AdminHandlers:
         self._schedule = schedule  # process the core's Ready at the end of this turn of the loop
         self._stop = stop
 
-    async def handle(self, request: Request) -> Request:
+    def handle(self, request: Request) -> Request | Awaitable[Request]:
+        """The answer to `request`, or an awaitable of it for one that waits
+        (a proposal with `wait`): the admin server answers the others at
+        once, several in one write (rafting/net/admin.py)."""
         op = request.get("op")
         handler = getattr(self, f"op_{op}", None) if isinstance(op, str) else None
         if handler is None:
             return {"error": f"unknown op {op!r}"}
         try:
-            result: Request = handler(request)
-            if asyncio.iscoroutine(result):
-                result = await result
+            result = handler(request)
         except NotLeader as exc:
             return {"error": str(exc), "leader": exc.leader_hint}
         except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:
             return {"error": f"{type(exc).__name__}: {exc}"}
-        self._schedule()
+        self._schedule()  # one Ready, at the end of this turn, for what the op changed
         return result
 
     def op_status(self, request: Request) -> Request:
@@ -109,7 +110,7 @@ class AdminHandlers:
         asyncio.get_running_loop().call_later(0.05, self._stop)
         return {"ok": True}
 
-    async def op_propose(self, request: Request) -> Request:
+    def op_propose(self, request: Request) -> Request | Awaitable[Request]:
         """Propose `data`; with `wait`, answer once it is applied here, with
         the commit latency seen by this (leading) node.  The answer names
         the (index, term) the proposal got, and is a success only if the
@@ -121,15 +122,16 @@ class AdminHandlers:
         began = time.perf_counter()
         index = self._raft.propose(data)  # EntryTooLarge (a ValueError) past max_entry_bytes
         term = self._raft.term
-        # The waiter exists before the entry can be applied (a lone node
-        # commits it in the very next process()), and schedule() rather than
-        # process() lets proposals that arrive in one turn share one fsync.
         if not request.get("wait"):
-            self._schedule()
             return {"index": index, "term": term}
+        # The waiter exists before the entry can be applied: a lone node
+        # commits it in the very next process(), which handle() schedules
+        # (not runs: proposals that arrive in one turn share one fsync).
         timeout = float(request.get("timeout", 5.0))
-        waiter = self._waiters.expect(index, term)
-        self._schedule()
+        return self._applied(index, term, self._waiters.expect(index, term), timeout, began)
+
+    async def _applied(self, index: int, term: int, waiter: asyncio.Future, timeout: float,
+                       began: float) -> Request:
         try:
             async with asyncio.timeout(timeout):  # not wait_for: see rafting.aio
                 await waiter

@@ -23,7 +23,7 @@ import logging
 import os
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -128,8 +128,8 @@ class AgentNode:
             return
         self._schedule()
 
-    async def _on_admin(self, request: dict[str, Any]) -> dict[str, Any]:
-        return await self.admin.handle(request)
+    def _on_admin(self, request: dict[str, Any]) -> dict[str, Any] | Awaitable[dict[str, Any]]:
+        return self.admin.handle(request)
 
     def _on_peer_down(self, peer: int) -> None:
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:

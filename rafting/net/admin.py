@@ -30,26 +30,45 @@ AdminHandler = Callable[[dict], Awaitable[dict] | dict]
 
 async def serve_admin(conn: Connection, on_admin: AdminHandler) -> None:
     """Answer requests on `conn` until the client hangs up.  Raises
-    ProtocolError / FrameError for input that must close the connection."""
-    while True:
-        frame = await conn.read_frame()
-        if frame is None:
-            return
-        request = unpack_map(frame, ProtocolError, "admin request")
-        try:
-            response: Any = on_admin(request)
-            if inspect.isawaitable(response):
-                response = await response
-            if not isinstance(response, dict):
-                raise TypeError(f"on_admin returned {type(response).__name__}, not dict")
-            data = pack_map(response)
-            conn.write_frame(data)
-        except ProtocolError:
-            raise
-        except Exception as e:
-            log.exception("admin request %.100r from %s failed", request, conn.peer)
-            conn.write_frame(pack_map({"error": f"{type(e).__name__}: {e}"}))
-        await conn.drain()
+    ProtocolError / FrameError for input that must close the connection.
+
+    The answers to requests that arrived together go out in one write: a
+    client with many requests in flight costs one send(2) per batch, not one
+    per request.  Answers are held only while the next request is already
+    read and answered at once -- never while a handler waits (a proposal
+    waiting to be applied): what was answered before is sent first."""
+    answers: list[bytes] = []
+    try:
+        while True:
+            if answers and not conn.frames_ready:
+                await _flush(conn, answers)
+            frame = await conn.read_frame()
+            if frame is None:
+                return
+            request = unpack_map(frame, ProtocolError, "admin request")
+            try:
+                response: Any = on_admin(request)
+                if inspect.isawaitable(response):
+                    if answers:
+                        await _flush(conn, answers)
+                    response = await response
+                if not isinstance(response, dict):
+                    raise TypeError(f"on_admin returned {type(response).__name__}, not dict")
+                answers.append(pack_map(response))
+            except ProtocolError:
+                raise
+            except Exception as e:
+                log.exception("admin request %.100r from %s failed", request, conn.peer)
+                answers.append(pack_map({"error": f"{type(e).__name__}: {e}"}))
+    finally:
+        if answers and not conn.writer.transport.is_closing():
+            conn.write_frames(answers)  # what was answered before a bad frame still goes out
+
+
+async def _flush(conn: Connection, answers: list[bytes]) -> None:
+    conn.write_frames(answers)
+    answers.clear()
+    await conn.drain()
 
 
 class AdminClient:

@@ -78,8 +78,18 @@ class Connection:
             self._frames.extend(self.decoder.feed(data))
         return self._frames.popleft()
 
+    @property
+    def frames_ready(self) -> bool:
+        """Whether the next `read_frame` returns a frame already decoded."""
+        return bool(self._frames)
+
     def write_frame(self, payload: bytes) -> None:
         self.writer.write(encode_frame(payload, self._max_frame))
+
+    def write_frames(self, payloads: list[bytes]) -> None:
+        """Several frames in one write (one send(2) when the socket keeps up)."""
+        limit = self._max_frame
+        self.writer.write(b"".join([encode_frame(p, limit) for p in payloads]))
 
     def write_raw(self, data: bytes) -> None:
         self.writer.write(data)

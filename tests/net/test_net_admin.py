@@ -121,3 +121,51 @@ def test_sync_wrapper_for_command_line_tools():
         loop.call_soon_threadsafe(lambda: box["stop"].set())
         thread.join(5)
         loop.close()
+
+
+class _Batch:
+    """A connection stand-in holding requests that arrived together."""
+
+    def __init__(self, requests, log):
+        from rafting.net.packing import pack_map
+        self._frames = [pack_map(r) for r in requests]
+        self.log = log
+        self.peer = "test"
+
+    @property
+    def frames_ready(self):
+        return bool(self._frames)
+
+    async def read_frame(self):
+        return self._frames.pop(0) if self._frames else None
+
+    def write_frames(self, payloads):
+        from rafting.net.packing import unpack_map
+        self.log.append([unpack_map(p, ValueError, "answer")["n"] for p in payloads])
+
+    async def drain(self):
+        pass
+
+
+def test_answers_to_requests_that_arrived_together_go_out_in_one_write():
+    from rafting.net.admin import serve_admin
+    writes = []
+    asyncio.run(serve_admin(_Batch([{"n": 1}, {"n": 2}, {"n": 3}], writes), lambda r: {"n": r["n"]}))
+    assert writes == [[1, 2, 3]]
+
+
+def test_answers_given_before_a_waiting_request_are_sent_before_it_waits():
+    from rafting.net.admin import serve_admin
+    writes = []
+
+    def on_admin(request):
+        if request["n"] != 2:
+            return {"n": request["n"]}
+
+        async def wait():
+            assert writes == [[1]], "the answer to request 1 waited for request 2"
+            return {"n": 2}
+        return wait()
+
+    asyncio.run(serve_admin(_Batch([{"n": 1}, {"n": 2}, {"n": 3}], writes), on_admin))
+    assert writes == [[1], [2, 3]]
