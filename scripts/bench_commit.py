@@ -90,27 +90,35 @@ async def pipelined(c: Cluster, leader: int, clients: int, window: int, per_clie
         nonlocal total
         conn, _ = await dial(c.address(leader), cluster_id=c.settings.cluster.cluster_id, token=c.token,
                              role=ROLE_ADMIN, node_id=None)
-        last = {"op": "propose", "data": os.urandom(payload), "wait": True, "timeout": 60.0}
+        last = pack_map({"op": "propose", "data": os.urandom(payload), "wait": True, "timeout": 60.0})
         try:
             pool = max(1, min(per_client, 4096) - 1)
-            requests = [{"op": "propose", "data": os.urandom(payload)} for _ in range(pool)]
+            requests = [pack_map({"op": "propose", "data": os.urandom(payload)}) for _ in range(pool)]
             count = per_client if end is None else None
             sent = answered = 0
             closed = False
             while not closed or answered < sent:
+                # Refill the window in one write (the client's own cost per
+                # proposal stays small: it shares the two cores with the nodes).
+                batch = []
                 while not closed and sent - answered < window:
                     done = sent == count - 1 if count is not None else time.perf_counter() >= end
-                    conn.write_frame(pack_map(last if done else requests[sent % len(requests)]))
+                    batch.append(last if done else requests[sent % len(requests)])
                     sent += 1
                     closed = done
-                await conn.drain()
-                frame = await conn.read_frame()
-                if frame is None:
-                    raise RuntimeError("the leader hung up")
-                answer = unpack_map(frame, RuntimeError, "answer")
-                if "error" in answer:
-                    raise RuntimeError(f"propose failed: {answer}")
-                answered += 1
+                if batch:
+                    conn.write_frames(batch)
+                    await conn.drain()
+                while True:  # every answer already here, then refill
+                    frame = await conn.read_frame()
+                    if frame is None:
+                        raise RuntimeError("the leader hung up")
+                    answer = unpack_map(frame, RuntimeError, "answer")
+                    if "error" in answer:
+                        raise RuntimeError(f"propose failed: {answer}")
+                    answered += 1
+                    if not conn.frames_ready:
+                        break
             total += answered
         finally:
             conn.abort()
