@@ -122,8 +122,18 @@ def encode(cmd: Command) -> bytes:
     return wire.pack([tag, *body])
 
 
+# A command is a msgpack array, whose first byte is a fixarray (0x90-0x9f),
+# array 16 (0xdc) or array 32 (0xdd) header.  Bytes that start otherwise are
+# refused before msgpack raises over them: every node applies every entry,
+# and raising (the unpacker's exception, then ours) cost 6 us of a node's
+# ~25 us per entry when the entries were 100 bytes of noise (bench_commit).
+_ARRAY_FIRST_BYTES = frozenset(range(0x90, 0xA0)) | {0xDC, 0xDD}
+
+
 def decode(data: Any) -> Command:
     """The command in `data`; WireError (a ValueError) for anything malformed."""
+    if isinstance(data, (bytes, bytearray)) and (not data or data[0] not in _ARRAY_FIRST_BYTES):
+        raise WireError("not a formation command (expected [tag, ...])")
     msg = wire.unpack(data)
     if not isinstance(msg, list) or not msg or not isinstance(msg[0], str):
         raise WireError("not a formation command (expected [tag, ...])")

@@ -186,3 +186,17 @@ def test_a_change_that_would_make_consensus_unstable_is_refused():
     assert not out.applied and "unstable" in out.reason and "use k <" in out.reason
     assert swarm.snapshot() == before
     assert swarm.apply(add_agent_command(19, (0.0, 0.0), in_formation=False))
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00", msgpack.packb({"step": 1}), msgpack.packb("step"), b"\xc1" * 100])
+def test_bytes_that_are_not_a_msgpack_array_are_not_a_command(data):
+    swarm = started()
+    out = swarm.apply(data)
+    assert (out.kind, out.applied, out.reason) == ("invalid", False, "not a formation command (expected [tag, ...])")
+
+
+def test_every_command_encodes_as_a_msgpack_array_with_an_accepted_first_byte():
+    from rafting.formation.commands import _ARRAY_FIRST_BYTES
+    swarm = started()
+    for data in (swarm.next_step_command(), msgpack.packb(["remove", 1]), msgpack.packb(list(range(70000)))):
+        assert data[0] in _ARRAY_FIRST_BYTES
