@@ -62,6 +62,21 @@ class Connection:
     def authenticated(self) -> None:
         self.decoder.max_frame_size = self._max_frame
 
+    def take_buffered(self) -> tuple[list[bytes], bytes, bool]:
+        """For a protocol taking the connection over (rafting/net/inbound.py):
+        the frames decoded and not yet read, the bytes the stream reader
+        holds that were not decoded yet, and whether it has seen EOF.  The
+        reader is left empty.  (asyncio's StreamReader has no public way to
+        take its buffer; `_buffer` is its bytearray in every CPython since
+        3.4.)"""
+        frames = list(self._frames)
+        self._frames.clear()
+        buffer = getattr(self.reader, "_buffer", None)
+        unread = bytes(buffer) if buffer else b""
+        if buffer:
+            buffer.clear()
+        return frames, unread, self.reader.at_eof()  # with its buffer taken: has it seen EOF
+
     async def read_frame(self) -> bytes | None:
         """The next frame; None at a clean end of stream.  Raises FrameError
         for a bad or truncated frame, OSError for a broken connection."""

@@ -43,6 +43,7 @@ from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
+from rafting.net.inbound import FramePush
 from rafting.net.listener import Admission, Listener
 from rafting.net.peer_link import PeerLink
 
@@ -313,19 +314,21 @@ class Transport:
         on_message = self._on_message
         blocked = self._blocked
         counters = self.counters
+
+        def deliver(frame: bytes) -> Awaitable[None] | None:
+            if sender in blocked:
+                counters["blocked_in"] += 1
+                return None
+            counters["received"] += 1
+            return on_message(sender, frame)
+
+        # From here on the socket's read callback hands each frame over
+        # (rafting/net/inbound.py): no task wake-up or loop turn per message.
+        push = FramePush.take_over(conn, deliver)
         try:
-            while True:
-                frame = await conn.read_frame()
-                if frame is None:
-                    log.debug("node %d closed its connection to us", sender)
-                    return
-                if sender in blocked:
-                    counters["blocked_in"] += 1
-                    continue
-                counters["received"] += 1
-                r = on_message(sender, frame)
-                if r is not None and inspect.isawaitable(r):
-                    await r
+            await push.done
+            log.debug("node %d closed its connection to us", sender)
         finally:
+            push.done.cancel()  # (if we were cancelled: nobody will read it)
             if self._incoming.get(sender) is conn:
                 del self._incoming[sender]
