@@ -23,7 +23,7 @@ import logging
 import os
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +63,7 @@ class AgentNode:
         and may set its CPU priority; a node run inside a test or a
         benchmark must not renice its host."""
         data_dir.mkdir(parents=True, exist_ok=True)
-        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
+        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync, defer_marker=True)
         return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
                    owns_process=owns_process)
 
@@ -132,8 +132,8 @@ class AgentNode:
             return
         self._schedule()
 
-    async def _on_admin(self, request: dict[str, Any]) -> dict[str, Any]:
-        return await self.admin.handle(request)
+    def _on_admin(self, request: dict[str, Any]) -> dict[str, Any] | Awaitable[dict[str, Any]]:
+        return self.admin.handle(request)
 
     def _on_peer_down(self, peer: int) -> None:
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
@@ -204,6 +204,9 @@ class AgentNode:
         self.wire.begin_batch()
         try:
             self.driver.process()
+            # What the syncs allowed (acknowledgements, votes) is sent: only
+            # now record how much of the log they made durable.
+            self.storage.flush_marker()
             self._observe()
         except StorageError as exc:
             log.critical("storage failed, stopping rather than carrying on: %s", exc)

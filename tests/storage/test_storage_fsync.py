@@ -1,5 +1,7 @@
 """Durability policy: group commit (one fsync per sync), "never" means no
-fsync at all, and a failed write or fsync stops the store for good."""
+fsync at all, and a failed write or fsync stops the store for good.  A log
+segment is flushed with fdatasync (its data, size and block map), the small
+whole-file replacements and directories with fsync: `fsyncs` counts both."""
 
 from __future__ import annotations
 
@@ -20,9 +22,28 @@ def make(lo: int, hi: int) -> list[Entry]:
 @pytest.fixture
 def fsyncs(monkeypatch):
     calls: list[int] = []
-    real = os.fsync
-    monkeypatch.setattr(os, "fsync", lambda fd: calls.append(fd) or real(fd))
+    for name in ("fsync", "fdatasync"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda fd, real=real: calls.append(fd) or real(fd))
     return calls
+
+
+def test_a_segment_is_flushed_with_fdatasync_and_survives_reopening(tmp_path, monkeypatch):
+    """The timestamps fsync would add are never read back; the data, the
+    size and the block map -- what fdatasync flushes -- are all recovery needs."""
+    calls: list[str] = []
+    for name in ("fsync", "fdatasync"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda fd, real=real, name=name: calls.append(name) or real(fd))
+    with DiskStorage.open(tmp_path) as store:
+        store.append(make(1, 1))
+        store.sync()  # a new segment: its data, then the directory's new name
+        calls.clear()
+        store.append(make(2, 5))
+        store.sync()
+        assert calls == ["fdatasync"]
+    with DiskStorage.open(tmp_path) as store:
+        assert store.entries == make(1, 5)
 
 
 def test_many_appends_share_one_fsync(tmp_path, fsyncs):
@@ -56,6 +77,7 @@ def test_fsync_never_calls_no_fsync(tmp_path, monkeypatch):
         raise AssertionError("fsync called under fsync='never'")
 
     monkeypatch.setattr(os, "fsync", refuse)
+    monkeypatch.setattr(os, "fdatasync", refuse)
     with DiskStorage.open(tmp_path / "node", fsync="never", segment_bytes=64) as store:
         store.save_hard_state(HardState(term=1, voted_for=1))
         store.append(make(1, 20))
@@ -74,7 +96,8 @@ def test_a_failed_write_or_fsync_raises_and_every_later_write_is_refused(tmp_pat
     store = DiskStorage.open(tmp_path)
     store.append(make(1, 3))
     store.sync()
-    monkeypatch.setattr(os, failing, _eio)
+    for name in ("fsync", "fdatasync") if failing == "fsync" else (failing,):
+        monkeypatch.setattr(os, name, _eio)
     with pytest.raises(StorageError, match="simulated I/O error"):
         store.append(make(4, 5))
         store.sync()
@@ -119,3 +142,46 @@ def test_a_learners_ready_is_written_without_fsync_and_its_first_voter_ready_syn
         assert len(fsyncs) == rolled + 2  # the open segment, and the directory's new names
     with DiskStorage.open(tmp_path) as store:
         assert store.last_index == 40 and not store.lost_synced
+
+
+def _marker(tmp_path):
+    from rafting.storage.synced import SyncedMarker
+    marker = SyncedMarker(tmp_path / "log", durable=False)
+    marker.close()
+    return marker.loaded
+
+
+def test_a_deferred_synced_marker_is_written_by_flush_marker_after_the_sync(tmp_path):
+    """A node writes the marker once the acknowledgements its sync allowed
+    are sent: the sync alone leaves it as it was, never ahead of the fsync."""
+    with DiskStorage.open(tmp_path, defer_marker=True) as store:
+        store.append(make(1, 3))
+        store.sync()
+        synced = (1, (tmp_path / "log" / f"{1:020d}.seg").stat().st_size)
+        assert _marker(tmp_path) != synced
+        store.flush_marker()
+        assert _marker(tmp_path) == synced
+        store.append(make(4, 4))  # written, not synced: the marker must not claim it
+        store.flush_marker()
+        assert _marker(tmp_path) == synced
+
+
+def test_a_deferred_marker_never_claims_bytes_a_truncation_removed(tmp_path):
+    with DiskStorage.open(tmp_path, defer_marker=True) as store:
+        store.append(make(1, 10))
+        store.sync()  # due: all ten records
+        store.truncate_from(5)  # writes its own marker, durably
+        store.flush_marker()
+        size = (tmp_path / "log" / f"{1:020d}.seg").stat().st_size
+        assert _marker(tmp_path) == (1, size)
+    with DiskStorage.open(tmp_path) as store:
+        assert store.last_index == 4 and not store.lost_synced
+
+
+def test_flush_marker_with_nothing_due_is_a_no_op_even_on_a_closed_store(tmp_path):
+    """A node's loop may turn once more after shutdown closed its store."""
+    store = DiskStorage.open(tmp_path, defer_marker=True)
+    store.append(make(1, 1))
+    store.sync()
+    store.close()  # writes what was due
+    store.flush_marker()
