@@ -109,14 +109,17 @@ class Replication(NodeState):
         voters = self.config.voters
         self.log.append(entry)
         self._out_entries.append(entry)
+        self._broadcast_due = True
         if kind is EntryKind.CONFIG:
             self._reconcile_progress()
             for peer in self.config.voters - voters - {self.id}:
                 # A learner's acknowledgements were not fsynced (Ready.sync):
                 # as a voter it counts only from its promotion on.
                 self.progress[peer].counts_from = entry.index
-        self._broadcast_due = True
-        self._maybe_commit()
+            # A new quorum may already hold an earlier entry of this term.  Any
+            # other entry moves no commit until it is durable somewhere
+            # (`advance` counts the leader's own disk once it holds it).
+            self._maybe_commit()
         return entry.index
 
     def _maybe_commit(self) -> None:
