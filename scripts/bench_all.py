@@ -160,9 +160,12 @@ def render(results: Path, meta: dict) -> str:
     if meta.get("note"):
         out += [f"> **Note.** {meta['note']}", ""]
     if load_start:
-        busy = max(load_start[0], (load_end or load_start)[0]) > (m.get("nproc") or 1)
+        # Only the start tells of other work: the end counts this run's own
+        # processes (the last scale runs start up to 200 of them).
+        busy = load_start[0] > (m.get("nproc") or 1)
         out += [f"Load average (1/5/15 min) at the start: {' / '.join(f'{x:.1f}' for x in load_start)}; "
                 f"at the end: {' / '.join(f'{x:.1f}' for x in load_end) if load_end else '–'}"
+                + " (the end counts this run's own processes)"
                 + (" — **the machine was busy with other work, so these figures are pessimistic**." if busy else
                    "."), ""]
 
