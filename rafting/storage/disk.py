@@ -287,8 +287,6 @@ class DiskStorage:
     def flush_marker(self) -> None:
         """Record how much of the log the last sync made durable, if
         `defer_marker` left it to this call (rafting/storage/synced.py)."""
-        if not self._log.marker_due:
-            return
         with self._writing("write the synced marker"):
             self._log.flush_marker()
 

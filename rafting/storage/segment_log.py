@@ -316,10 +316,6 @@ class SegmentLog:
         else:
             self._write_marker()
 
-    @property
-    def marker_due(self) -> bool:
-        return self._marker_due is not None
-
     def flush_marker(self) -> None:
         """Write the marker of the last sync, if `defer_marker` left it due.
         Nothing if the log changed under it since: a truncation or reset

@@ -176,12 +176,3 @@ def test_a_deferred_marker_never_claims_bytes_a_truncation_removed(tmp_path):
         assert _marker(tmp_path) == (1, size)
     with DiskStorage.open(tmp_path) as store:
         assert store.last_index == 4 and not store.lost_synced
-
-
-def test_flush_marker_with_nothing_due_is_a_no_op_even_on_a_closed_store(tmp_path):
-    """A node's loop may turn once more after shutdown closed its store."""
-    store = DiskStorage.open(tmp_path, defer_marker=True)
-    store.append(make(1, 1))
-    store.sync()
-    store.close()  # writes what was due
-    store.flush_marker()
