@@ -63,7 +63,7 @@ class AgentNode:
         and may set its CPU priority; a node run inside a test or a
         benchmark must not renice its host."""
         data_dir.mkdir(parents=True, exist_ok=True)
-        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync, defer_marker=True)
+        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
         return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
                    owns_process=owns_process)
 
@@ -204,9 +204,6 @@ class AgentNode:
         self.wire.begin_batch()
         try:
             self.driver.process()
-            # What the syncs allowed (acknowledgements, votes) is sent: only
-            # now record how much of the log they made durable.
-            self.storage.flush_marker()
             self._observe()
         except StorageError as exc:
             log.critical("storage failed, stopping rather than carrying on: %s", exc)

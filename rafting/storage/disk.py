@@ -88,15 +88,10 @@ class DiskStorage:
         directory: str | os.PathLike[str],
         fsync: str = "always",
         segment_bytes: int = DEFAULT_SEGMENT_BYTES,
-        *,
-        defer_marker: bool = False,
     ) -> DiskStorage:
         """Open (creating if needed) and recover the store in `directory`.
         Raises CorruptLogError / CorruptStateError for damaged files and
-        StorageError for anything else that stops the node from starting.
-        With `defer_marker` the synced marker of each sync is written by
-        `flush_marker()` (the owner calls it once it has sent what the sync
-        allowed), not by the sync itself."""
+        StorageError for anything else that stops the node from starting."""
         if fsync not in FSYNC_POLICIES:
             raise ValueError(f"fsync must be one of {FSYNC_POLICIES}, not {fsync!r}")
         if segment_bytes < 1:
@@ -113,7 +108,6 @@ class DiskStorage:
         except BaseException:
             os.close(lock_fd)
             raise
-        store._log.defer_marker = defer_marker
         log.info(
             "%s: recovered term %d, vote %s, snapshot through %d, entries %d..%d",
             directory, store.hard_state.term, store.hard_state.voted_for,
@@ -284,12 +278,6 @@ class DiskStorage:
         with self._writing("sync"):
             self._log.sync()
 
-    def flush_marker(self) -> None:
-        """Record how much of the log the last sync made durable, if
-        `defer_marker` left it to this call (rafting/storage/synced.py)."""
-        with self._writing("write the synced marker"):
-            self._log.flush_marker()
-
     def persist(self, ready: Ready) -> None:
         """Step 1 of the core's Ready contract (rafting/storage/persist.py):
         the writes in their order, then one fsync for the log."""
@@ -303,7 +291,6 @@ class DiskStorage:
             if not self._failed:
                 with self._writing("sync before close"):
                     self._log.sync()
-                    self._log.flush_marker()
         finally:
             self._closed = True
             self._log.close()

@@ -69,11 +69,6 @@ class SegmentLog:
         self._dirty = False  # the last segment has writes not yet fsynced
         self._dir_dirty = False  # names created or removed since the last fsync
         self._marker: SyncedMarker | None = None
-        self._marker_due: tuple[int, int] | None = None  # synced, not yet in the marker (defer_marker)
-        # Leave the marker of a sync to `flush_marker()`, which the node calls
-        # once the messages the sync allowed are sent: its pwrite is then off
-        # the path of every acknowledgement.
-        self.defer_marker = False
         self.lost_synced = False  # recovery cut off records that had been synced
 
     # --- reading ----------------------------------------------------------
@@ -310,30 +305,11 @@ class SegmentLog:
                 fsync_dir(self.directory)
         self._dirty = False
         self._dir_dirty = False
-        if self.defer_marker:
-            last = self._segments[-1] if self._segments else None
-            self._marker_due = (last.first_index, last.size) if last else (0, 0)
-        else:
-            self._write_marker()
-
-    def flush_marker(self) -> None:
-        """Write the marker of the last sync, if `defer_marker` left it due.
-        Nothing if the log changed under it since: a truncation or reset
-        wrote its own, and a value naming a segment that has since been
-        removed, or a length longer than the segment now, would claim bytes
-        that are not there (an older marker only errs on the safe side)."""
-        due, self._marker_due = self._marker_due, None
-        if due is None or self._marker is None:
-            return
-        last = self._segments[-1] if self._segments else None
-        first, size = due
-        if (last is None and first == 0) or (last is not None and last.first_index == first and last.size >= size):
-            self._marker.write(first, size)
+        self._write_marker()
 
     def _write_marker(self, durable: bool = False) -> None:
         """Record the last segment's synced length (`synced`): only after
         the fsync it reports, and durably when the log shrank."""
-        self._marker_due = None  # superseded
         if self._marker is None:
             return
         last = self._segments[-1] if self._segments else None

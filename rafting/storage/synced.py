@@ -11,16 +11,12 @@ the synced length of the newest segment, kept next to the log directory
     framed payload (`framing`) = first_index u64 | synced_bytes u64
 
 rewritten in place (one small pwrite, no fsync of its own) after every
-`sync()` -- or, for a node (`defer_marker`), once the messages that sync
-allowed are on their way (`flush_marker`), so that the pwrite is not on the
-path of every acknowledgement -- and fsynced when the segment shrinks or
-disappears (a truncation, a reset), so that a stale value never claims
-bytes written later.  The file is created durably with the log directory.
+`sync()`, and fsynced when the segment shrinks or disappears (a truncation,
+a reset), so that a stale value never claims bytes written later.  The file
+is created durably with the log directory.
 
 What it can and cannot say, honestly: a process crash (SIGKILL) loses no
-page-cache write, so the marker is exact -- or, deferred, one sync behind,
-which only lets damage in the newest synced bytes pass for a torn tail, and
-a SIGKILL damages nothing.  After a power cut it may be older
+page-cache write, so the marker is exact.  After a power cut it may be older
 than the last sync (its own page had not been written back): damage in
 bytes synced after that older value would be taken for an unsynced tail.
 That needs decay of freshly synced bytes *and* a power cut together; the

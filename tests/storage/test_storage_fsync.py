@@ -142,37 +142,3 @@ def test_a_learners_ready_is_written_without_fsync_and_its_first_voter_ready_syn
         assert len(fsyncs) == rolled + 2  # the open segment, and the directory's new names
     with DiskStorage.open(tmp_path) as store:
         assert store.last_index == 40 and not store.lost_synced
-
-
-def _marker(tmp_path):
-    from rafting.storage.synced import SyncedMarker
-    marker = SyncedMarker(tmp_path / "log", durable=False)
-    marker.close()
-    return marker.loaded
-
-
-def test_a_deferred_synced_marker_is_written_by_flush_marker_after_the_sync(tmp_path):
-    """A node writes the marker once the acknowledgements its sync allowed
-    are sent: the sync alone leaves it as it was, never ahead of the fsync."""
-    with DiskStorage.open(tmp_path, defer_marker=True) as store:
-        store.append(make(1, 3))
-        store.sync()
-        synced = (1, (tmp_path / "log" / f"{1:020d}.seg").stat().st_size)
-        assert _marker(tmp_path) != synced
-        store.flush_marker()
-        assert _marker(tmp_path) == synced
-        store.append(make(4, 4))  # written, not synced: the marker must not claim it
-        store.flush_marker()
-        assert _marker(tmp_path) == synced
-
-
-def test_a_deferred_marker_never_claims_bytes_a_truncation_removed(tmp_path):
-    with DiskStorage.open(tmp_path, defer_marker=True) as store:
-        store.append(make(1, 10))
-        store.sync()  # due: all ten records
-        store.truncate_from(5)  # writes its own marker, durably
-        store.flush_marker()
-        size = (tmp_path / "log" / f"{1:020d}.seg").stat().st_size
-        assert _marker(tmp_path) == (1, size)
-    with DiskStorage.open(tmp_path) as store:
-        assert store.last_index == 4 and not store.lost_synced
