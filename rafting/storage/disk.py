@@ -41,6 +41,7 @@ from rafting.raft.node import Ready
 from . import atomic, hard_state, snapshot as snapshot_file
 from .atomic import fsync_dir
 from .errors import CorruptLogError, StorageError
+from .log_view import known_term
 from .persist import persist_ready
 from .segment_log import SegmentLog
 
@@ -211,11 +212,8 @@ class DiskStorage:
     def term_at(self, index: int) -> int | None:
         """Term of the entry at `index` if the log or the snapshot knows it
         (0 for index 0), else None."""
-        if index == 0:
-            return 0
-        if self._snapshot is not None and index == self._snapshot.meta.last_included_index:
-            return self._snapshot.meta.last_included_term
-        return self._log.term_at(index)
+        known = known_term(self._snapshot, index)
+        return known if known is not None else self._log.term_at(index)
 
     # --- writing ----------------------------------------------------------
 

@@ -8,6 +8,16 @@ from __future__ import annotations
 from rafting.raft.messages import Entry, Snapshot
 
 
+def known_term(snapshot: Snapshot | None, index: int) -> int | None:
+    """The term at `index` that needs no log entry: 0 for index 0, the
+    snapshot's last term at its last index; None otherwise (ask the log)."""
+    if index == 0:
+        return 0
+    if snapshot is not None and index == snapshot.meta.last_included_index:
+        return snapshot.meta.last_included_term
+    return None
+
+
 class LogView:
     # What the class that mixes this in provides.
     @property
@@ -45,11 +55,9 @@ class LogView:
     def term_at(self, index: int) -> int | None:
         """Term of the entry at `index` if the log or the snapshot knows it
         (0 for index 0), else None."""
-        if index == 0:
-            return 0
-        snapshot = self.snapshot
-        if snapshot is not None and index == snapshot.meta.last_included_index:
-            return snapshot.meta.last_included_term
+        known = known_term(self.snapshot, index)
+        if known is not None:
+            return known
         pos = index - self.first_index
         entries = self.entries
         return entries[pos].term if 0 <= pos < len(entries) else None
