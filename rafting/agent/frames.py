@@ -24,6 +24,8 @@ from rafting.formation import init_command
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode, Role
 from rafting.settings import Settings
 
+PROPOSAL_WAIT_S = 1.0  # the leader proposes the next frame once its last is applied, or after this
+
 
 class FramePacer:
     def __init__(self, node_id: int, settings: Settings, raft: RaftNode, machine: FormationMachine,
@@ -84,7 +86,7 @@ class FramePacer:
             return
         if limit and swarm.frame >= limit:
             return
-        waiting = self._proposed_frame > swarm.frame and now - self._proposed_at < 1.0
+        waiting = self._proposed_frame > swarm.frame and now - self._proposed_at < PROPOSAL_WAIT_S
         if waiting or now - self._frame_started < period:
             return
         self._frame_started = now if now - self._frame_started > 2 * period else self._frame_started + period
@@ -96,13 +98,13 @@ class FramePacer:
         """How long the leader may sleep, a period at most: a tenth of one
         while its term has not begun or the swarm is not initialised (the
         start, or a new leader); while its last frame waits to be applied,
-        until that wait would time out (drive: 1 s) -- frame_written wakes
+        until that wait would time out (PROPOSAL_WAIT_S) -- frame_written wakes
         it first; else until the next frame is due."""
         raft, swarm, now = self._raft, self._machine.swarm, time.monotonic()
         if not raft.term_started or not swarm.initialized:
             return period / 10
         if self._proposed_frame > swarm.frame:
-            return min(period, max(0.0, self._proposed_at + 1.0 - now))
+            return min(period, max(0.0, self._proposed_at + PROPOSAL_WAIT_S - now))
         return min(period, max(0.0, self._frame_started + period - now))
 
     def _sends_input(self) -> bool:

@@ -24,7 +24,7 @@ from rafting.raft import ClusterConfig, RaftNode, Role
 from rafting.records import EventLog
 from rafting.settings import Settings
 
-LEARNER_SILENCE_S = 1.0  # a learner silent this long is a `failure` (see Telemetry.watch_followers)
+LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure` (Telemetry.watch_followers)
 
 
 class Changes(NamedTuple):
@@ -111,7 +111,8 @@ class Telemetry:
     def watch_followers(self, on_failure: Callable[[int], None] | None = None) -> None:
         """As leader, name a voter silent for an election timeout a `failure`,
         and its return a `recovery` (the paper's Table III).  A learner is
-        given LEARNER_SILENCE_S: it is sent a heartbeat only once an election
+        given LEARNER_SILENCE_S, or an election timeout's two bounds together
+        if that is longer: it is sent a heartbeat only once an election
         timeout when it has nothing else coming (rafting/raft/replication.py),
         and it runs at the lowest priority, so on a loaded machine its answer
         may be a few hundred milliseconds late without anything having failed
@@ -121,15 +122,19 @@ class Telemetry:
         if raft.role is not Role.LEADER:
             return
         now = time.monotonic()
-        voter_limit = self._settings.raft.election_min_ms / 1000
+        timing = self._settings.raft
+        voter_limit = timing.election_min_ms / 1000
+        # An idle learner hears from us about once an election timeout (the
+        # longest), so it is given that and one more, and LEARNER_SILENCE_S at least.
+        learner_limit = max(LEARNER_SILENCE_S, (timing.election_max_ms + timing.election_min_ms) / 1000)
         learners = raft.config.learners
         for peer in raft.config.members - {self.id}:
-            limit = LEARNER_SILENCE_S if peer in learners else voter_limit
+            limit = learner_limit if peer in learners else voter_limit
             quiet = now - self._last_heard.get(peer, now) > limit
             if quiet and peer not in self.silent:
                 self.silent.add(peer)
                 self.event("failure", "silent for an election timeout" if peer not in learners
-                           else f"silent for {LEARNER_SILENCE_S:g} s (a learner)", node=peer)
+                           else f"silent for {learner_limit:g} s (a learner)", node=peer)
                 if on_failure is not None:
                     on_failure(peer)
             elif not quiet and peer in self.silent:
