@@ -12,7 +12,8 @@ A node that crashes with its sockets open is noticed earlier by the
 transport: `leader_unreachable` campaigns after a short random delay.
 
 Who may campaign: a voter, unless it abstains after losing its log's tail
-(lost_tail.py); and a node whose own removal is appended but not committed.
+(lost_tail.py: it then votes only for a log at least as up to date as the
+one it lost); and a node whose own removal is appended but not committed.
 """
 
 from __future__ import annotations
@@ -156,10 +157,10 @@ class Elections(NodeState):
         (for the term asked), but changes nothing here."""
         log_ok = self.log.is_up_to_date(msg.last_log_index, msg.last_log_term)
         if msg.pre_vote:
-            grant = log_ok and msg.term > self.term and not self._in_lease() and not self._abstaining()
+            grant = log_ok and msg.term > self.term and not self._in_lease() and self._vote_allowed(msg)
             self._send(sender, RequestVoteResponse(msg.term if grant else self.term, grant, True))
             return
-        grant = log_ok and self.voted_for in (None, msg.candidate_id) and not self._abstaining()
+        grant = log_ok and self.voted_for in (None, msg.candidate_id) and self._vote_allowed(msg)
         if grant:
             self.voted_for = msg.candidate_id
             self._hs_dirty = True

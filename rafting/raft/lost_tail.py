@@ -1,45 +1,64 @@
 """A log that lost its tail: the leader believes it, the node abstains.
 
 A follower's log can lose entries it acknowledged (storage repaired a
-damaged tail, or a power cut took writes with fsync off).  The leader then
-sees rejections below the match index it holds for it, believes them, and
-re-replicates from the follower's real end, reporting it in
-`Ready.lost_tails` (`_believe_lost_tail`).  A node whose storage lost
-*synced* records abstains from elections until it has caught up with a
-later leader (`_abstaining`, which says why that is safe, and
-`_end_abstention_if_caught_up`).
+damaged tail of synced records).  The leader then sees rejections below the
+match index it holds for it, believes them, and re-replicates from the
+follower's real end, reporting it in `Ready.lost_tails`
+(`_believe_lost_tail`).  The node itself abstains from elections until it
+provably holds again every entry it may have acknowledged (`_abstaining`,
+`_vote_allowed` and `_end_abstention_if_caught_up`, whose docstrings give
+the rule and the proof); an operator may end it by hand
+(`forget_lost_tail`), at the risk named there.
+
+What the node knows of its loss is kept in its hard state, written before
+storage cut anything: the term R it was in (`lost_tail_term`), and the index
+S and term of the last entry it had synced (`lost_tail_index`,
+`lost_tail_last_term`; 0 when storage could not tell, and then only a leader
+of a later term ends the abstention).
 """
 
 from __future__ import annotations
 
-from rafting.raft.messages import AppendEntriesResponse
+from rafting.raft.messages import AppendEntriesResponse, RequestVote
 from rafting.raft.progress import Progress
 from rafting.raft.state import NodeState
 
 
 class LostTail(NodeState):
     def _abstaining(self) -> bool:
-        """Lost-tail abstention, a simpler rule than Protocol-Aware Recovery's
-        (Alagappan et al., FAST 2018): a node whose storage repaired damage
-        to records it had synced -- so it may have acknowledged entries it no
-        longer holds -- records its term R at that moment (`lost_tail_term`,
-        persisted before the repair) and, until it has matched a leader of a
-        term T > R up to an entry of term T, grants no vote or pre-vote and
-        never campaigns.
+        """A node whose storage lost synced records may have acknowledged
+        an entry e it no longer holds, and e may have been committed counting
+        that acknowledgement -- even later, if the acknowledgement is still
+        in flight.  Two things follow.
 
-        Why it is safe: an entry e it acknowledged and that was committed
-        counting its acknowledgement was committed in some term C <= R (it
-        acknowledged in its own term, which never exceeds R).  By Leader
-        Completeness (§5.4.3) every leader of a term T > R >= C holds e, and
-        e's term is at most C < T, so in that leader's log e precedes every
-        entry of term T.  Matching the leader's log up to a term-T entry
-        therefore gives this node e back; before that, its vote could elect
-        a candidate lacking e (a majority for e may have needed it).  A
-        leader of R itself is not enough: it may hold e beyond what it has
-        sent.  The price: while a node abstains, the others must form a
-        quorum without it -- at most a minority may abstain at once.  A torn
-        write of records never synced sets nothing (nobody saw them)."""
+        It never campaigns: a majority holding e may need it, so without e
+        it could win and then overwrite e.
+
+        It votes only for a candidate whose log is at least as up to date as
+        the log it lost, (lost_tail_last_term, lost_tail_index), as well as
+        its own (`_vote_allowed`).  Leader Completeness (§5.4.3) argues from
+        a voter that holds e when it votes; the lost log held e (it
+        acknowledged only what it had synced, so e's index is at most S), and
+        §5.4.1's check against that log gives the candidate e by the paper's
+        own argument.  So abstainers do not block an election that a
+        candidate holding what they lost can win; if a majority truly lost
+        records that nobody else holds, nobody can win, which is right: those
+        may be committed entries that exist nowhere any more.  A node that
+        cannot tell how far its log reached (S = 0) grants no vote at all.
+
+        A torn write of records never synced sets nothing (nobody saw them)."""
         return self.lost_tail_term > 0
+
+    def _vote_allowed(self, msg: RequestVote) -> bool:
+        """May this node grant `msg` (a vote or a pre-vote) as far as a lost
+        tail goes?  See `_abstaining`."""
+        if not self._abstaining():
+            return True
+        if self.lost_tail_index == 0:
+            return False
+        if msg.last_log_term != self.lost_tail_last_term:
+            return msg.last_log_term > self.lost_tail_last_term
+        return msg.last_log_index >= self.lost_tail_index
 
     def _believe_lost_tail(self, sender: int, pr: Progress, msg: AppendEntriesResponse) -> bool:
         """The leader's side: a rejection from `sender` says its log ends
@@ -60,10 +79,49 @@ class LostTail(NodeState):
         return False
 
     def _end_abstention_if_caught_up(self, last_new: int) -> None:
-        """The follower's side: it now shares the leader's log up to
-        `last_new`."""
-        if self.lost_tail_term and self.term > self.lost_tail_term and self.log.term_at(last_new) == self.term:
-            # Matched a leader of a later term up to one of its own entries:
-            # we hold every entry we may have helped commit (see _abstaining).
-            self.lost_tail_term = 0
-            self._hs_dirty = True
+        """The follower's side: its log now matches the leader of its
+        current term T up to `last_new`.  The abstention ends if
+
+        (a) last_new >= S: every entry e it may have acknowledged lies at or
+            below S, was acknowledged in a term C <= R <= T, and if committed
+            at all was committed in C, counting acknowledgements sent in C.
+            A leader of term T > C holds e (Leader Completeness, §5.4.3); the
+            leader of C holds every entry it replicated in C.  Either way the
+            leader's log holds e at its index, and ours now matches it there.
+            This holds even if our acknowledgement of e is still on its way
+            to the leader of C and e is committed only later: e is in that
+            leader's log already.  (Ending at the leader's commit index
+            instead would not: e may lie beyond it, committed later counting
+            the acknowledgement in flight -- the simulator's canary
+            `end_abstention_at_commit` is that rule.)  Or if
+
+        (b) T > R and the entry at last_new is of term T: e, committed in a
+            term C <= R < T, precedes in the leader's log every entry of
+            term T, so it lies below last_new.  This is the rule for a node
+            that cannot tell S.
+
+        The entries that justify the end are made durable before the hard
+        state that records it (rafting/storage/persist.py)."""
+        if not self.lost_tail_term:
+            return
+        through_lost_log = self.lost_tail_index and last_new >= self.lost_tail_index
+        later_leader = self.term > self.lost_tail_term and self.log.term_at(last_new) == self.term
+        if through_lost_log or later_leader:
+            self._clear_lost_tail()
+
+    def forget_lost_tail(self) -> bool:
+        """The operator's way out when a majority truly lost synced records
+        and no candidate can win (compare etcd's --force-new-cluster): this
+        node votes and campaigns again as if it had lost nothing.  The risk,
+        which the caller must name: an entry it acknowledged may have been
+        committed and exist nowhere else, and it can now help elect a leader
+        without it -- a committed entry lost for good.  True if it was
+        abstaining."""
+        if not self._abstaining():
+            return False
+        self._clear_lost_tail()
+        return True
+
+    def _clear_lost_tail(self) -> None:
+        self.lost_tail_term = self.lost_tail_index = self.lost_tail_last_term = 0
+        self._hs_dirty = True

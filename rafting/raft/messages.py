@@ -76,9 +76,14 @@ class HardState:
     voted_for: int | None = None
     # Not in Figure 2: the term at which this server found entries it may
     # have acknowledged missing from its own log (storage repaired a damaged
-    # tail of synced records); 0 if none.  While set it neither votes nor
-    # campaigns -- see `RaftNode._abstaining` for the rule and why it is safe.
+    # tail of synced records); 0 if none.  While set it never campaigns and
+    # votes only for a log at least as up to date as the one it lost -- see
+    # rafting/raft/lost_tail.py for the rule and why it is safe.
     lost_tail_term: int = 0
+    # How far the lost log reached: the index and term of the last entry it
+    # had synced before the loss (0, 0 when storage could not tell).
+    lost_tail_index: int = 0
+    lost_tail_last_term: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -98,6 +98,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
             "applied": self.applied_index,
             "last_index": self.log.last_index,
             "lost_tail_term": self.lost_tail_term,
+            "lost_tail_index": self.lost_tail_index,
             "voters": sorted(self.config.voters),
             "learners": sorted(self.config.learners),
         }
@@ -154,7 +155,8 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
                 self._send_append(peer)
         hard_state = None
         if self._hs_dirty:
-            hard_state = HardState(self.term, self.voted_for, self.lost_tail_term)
+            hard_state = HardState(self.term, self.voted_for, self.lost_tail_term,
+                                   self.lost_tail_index, self.lost_tail_last_term)
         rd = Ready(
             hard_state=hard_state,
             snapshot=self._out_snapshot,

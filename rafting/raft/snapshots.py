@@ -118,4 +118,5 @@ class Snapshots(NodeState):
         self._out_snapshot, self._out_restore = snap, True
         self._set_commit(index)
         self.applied_index = index
+        self._end_abstention_if_caught_up(index)  # the leader's log, through `index`
         self._send(sender, InstallSnapshotResponse(self.term, len(snap.data), index))

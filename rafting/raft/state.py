@@ -3,7 +3,7 @@
 `NodeState` is the common base of the core's rooms (elections, replication,
 snapshots, membership, transfer, lost tails; `RaftNode` in node.py is all of
 them).  It holds Figure 2's state -- persistent `term` and `voted_for` (plus
-`lost_tail_term`, see lost_tail.py), volatile `commit_index` and
+the `lost_tail_*` fields, see lost_tail.py), volatile `commit_index` and
 `applied_index`, the leader's `progress` (nextIndex/matchIndex) -- the
 timers counted in ticks, and the outbox of the next `Ready`.  It starts a
 server from what storage recovered.
@@ -31,6 +31,7 @@ from rafting.raft.messages import (
     EntryKind,
     HardState,
     Message,
+    RequestVote,
     Snapshot,
     SnapshotMeta,
 )
@@ -76,6 +77,8 @@ class NodeState:
         self.term = hard_state.term
         self.voted_for = hard_state.voted_for
         self.lost_tail_term = hard_state.lost_tail_term
+        self.lost_tail_index = hard_state.lost_tail_index
+        self.lost_tail_last_term = hard_state.lost_tail_last_term
         self.role = Role.FOLLOWER
         self.leader_id: int | None = None
         self.commit_index = meta.last_included_index
@@ -168,5 +171,6 @@ class NodeState:
         def _transfer_if_caught_up(self, peer: int) -> None: ...
         # lost_tail.py
         def _abstaining(self) -> bool: ...
+        def _vote_allowed(self, msg: RequestVote) -> bool: ...
         def _believe_lost_tail(self, sender: int, pr: Progress, msg: AppendEntriesResponse) -> bool: ...
         def _end_abstention_if_caught_up(self, last_new: int) -> None: ...
