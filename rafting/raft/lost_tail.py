@@ -19,7 +19,9 @@ of a later term ends the abstention).
 
 from __future__ import annotations
 
-from rafting.raft.messages import AppendEntriesResponse, RequestVote
+from dataclasses import replace
+
+from rafting.raft.messages import AppendEntriesResponse, HardState, RequestVote
 from rafting.raft.progress import Progress
 from rafting.raft.state import NodeState
 
@@ -125,3 +127,19 @@ class LostTail(NodeState):
     def _clear_lost_tail(self) -> None:
         self.lost_tail_term = self.lost_tail_index = self.lost_tail_last_term = 0
         self._hs_dirty = True
+
+
+def record_lost_tail(hs: HardState, index: int, last_term: int) -> HardState:
+    """The hard state of a node whose storage is about to cut off synced
+    records: it abstains from its current term on, waiting for a log through
+    `index` (the last entry synced, of term `last_term`; 0, 0 if unknown).
+    A node already abstaining waits for the later of both losses, and for
+    nothing it cannot tell.  A node that never had a term never answered
+    anyone, so it lost nothing it acknowledged."""
+    if not hs.term:
+        return hs
+    if hs.lost_tail_term:
+        known = index and hs.lost_tail_index
+        index = max(index, hs.lost_tail_index) if known else 0
+        last_term = max(last_term, hs.lost_tail_last_term) if known else 0
+    return replace(hs, lost_tail_term=hs.term, lost_tail_index=index, lost_tail_last_term=last_term)

@@ -28,13 +28,13 @@ loses nothing, a power cut may lose the recent past.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import logging
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from rafting.raft.lost_tail import record_lost_tail
 from rafting.raft.messages import Entry, HardState, Snapshot, SnapshotMeta
 from rafting.raft.node import Ready
 
@@ -132,15 +132,19 @@ class DiskStorage:
             _make_dir(log_dir, durable)
             floor = snap.meta.last_included_index if snap else 0
 
-            def before_losing_synced() -> None:
+            def before_losing_synced(index: int, term: int) -> None:
                 # Durable before the log is cut: a crash in between must not
                 # leave a shorter log and no memory of what it lost.
                 nonlocal hs
-                if hs.term and hs.lost_tail_term != hs.term:
-                    hs = dataclasses.replace(hs, lost_tail_term=hs.term)
+                marked = record_lost_tail(hs, index, term)
+                if marked != hs:
+                    hs = marked
                     atomic.store(hs_path, hard_state.MAGIC, hard_state.encode(hs), durable=durable)
-                    log.warning("%s: lost synced log records in term %d; this node will not vote "
-                                "until it has caught up with a later leader", directory, hs.term)
+                    waits = (f"a leader's log through index {hs.lost_tail_index}" if hs.lost_tail_index
+                             else "a leader of a later term")
+                    log.warning("%s: lost synced log records in term %d; this node will not campaign, "
+                                "and votes only for a log as up to date as the one it lost, until it "
+                                "holds %s", directory, hs.term, waits)
 
             seglog = SegmentLog.open(log_dir, floor=floor, durable=durable, segment_bytes=segment_bytes,
                                      before_losing_synced=before_losing_synced)

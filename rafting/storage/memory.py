@@ -11,9 +11,9 @@ a crash leaves behind; the object itself is what a reopen finds.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 
+from rafting.raft.lost_tail import record_lost_tail
 from rafting.raft.messages import Entry, HardState, Snapshot
 from rafting.raft.node import Ready
 
@@ -125,12 +125,11 @@ class MemoryStorage(LogView):
         so does this."""
         if not 0 <= keep <= len(self._entries):
             raise ValueError(f"cannot keep {keep} of {len(self._entries)} entries")
-        lost_synced = keep < self._synced
+        if keep < self._synced:
+            last = self._entries[self._synced - 1]
+            self._hard_state = record_lost_tail(self._hard_state, last.index, last.term)
         del self._entries[keep:]
         self._synced = len(self._entries)
-        hs = self._hard_state
-        if lost_synced and hs.term and hs.lost_tail_term != hs.term:
-            self._hard_state = dataclasses.replace(hs, lost_tail_term=hs.term)
 
     def __repr__(self) -> str:
         return f"MemoryStorage(entries {self.first_index}..{self.last_index}, synced {self._synced})"

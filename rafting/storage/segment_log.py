@@ -44,7 +44,7 @@ from rafting.raft.messages import Entry
 from .atomic import fsync_dir, write_all
 from .errors import CorruptLogError
 from .segment_file import SEGMENT_NAME, Segment, encode_entry, scan_segment, segment_name
-from .synced import SyncedMarker
+from .synced import NOTHING, Mark, SyncedMarker
 
 log = logging.getLogger(__name__)
 
@@ -101,10 +101,18 @@ class SegmentLog:
              before_losing_synced=None) -> SegmentLog:
         """Recover the log in `directory`.  Segments wholly below `floor`
         are removed unread: the snapshot replaces them.  If synced records
-        must be cut off, `before_losing_synced()` runs first (the store
-        records that this node may have lost what it acknowledged)."""
+        must be cut off, `before_losing_synced(index, term)` runs first with
+        the last entry synced (0, 0 if unknown): the store records that this
+        node may have lost what it acknowledged, and how far that reached."""
         self = cls(directory, durable=durable, segment_bytes=segment_bytes)
         self._marker = marker = SyncedMarker(directory, durable=durable)
+        marked = marker.loaded
+
+        def lose() -> None:
+            if not self.lost_synced:
+                self.lost_synced = True
+                if before_losing_synced is not None:
+                    before_losing_synced(*(marked[2:] if marked else (0, 0)))
         found: list[tuple[int, Path]] = []
         for path in directory.iterdir():
             match = SEGMENT_NAME.match(path.name)
@@ -129,16 +137,12 @@ class SegmentLog:
             synced = marker.synced_bytes(first) if is_last else None
             entries, offsets, sound, lost = scan_segment(path, data, first, is_last, synced)
             if lost:
-                self.lost_synced = True
-                if before_losing_synced is not None:
-                    before_losing_synced()
+                lose()
             if not offsets:
                 if not is_last:
                     raise CorruptLogError(path, 0, "empty segment in the middle of the log")
-                if synced is not None and synced > 0 and not lost:
-                    lost = self.lost_synced = True  # it held synced records
-                    if before_losing_synced is not None:
-                        before_losing_synced()
+                if synced is not None and synced > 0:
+                    lose()  # it held synced records
                 # A crash between creating the segment and its first record.
                 log.warning("%s: removing an empty final segment", path)
                 path.unlink()
@@ -148,15 +152,13 @@ class SegmentLog:
                 self._cut_file(path, sound)
             self._segments.append(Segment(first, path, offsets, sound))
             self._entries.extend(entries)
-        marked = marker.loaded
         vanished = marked is not None and marked[1] > 0 and (not found or marked[0] > found[-1][0])
-        if vanished and not self.lost_synced:
-            # The marker names a synced segment after the last one found.
+        # A segment whose synced entries the snapshot holds was compacted, not lost.
+        compacted = marked is not None and 0 < marked[2] <= floor
+        if vanished and not compacted and not self.lost_synced:
             log.warning("%s: the segment synced last (from index %d) is missing; this node may have "
-                        "acknowledged entries it no longer holds", directory, marker.loaded[0])
-            self.lost_synced = True
-            if before_losing_synced is not None:
-                before_losing_synced()
+                        "acknowledged entries it no longer holds", directory, marked[0])
+            lose()
         self._floor = self._segments[0].first_index - 1 if self._segments else floor
         return self
 
@@ -232,6 +234,9 @@ class SegmentLog:
             )
         if index > self.last_index:
             return
+        # The marker first, durably: a crash part-way must find it claiming
+        # less than the disk holds, never bytes the cut removed.
+        self._marker_write(self._mark_after_cut(index), durable=True)
         # Newest first, so that a crash part-way leaves a prefix of the log.
         removed = False
         while self._segments and self._segments[-1].first_index >= index:
@@ -260,8 +265,24 @@ class SegmentLog:
             del segment.offsets[keep:]
             segment.size = cut
         del self._entries[index - self._floor - 1 :]
-        # Never let the marker claim bytes that later writes will put here.
-        self._write_marker(durable=True)
+
+    def _mark_after_cut(self, index: int) -> Mark:
+        """What the marker may claim once the log ends before `index`: no
+        more of the segment that will then be last than it claims now (or
+        all of it, if that segment was rolled over -- synced whole -- and the
+        marker names a later one), and S no further than the cut."""
+        kept = [s for s in self._segments if s.first_index < index]
+        if not kept:
+            return NOTHING
+        segment = kept[-1]
+        cut = segment.offsets[index - segment.first_index] if segment.last_index >= index else segment.size
+        current = self._marker.current if self._marker else NOTHING
+        first, claimed, last, _ = current
+        if first < segment.first_index:
+            return current  # it names an older segment, which the cut keeps
+        claimed = min(claimed, cut) if first == segment.first_index else cut
+        last = min(last, index - 1)
+        return (segment.first_index, claimed, last, self.term_at(last) or 0)
 
     def compact(self, through: int) -> None:
         """Forget the entries up to `through`, which a durable snapshot now
@@ -275,14 +296,20 @@ class SegmentLog:
             segment = self._segments.pop(0)
             if not self._segments:
                 self._close_fd()
+                # The marker names this segment: say it is gone before it
+                # goes (after a power cut recovery still finds it compacted,
+                # its S within the snapshot).
+                self._marker_write(NOTHING)
             segment.path.unlink()
             self._dir_dirty = True
 
     def reset(self, floor: int) -> None:
         """Discard the whole log; the next entry will be `floor + 1`."""
-        # Newest first, so that a crash part-way leaves a prefix, which the
-        # next recovery discards again.  Durable before any new segment is
+        # The marker first, durably, as for a truncation.  Then newest
+        # first, so that a crash part-way leaves a prefix, which the next
+        # recovery discards again.  Durable before any new segment is
         # created, since a stale one left behind could sit among new ones.
+        self._marker_write(NOTHING, durable=True)
         removed = bool(self._segments)
         while self._segments:
             segment = self._segments.pop()
@@ -295,7 +322,6 @@ class SegmentLog:
             if self._durable:
                 fsync_dir(self.directory)
                 self._dir_dirty = False
-        self._write_marker(durable=True)
 
     def sync(self) -> None:
         if self._durable:
@@ -307,13 +333,18 @@ class SegmentLog:
         self._dir_dirty = False
         self._write_marker()
 
-    def _write_marker(self, durable: bool = False) -> None:
-        """Record the last segment's synced length (`synced`): only after
-        the fsync it reports, and durably when the log shrank."""
-        if self._marker is None:
-            return
+    def _write_marker(self) -> None:
+        """Record the last segment's synced length and the last entry
+        synced (`synced`): only after the fsync it reports."""
         last = self._segments[-1] if self._segments else None
-        self._marker.write(last.first_index if last else 0, last.size if last else 0, durable=durable)
+        if last is None:
+            self._marker_write(NOTHING)
+        else:
+            self._marker_write((last.first_index, last.size, self.last_index, self.term_at(self.last_index) or 0))
+
+    def _marker_write(self, value: Mark, durable: bool = False) -> None:
+        if self._marker is not None:
+            self._marker.write(value, durable=durable)
 
     def _close_fd(self) -> None:
         if self._fd is not None:

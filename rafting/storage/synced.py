@@ -1,4 +1,4 @@
-"""How much of the newest segment is known to have been synced.
+"""How much of the log is known to have been synced.
 
 After a power cut the pages of a batch that was written but never synced can
 reach the disk in any order: a hole, then data.  Nobody was told about those
@@ -8,20 +8,37 @@ there is decay, not an interrupted write.  Recovery tells the two apart by
 the synced length of the newest segment, kept next to the log directory
 (`<store>/log.synced` for `<store>/log`):
 
-    framed payload (`framing`) = first_index u64 | synced_bytes u64
+    framed payload (`framing`) =
+        first_index u64 | synced_bytes u64 | last_index u64 | last_term u64
 
-rewritten in place (one small pwrite, no fsync of its own) after every
-`sync()`, and fsynced when the segment shrinks or disappears (a truncation,
-a reset), so that a stale value never claims bytes written later.  The file
-is created durably with the log directory.
+the segment, how many of its bytes were synced, and the index and term of
+the last entry synced (S: how far an acknowledgement of this node can have
+reached; a node that lost synced records abstains until it holds a leader's
+log through S, rafting/raft/lost_tail.py).  A payload of the first two
+fields alone (written before the others existed) reads S as unknown.
+
+The one rule: **the marker never claims more than the disk holds.**
+  - It is rewritten in place (one small pwrite, no fsync of its own) after
+    every `sync()`, only once the fsync it reports has returned.
+  - Before the log shrinks (a truncation, a reset) the smaller value is
+    written and fsynced, and only then is anything unlinked or cut: a crash
+    in between leaves a marker that claims less than the disk holds, never
+    more.
+  - Compaction removes segments that the durable snapshot covers; when it
+    removes the last one the marker is rewritten first, and recovery takes a
+    missing segment whose synced entries all lie within the snapshot
+    (S <= the snapshot's last index) for what it is: compacted, not lost.
+  - With fsync="never" nothing is ever synced, so the marker claims nothing
+    and recovery never abstains: such a node promises nothing.
+The file is created durably with the log directory.
 
 What it can and cannot say, honestly: a process crash (SIGKILL) loses no
 page-cache write, so the marker is exact.  After a power cut it may be older
 than the last sync (its own page had not been written back): damage in
-bytes synced after that older value would be taken for an unsynced tail.
-That needs decay of freshly synced bytes *and* a power cut together; the
-other way round (calling an unsynced tail synced) cannot happen, since the
-marker is written only after the fsync it reports returned.
+bytes synced after that older value would be taken for an unsynced tail,
+and S may be short of the last acknowledgement.  That needs decay of
+freshly synced bytes *and* a power cut together; the other way round
+(calling an unsynced tail synced) cannot happen.
 """
 
 from __future__ import annotations
@@ -34,9 +51,13 @@ from .atomic import fsync_dir, write_all
 from .framing import HEADER_SIZE, Outcome, frame, read_frame
 
 SUFFIX = ".synced"
-_PAYLOAD = struct.Struct("<QQ")
+_PAYLOAD = struct.Struct("<QQQQ")
+_OLD_PAYLOAD = struct.Struct("<QQ")
+NOTHING = (0, 0, 0, 0)  # no segment, nothing synced
 _ENTRY_INDEX = struct.Struct("<Q")  # every entry record's payload starts with its index
 _LOOKAHEAD = 64  # how many later indexes to look for past a damaged record
+
+Mark = tuple[int, int, int, int]  # first_index, synced_bytes, last_index, last_term
 
 
 class SyncedMarker:
@@ -46,30 +67,38 @@ class SyncedMarker:
         self.path = directory.parent / f"{directory.name}{SUFFIX}"
         self._durable = durable
         existed = self.path.exists()
-        self.loaded: tuple[int, int] | None = self._read() if existed else None
+        self.loaded: Mark | None = self._read() if existed else None
         self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        self._current: tuple[int, int] | None = None
+        # What the file says now (as far as this process wrote it).
+        self.current: Mark = self.loaded or NOTHING
         if not existed:
-            self.write(0, 0, durable=True)
+            self.write(NOTHING, durable=True)
             if durable:
                 fsync_dir(directory.parent)
 
-    def _read(self) -> tuple[int, int] | None:
-        """(first_index, synced_bytes), or None if the file is unreadable."""
+    def _read(self) -> Mark | None:
+        """(first_index, synced_bytes, last_index, last_term), or None if the
+        file is unreadable; last_index and last_term are 0 in a marker
+        written before they were kept."""
         data = self.path.read_bytes()
         outcome, payload, _ = read_frame(data, 0)
-        if outcome is not Outcome.OK or len(payload) != _PAYLOAD.size:
+        if outcome is not Outcome.OK:
             return None
-        return _PAYLOAD.unpack(payload)
+        if len(payload) == _OLD_PAYLOAD.size:
+            return (*_OLD_PAYLOAD.unpack(payload), 0, 0)
+        if len(payload) == _PAYLOAD.size:
+            return _PAYLOAD.unpack(payload)
+        return None
 
-    def write(self, first_index: int, synced_bytes: int, *, durable: bool = False) -> None:
-        value = (first_index, synced_bytes)
-        if value == self._current and not durable:
+    def write(self, value: Mark, *, durable: bool = False) -> None:
+        if not self._durable:
+            value = NOTHING  # fsync="never": nothing is ever synced
+        if value == self.current and not durable:
             return
         write_all(self._fd, frame(_PAYLOAD.pack(*value)), 0)
         if durable and self._durable:
             os.fsync(self._fd)
-        self._current = value
+        self.current = value
 
     def synced_bytes(self, first_index: int) -> int | None:
         """How many bytes of the segment starting at `first_index` (the last
@@ -78,7 +107,7 @@ class SyncedMarker:
         newer one (a synced segment has vanished)."""
         if self.loaded is None:
             return None
-        marked_first, size = self.loaded
+        marked_first, size, _, _ = self.loaded
         if marked_first == first_index:
             return size
         return 0 if marked_first < first_index else -1

@@ -70,7 +70,8 @@ def test_damage_to_the_last_synced_records_is_cut_off_and_remembered(tmp_path, d
     store = DiskStorage.open(tmp_path / "raft")
     assert store.last_index < 30
     assert store.lost_synced
-    assert store.hard_state == HardState(3, 1, lost_tail_term=3)  # before the fix: 0, it would vote
+    # Before the fix: 0, it would vote.  It knows how far its synced log reached: entry 30, term 3.
+    assert store.hard_state == HardState(3, 1, lost_tail_term=3, lost_tail_index=30, lost_tail_last_term=3)
     store.close()
     store = DiskStorage.open(tmp_path / "raft")  # nothing left to repair, but it remembers
     assert not store.lost_synced and store.hard_state.lost_tail_term == 3

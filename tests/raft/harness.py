@@ -252,7 +252,7 @@ class _Link:
     def send(self, to: int, msg: Message) -> None:
         if isinstance(msg, RequestVoteResponse) and msg.vote_granted and not msg.pre_vote:
             hs = self.net.storage[self.id].hard_state
-            assert hs == HardState(msg.term, to), (
+            assert (hs.term, hs.voted_for) == (msg.term, to), (
                 f"node {self.id} grants {to} a vote in term {msg.term} but has persisted {hs}")
         envelope = Envelope(self.id, to, msg)
         self.net.sent.append(envelope)

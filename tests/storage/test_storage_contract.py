@@ -197,4 +197,4 @@ def test_memory_storage_keeps_what_was_synced_across_a_crash():
     store.crash(5)  # one unsynced entry survived: no damage
     assert store.last_index == 5 and store.synced == 5 and store.hard_state == HardState(3, 1)
     store.crash(2)  # synced entries lost
-    assert store.last_index == 2 and store.hard_state == HardState(3, 1, lost_tail_term=3)
+    assert store.last_index == 2 and store.hard_state == HardState(3, 1, lost_tail_term=3, lost_tail_index=5, lost_tail_last_term=1)
