@@ -17,7 +17,7 @@ import logging
 import sys
 import time
 
-from rafting.sim.canaries import CANARIES
+from rafting.sim.canaries import ALL_CANARIES
 from rafting.sim.checks import Violation
 from rafting.sim.faults import SimOptions, run_seed
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-membership", action="store_true", help="never change the membership")
     parser.add_argument("--no-amnesia", action="store_true",
                         help="never lose synced records (the amnesia fault, issue 9 item 1)")
-    parser.add_argument("--canary", action="append", default=[], choices=sorted(CANARIES),
+    parser.add_argument("--canary", action="append", default=[], choices=ALL_CANARIES,
                         help="switch on a deliberate bug (repeatable): the run should report violations")
     parser.add_argument("--fault-ticks", type=int, default=SimOptions.fault_ticks)
     parser.add_argument("--verbose", action="store_true", help="print one line per seed")

@@ -94,8 +94,8 @@ class LostTail(NodeState):
             to the leader of C and e is committed only later: e is in that
             leader's log already.  (Ending at the leader's commit index
             instead would not: e may lie beyond it, committed later counting
-            the acknowledgement in flight -- the simulator's canary
-            `end_abstention_at_commit` is that rule.)  Or if
+            the acknowledgement in flight -- the simulator keeps a canary of
+            that rule, rafting/sim/canaries.py.)  Or if
 
         (b) T > R and the entry at last_new is of term T: e, committed in a
             term C <= R < T, precedes in the leader's log every entry of

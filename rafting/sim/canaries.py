@@ -20,6 +20,7 @@ from dataclasses import replace
 from typing import Any
 
 from rafting.raft import AppendEntriesResponse, ClusterConfig, Message, RaftNode, Ready, RequestVote, Role
+from rafting.storage.segment_log import SegmentLog
 
 # Further up to date than any real log: a vote request carrying it passes
 # every log check (§5.4.1) there is.
@@ -146,6 +147,20 @@ class IgnoreLostTail(RaftNode):
         return False
 
 
+class EndAbstentionAtCommit(RaftNode):
+    """Ends a lost-tail abstention once the node holds the leader's commit
+    index, even in the term of the loss -- but an acknowledgement it sent
+    before the loss may still be on its way, and the leader may later commit
+    an entry counting it that this node no longer holds (lost_tail.py's
+    rule (a) waits for the whole lost log instead)."""
+
+    def _end_abstention_if_caught_up(self, last_new: int) -> None:
+        if self.lost_tail_term and self.commit_index and last_new >= self.commit_index:
+            self._clear_lost_tail()
+        else:
+            super()._end_abstention_if_caught_up(last_new)
+
+
 class SyncSkippingVoter(RaftNode):
     """Writes its log without fsync although it votes (Ready.sync is only
     for learners): what it acknowledged may vanish in a power cut."""
@@ -172,17 +187,55 @@ CANARIES: dict[str, type[RaftNode]] = {
     "snapshot_forgets_config": SnapshotForgetsConfig,
     "vote_despite_lost_tail": VoteDespiteLostTail,
     "ignore_lost_tail": IgnoreLostTail,
+    "end_abstention_at_commit": EndAbstentionAtCommit,
     "sync_skipping_voter": SyncSkippingVoter,
     "learner_sent_uncommitted": LearnerSentUncommitted,
 }
 
 
+class MarkerWrittenLate(SegmentLog):
+    """A storage canary (issue 16 item 1's bug): the synced marker is
+    written only by the next sync, so a truncation, a reset or a compaction
+    leaves it claiming bytes the log no longer holds until then -- a crash in
+    that window restarts the node believing it lost synced records."""
+
+    _syncing = False
+
+    def sync(self) -> None:
+        self._syncing = True
+        try:
+            super().sync()
+        finally:
+            self._syncing = False
+
+    def _marker_write(self, value: Any, durable: bool = False) -> None:
+        if self._syncing:
+            super()._marker_write(value, durable)
+
+
+# Canaries in the storage rather than the core: the simulator's real disk
+# (rafting/sim/real_disk.py) runs its log as this class instead.
+STORAGE_CANARIES: dict[str, type[SegmentLog]] = {
+    "marker_written_late": MarkerWrittenLate,
+}
+ALL_CANARIES = sorted(CANARIES.keys() | STORAGE_CANARIES.keys())
+
+
+def storage_canary(names: frozenset[str]) -> type[SegmentLog] | None:
+    chosen = sorted(names & STORAGE_CANARIES.keys())
+    if len(chosen) > 1:
+        raise ValueError(f"at most one storage canary at a time, not {chosen}")
+    return STORAGE_CANARIES[chosen[0]] if chosen else None
+
+
 @functools.cache
 def node_class(names: frozenset[str] = frozenset()) -> type[RaftNode]:
-    """`RaftNode` with the named canaries switched on."""
-    unknown = names - CANARIES.keys()
+    """`RaftNode` with the named canaries of the core switched on (storage
+    canaries are the disk's: `storage_canary`)."""
+    unknown = names - CANARIES.keys() - STORAGE_CANARIES.keys()
     if unknown:
-        raise ValueError(f"unknown canaries {sorted(unknown)}; known: {sorted(CANARIES)}")
+        raise ValueError(f"unknown canaries {sorted(unknown)}; known: {ALL_CANARIES}")
+    names = names & CANARIES.keys()
     if not names:
         return RaftNode
     chosen = sorted(names)
@@ -198,6 +251,12 @@ def _check_aims() -> None:
             if not hasattr(RaftNode, attr):
                 raise ImportError(f"canary {name} overrides RaftNode.{attr}, which the core no longer has: "
                                   f"re-aim it at the method that now holds that rule")
+    for name, log_cls in STORAGE_CANARIES.items():
+        for attr in vars(log_cls):
+            if not attr.startswith("_") or attr.startswith("__") or attr == "_syncing":
+                continue
+            if not hasattr(SegmentLog, attr):
+                raise ImportError(f"canary {name} overrides SegmentLog.{attr}, which the storage no longer has")
 
 
 _check_aims()

@@ -30,6 +30,7 @@ run after every single step:
 from __future__ import annotations
 
 import bisect
+import math
 
 from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, EntryKind, RequestVoteResponse
 from rafting.raft.codec import decode_config_bytes
@@ -183,14 +184,18 @@ class Checker:
     def _check_commit_safe(self, index: int) -> None:
         term = self.committed[index][0]
         views = {i: _log_view(n) for i, n in self.world.nodes.items()}
-        # A node that lost acknowledged entries neither votes nor campaigns.
-        abstain = (set() if "vote_despite_lost_tail" in self.world.canaries
-                   else {i for i, n in self.world.nodes.items() if n.abstaining})
+        # A node that lost acknowledged entries never campaigns, and votes
+        # only for a log at least as up to date as the one it lost
+        # (rafting/raft/lost_tail.py); (inf, inf) where it cannot tell.
+        lost = {} if "vote_despite_lost_tail" in self.world.canaries else {
+            i: (n.lost_tail[2], n.lost_tail[1]) if n.lost_tail[1] else (math.inf, math.inf)
+            for i, n in self.world.nodes.items() if n.abstaining}
         for x, (x_last, x_term, x_has, config, x_base) in views.items():
-            if x not in config.voters or index <= x_base or x_has(index) == term or x in abstain:
+            if x not in config.voters or index <= x_base or x_has(index) == term or x in lost:
                 continue
-            electors = [v for v in config.voters if v in views and v not in abstain
-                        and (x_term, x_last) >= (views[v][1], views[v][0])]
+            electors = [v for v in config.voters if v in views
+                        and (x_term, x_last) >= (views[v][1], views[v][0])
+                        and (x_term, x_last) >= lost.get(v, (0, 0))]
             if len(electors) >= config.quorum():
                 self.fail(f"committed entry {index} (term {term}) is unsafe: node {x} lacks it, "
                           f"yet its log is as up to date as those of {sorted(electors)}, a quorum")

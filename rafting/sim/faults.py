@@ -20,7 +20,8 @@ import tempfile
 from pathlib import Path
 from dataclasses import dataclass, field
 
-from rafting.raft import ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
+from rafting.raft import AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
+from rafting.sim.canaries import storage_canary
 from rafting.sim.checks import Violation
 from rafting.sim.world import World
 
@@ -50,7 +51,8 @@ class SimResult:
 
 
 def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
-    if options.real_disk_every and seed % options.real_disk_every == 3:
+    real_disk = options.real_disk_every and seed % options.real_disk_every == 3
+    if real_disk or storage_canary(options.canaries):
         # In memory where the system has it: the simulated crash decides what is lost.
         shm = "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
         with tempfile.TemporaryDirectory(prefix=f"rafting-sim-{seed}-", dir=shm) as root:
@@ -90,11 +92,14 @@ def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
         # A crash that also loses records the node had synced (issue 9 item 1),
         # on a minority at most: it abstains from elections until caught up.
         "amnesia": rng.choice([0.0, 0.0, 0.01, 0.03]) if options.amnesia else 0.0,
+        # ... struck while its last acknowledgement is on the wire (issue 16 item 2).
+        "amnesia_in_flight": rng.choice([0.0, 0.01, 0.02, 0.05]) if options.amnesia else 0.0,
     }
     world.drop = rng.choice([0.0, 0.0, 0.05, 0.15, 0.3])
     world.duplicate = rng.choice([0.0, 0.05, 0.2])
     world.max_delay = rng.choice([0, 1, 2, 4, 8])
     world.batching = rng.choice([0.0, 0.5, 0.9])
+    world.crash_after_truncation = rng.choice([0.0, 0.1, 0.3])
     counts: dict[str, int] = {}
     doomed: set[int] = set()  # terms whose leader had its chance
     proposals = 0
@@ -122,6 +127,13 @@ def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
             victim = rng.choice(live)
             if _abstainers_stay_a_minority(world, {victim}):
                 world.crash(victim, amnesia=True); did("amnesia")
+                if rng.random() < 0.5:
+                    # Restarted at once (a supervisor's restart): its last
+                    # acknowledgements may still be on the wire when it
+                    # catches up -- the race lost_tail.py's rule (a) is for.
+                    world.restart(victim)
+        if rng.random() < rates["amnesia_in_flight"] and _amnesia_in_flight(world, rng):
+            did("amnesia")
         if dead and rng.random() < rates["restart"]:
             world.restart(rng.choice(dead)); did("restart")
         if live and rng.random() < rates["pause"]:
@@ -156,7 +168,7 @@ def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
 
     # Heal everything, then demand progress.
     world.heal()
-    world.drop = world.duplicate = 0.0
+    world.drop = world.duplicate = world.crash_after_truncation = 0.0
     world.max_delay = min(world.max_delay, 2)
     for node in list(world.nodes.values()):
         if not node.alive:
@@ -246,6 +258,25 @@ def _abstainers_stay_a_minority(world: World, more: set[int] = frozenset(), conf
     if config is not None:
         configs.append(config)
     return all(2 * len(abstain & c.voters) < len(c.voters) for c in configs if c.voters)
+
+
+def _amnesia_in_flight(world: World, rng) -> bool:
+    """A follower's acknowledgement is on the wire when it loses (amnesia)
+    the records it acknowledged; it restarts at once, and the
+    acknowledgement arrives only after it has heard from the leader again.
+    The leader may then commit an entry counting it that the follower no
+    longer holds: a rule that ended its abstention on what it heard first
+    (the leader's commit index) would let it vote without that entry."""
+    for pos, (due, seq, src, dst, msg) in enumerate(world.queue):
+        node = world.nodes.get(src)
+        if (isinstance(msg, AppendEntriesResponse) and msg.success and node is not None and node.alive
+                and _abstainers_stay_a_minority(world, {src})):
+            world.crash(src, amnesia=True)
+            world.restart(src)
+            world.queue[pos] = (due + rng.randint(3, 30), seq, src, dst, msg)
+            heapq.heapify(world.queue)
+            return True
+    return False
 
 
 def _partition(world: World, rng) -> None:

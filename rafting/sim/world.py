@@ -36,7 +36,7 @@ from rafting.driver import ReadyDriver
 from rafting.raft import ClusterConfig, Entry, HardState, Message, RaftNode, RaftSettings, Ready, Snapshot
 from rafting.storage.memory import MemoryStorage
 from rafting.storage.persist import persist_ready
-from rafting.sim.canaries import node_class
+from rafting.sim.canaries import node_class, storage_canary
 from rafting.sim.checks import Checker
 from rafting.sim.real_disk import RealDisk
 
@@ -110,7 +110,14 @@ class SimNode:
     @property
     def abstaining(self) -> bool:
         """Lost acknowledged entries and has not caught up since."""
-        return bool(self.raft.lost_tail_term if self.raft is not None else self.disk.hard_state.lost_tail_term)
+        return bool(self.lost_tail[0])
+
+    @property
+    def lost_tail(self) -> tuple[int, int, int]:
+        """(lost_tail_term, lost_tail_index, lost_tail_last_term), as the
+        node holds them, or as its disk does while it is down."""
+        s = self.raft if self.raft is not None else self.disk.hard_state
+        return s.lost_tail_term, s.lost_tail_index, s.lost_tail_last_term
 
     def config(self) -> ClusterConfig | None:
         return self.raft.log.config if self.raft is not None else getattr(self, "last_config", None)
@@ -132,6 +139,7 @@ class World:
         self.drop = 0.0
         self.duplicate = 0.0
         self.max_delay = 1
+        self.crash_after_truncation = 0.0  # the chance a truncated log crashes before its sync
         self.blocked: set[tuple[int, int]] = set()  # (from, to) links that lose everything
         # How often a node steps the next due message before taking a Ready,
         # as the agent steps everything one read brought (issue 9 item 2).
@@ -147,7 +155,8 @@ class World:
     def add_node(self, node_id: int, initial_config: ClusterConfig | None = None) -> SimNode:
         node = self.nodes.get(node_id)
         if node is None:
-            disk = RealDisk(self.disk_root / str(node_id)) if self.disk_root is not None else MemoryStorage()
+            disk = (RealDisk(self.disk_root / str(node_id), storage_canary(self.canaries))
+                    if self.disk_root is not None else MemoryStorage())
             node = self.nodes[node_id] = SimNode(node_id, disk)
             node.initial_config = initial_config or ClusterConfig(frozenset())
         if not node.alive:
@@ -199,6 +208,8 @@ class World:
             node.paused = False
             held, node.held = node.held, []
             for sender, msg in held:
+                if not node.alive:
+                    break  # it crashed handling what it held
                 node.raft.step(sender, msg)
                 self.process(node)
 
@@ -300,6 +311,7 @@ class _CheckedDisk:
 
     def truncate_from(self, index: int) -> None:
         self.node.disk.truncate_from(index)
+        self._truncated = True
 
     def append(self, entries: Sequence[Entry]) -> None:
         self.world.checker.appending(self.node, entries)
@@ -310,15 +322,19 @@ class _CheckedDisk:
         self.node.disk.save_hard_state(hs)
 
     def sync(self) -> None:
-        pass  # once per Ready, after the crash may have struck: see persist
+        # A crash may strike once the writes are made, before their sync --
+        # more often right after a truncation, the window where a store's
+        # marker may claim what the cut removed (issue 16 item 1).
+        chance = max(self.crash_chance, self.world.crash_after_truncation if self._truncated else 0.0)
+        if chance and self.world.rng.random() < chance:
+            raise _Crash
+        self.node.disk.sync()
+        self._synced = True
 
     def persist(self, ready: Ready) -> None:
+        self._synced = self._truncated = False
         persist_ready(self, ready)
-        if self.crash_chance and self.world.rng.random() < self.crash_chance:
-            raise _Crash
-        if ready.sync:
-            self.node.disk.sync()
-        elif ready.entries:
+        if ready.entries and not self._synced:
             self.world.checker.wrote_unsynced(self.node, ready.entries)
 
 

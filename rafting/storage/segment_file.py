@@ -17,7 +17,7 @@ the synced length (`synced`, kept after every sync) says what damage means:
     (decay, a bad sector) -- cut off too, but the node may have acknowledged
     them, so `lost_synced` is set (and `before_losing_synced` called before
     anything is cut) and the node abstains from elections until it has
-    caught up (rafting/raft/node.py, `_abstaining`);
+    caught up (rafting/raft/lost_tail.py);
   - within it, followed by sound records: a hole in durable data; refused
     with `CorruptLogError`, as is damage in any earlier segment.
 A store without a readable marker (written before it existed) falls back to
@@ -127,7 +127,7 @@ def scan_segment(path: Path, data: bytes, first_index: int, is_last: bool,
                     f"byte offset {later}: durable entries are damaged")
             log.warning(
                 "%s: synced records damaged from byte offset %d (%s, entry %d on); truncating %d "
-                "bytes -- this node may have acknowledged them and will not vote until caught up",
+                "bytes -- this node may have acknowledged them and abstains until caught up",
                 path, offset, outcome.value, index, len(data) - offset,
             )
             return entries, offsets, offset, True
@@ -142,6 +142,6 @@ def scan_segment(path: Path, data: bytes, first_index: int, is_last: bool,
     if is_last and synced is not None and offset < synced:
         # Whole records, but fewer bytes than were synced: cut at a boundary.
         log.warning("%s: ends at byte %d, before the %d bytes synced; this node may have acknowledged "
-                    "entries from %d on and will not vote until caught up", path, offset, synced, index)
+                    "entries from %d on and abstains until caught up", path, offset, synced, index)
         return entries, offsets, offset, True
     return entries, offsets, offset, False

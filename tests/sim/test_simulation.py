@@ -3,7 +3,7 @@ checks can fail.  `python scripts/simulate.py --seeds N` runs more seeds."""
 
 import pytest
 
-from rafting.sim.canaries import CANARIES
+from rafting.sim.canaries import ALL_CANARIES, CANARIES
 from rafting.sim.checks import Violation
 from rafting.sim.faults import SimOptions, run_seed
 
@@ -21,7 +21,7 @@ def test_safety_and_liveness_hold_for_seeds(start):
     assert elections > 0 and committed > CHUNK  # the seeds did something
 
 
-@pytest.mark.parametrize("canary", sorted(CANARIES))
+@pytest.mark.parametrize("canary", ALL_CANARIES)
 def test_canary_is_caught_within_200_seeds(canary):
     options = SimOptions(canaries=frozenset({canary}))
     for seed in range(200):
