@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import socket
 
+from cluster.actions import TARGET_WORDS
 from cluster.rundir import RunDir
 
 
@@ -69,11 +70,18 @@ def _stale_pid(run: RunDir) -> int | None:
         return None
 
 
+def _node_target(run: RunDir, text: str) -> int | str:
+    """A node as every verb that acts on one names it: an id, or one of the
+    words a scenario's actions use (cluster/actions.py), which the
+    supervisor resolves when it acts."""
+    return text if text in TARGET_WORDS else _node_id(run, text)
+
+
 def _node_id(run: RunDir, text: str) -> int:
     try:
         node_id = int(text)
     except ValueError:
-        raise CliError(f"node id must be a number, got {text!r}") from None
+        raise CliError(f"a node is an id or one of {', '.join(TARGET_WORDS)}, not {text!r}") from None
     if node_id not in run.node_ids():
         raise CliError(f"no node {node_id} in {run.path} (nodes: {', '.join(map(str, run.node_ids())) or 'none'})")
     return node_id

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from cluster import cli_net
-from cluster.cli_control import CliError, Failed, _control, _no_supervisor, _node_id
+from cluster.cli_control import CliError, Failed, _control, _no_supervisor, _node_id, _node_target
 from cluster.cli_start import _finish
 from cluster.launch import port_free
 from cluster.pids import signal_if_ours
@@ -111,12 +111,13 @@ def cmd_logs(args) -> int:
 
 def cmd_kill(args) -> int:
     run = RunDir.open(args.run_dir)
-    node_id = _node_id(run, args.id)
+    target = _node_target(run, args.id)
     if run.supervisor_pid() is not None:
-        print(_control(run, {"verb": "kill", "node": node_id, "signal": args.signal})["done"])
+        print(_control(run, {"verb": "kill", "node": target, "signal": args.signal})["done"])
         return 0
     if not run.hand_started:
         raise Failed(_no_supervisor(run))
+    node_id = _node_id(run, args.id)  # nodes started by hand: no supervisor knows who leads
     pid = run.node_pid(node_id)  # None for a stale pid file naming someone else's process
     if pid is None or not signal_if_ours(pid, getattr(signal, f"SIG{args.signal}"), run.path, f"node {node_id}"):
         raise Failed(f"node {node_id} is not running (no live pid of this run in {run.node_dir(node_id)})")
@@ -129,7 +130,7 @@ def _simple(verb: str):
         run = RunDir.open(args.run_dir)
         request = {"verb": verb}
         if hasattr(args, "id"):
-            request["node"] = _node_id(run, args.id)
+            request["node"] = _node_target(run, args.id)
         if hasattr(args, "count"):
             request["count"] = args.count
         print(_control(run, request)["done"])

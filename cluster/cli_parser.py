@@ -46,7 +46,8 @@ def build_parser(doc: str) -> argparse.ArgumentParser:
         return p
 
     def node_arg(p: argparse.ArgumentParser, what: str) -> argparse.ArgumentParser:
-        p.add_argument("id", help=f"the id of the node {what} (as `status` lists them)")
+        p.add_argument("id", help=f"the node {what}: its id (as `status` lists them), or leader, follower, "
+                       "next (the voter after the leader) or last-killed")
         return p
 
     up = verb("up", cmd_up, "start a cluster and run it until Ctrl-C, --frames or --duration", run_dir=False)

@@ -38,7 +38,10 @@ def bound_for(nodes: int) -> float:
 FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error", "latency_ms")
 """What a row takes from the node's own status."""
 
-COLUMNS = (  # (header, width, right-aligned, row -> text); a new column is one more line
+ROW_KEYS = ("id", "address", "pid", "alive", "state") + FIELDS + ("age_ms", "why")
+"""Every row has every one of these keys (None where unknown), answered or not."""
+
+COLUMNS = (  # (header, least width, right-aligned, row -> text); a new column is one more line
     ("id", 3, True, lambda r: str(r["id"])),
     ("address", 21, False, lambda r: r["address"]),
     ("pid", 7, True, lambda r: _dash(r.get("pid"))),
@@ -63,8 +66,9 @@ def snapshot(run: RunDir, addresses: dict[int, tuple[str, int]], cluster_id: str
 
 async def _snapshot(run, addresses, cluster_id, token, bound) -> list[dict]:
     began = time.monotonic()
-    return list(await asyncio.gather(*(_row(run, n, addr, cluster_id, token, bound, began)
-                                       for n, addr in sorted(addresses.items()))))
+    rows = await asyncio.gather(*(_row(run, n, addr, cluster_id, token, bound, began)
+                                  for n, addr in sorted(addresses.items())))
+    return [dict.fromkeys(ROW_KEYS) | row for row in rows]
 
 
 async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began) -> dict:
@@ -115,8 +119,13 @@ def members(rows: list[dict]) -> list[dict]:
 
 
 def table(rows: list[dict], bound: float = BOUND_S) -> str:
-    head = "  ".join(_cell(h, w, right) for h, w, right, _ in COLUMNS).rstrip()
-    lines = [head] + ["  ".join(_cell(f(r), w, right) for _, w, right, f in COLUMNS).rstrip() for r in rows]
+    cells = [[h for h, _, _, _ in COLUMNS]] + [[f(r) for _, _, _, f in COLUMNS] for r in rows]
+    # Each column as wide as its widest cell ("pre-candidate" in a column
+    # sized for "follower" pushed every later cell out of line).
+    widths = [max(w, *(len(line[i]) for line in cells)) for i, (_, w, _, _) in enumerate(COLUMNS)]
+    rights = [right for _, _, right, _ in COLUMNS]
+    lines = ["  ".join(_cell(text, w, right) for text, w, right in zip(line, widths, rights)).rstrip()
+             for line in cells]
     kept = members(rows)
     answered = [r for r in kept if r.get("role")]
     leaders = sorted({r["leader"] for r in answered if r.get("leader") is not None})

@@ -137,8 +137,10 @@ class AgentNode:
 
     def _on_peer_down(self, peer: int) -> None:
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
-            log.info("lost the connection to leader %d; campaigning early", peer)
-            self.raft.leader_unreachable()
+            early = self.raft.leader_unreachable()
+            # A learner, or a node that abstains, never campaigns: say so.
+            log.info("lost the connection to leader %d; %s", peer,
+                     "campaigning early" if early else "waiting for a new leader (this node does not campaign)")
             self._schedule()
 
     async def ticker(self) -> None:

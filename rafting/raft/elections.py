@@ -33,18 +33,21 @@ from rafting.raft.state import NodeState, Role
 
 
 class Elections(NodeState):
-    def leader_unreachable(self) -> None:
+    def leader_unreachable(self) -> bool:
         """The transport saw the leader's connection drop (its process died):
         forget the leader -- so this node no longer refuses votes for it --
         and campaign after a short random delay instead of a whole election
         timeout.  The delay, up to two heartbeats, keeps the followers that
-        all noticed at once from splitting the vote."""
+        all noticed at once from splitting the vote.  True if this node will
+        campaign early (a learner or an abstainer never campaigns)."""
         if self.role is not Role.FOLLOWER or self.leader_id is None:
-            return
+            return False
         self.leader_id = None
-        if self._may_campaign():
-            delay = self.rng.randrange(1, 2 * self.settings.heartbeat_ticks + 1)
-            self.election_elapsed = max(0, self._timeout - delay)
+        if not self._may_campaign():
+            return False
+        delay = self.rng.randrange(1, 2 * self.settings.heartbeat_ticks + 1)
+        self.election_elapsed = max(0, self._timeout - delay)
+        return True
 
     def _in_lease(self) -> bool:
         return (

@@ -76,7 +76,7 @@ def test_help_texts_describe_once_and_name_every_argument(capsys):
         with pytest.raises(SystemExit):
             main([verb, "--help"])
         text = capsys.readouterr().out
-        assert "the id of the node" in text, verb
+        assert "its id (as `status` lists them), or leader, follower" in " ".join(text.split()), verb
     with pytest.raises(SystemExit):
         main(["up", "--help"])
     up = capsys.readouterr().out
@@ -345,3 +345,45 @@ def test_status_waits_longer_by_default_the_more_nodes_it_asks():
     assert bound_for(100) == pytest.approx(2.0)
     assert _bound(argparse.Namespace(bound=None), dict.fromkeys(range(100))) == pytest.approx(2.0)
     assert _bound(argparse.Namespace(bound=0.7), dict.fromkeys(range(100))) == 0.7
+
+
+# --- issue 17 item 11: small lies of the command line -------------------------------------------
+
+
+def test_status_rows_of_dead_nodes_carry_every_key_and_the_table_stays_aligned_with_a_pre_candidate():
+    from cluster.status import ROW_KEYS, table
+
+    answered = dict.fromkeys(ROW_KEYS) | {"id": 0, "address": "127.0.0.1:4321", "pid": 10, "alive": True,
+                                          "state": "running", "role": "pre-candidate", "term": 3, "commit": 12}
+    dead = dict.fromkeys(ROW_KEYS) | {"id": 1, "address": "127.0.0.1:4322", "state": "exited",
+                                      "why": "process gone"}
+    header, first, second, _ = table([answered, dead]).splitlines()
+    # Before the fix "pre-candidate" overflowed its column and pushed every
+    # later cell to the right of its header.
+    for column, value in (("term", "3"), ("commit", "12")):
+        end = header.index(column) + len(column)
+        assert first[end - len(value):end] == value, (column, header, first)
+    assert second.index("process gone") == header.index("why")
+
+
+def test_status_json_rows_of_nodes_that_do_not_answer_have_role_and_term(capsys, tmp_path):
+    run_dir = tmp_path / "manual"
+    (run_dir / "nodes" / "0").mkdir(parents=True)
+    (run_dir / "token").write_text("t\n")
+    base = free_base_port("127.0.0.1", 1)
+    (run_dir / "nodes" / "0" / "address").write_text(f"127.0.0.1:{base}\n")  # nothing listens
+    code, out, _ = call(capsys, "status", "--run-dir", run_dir, "--json")
+    (row,) = json.loads(out)
+    assert {"role", "term", "leader", "commit", "applied", "frame"} <= row.keys()
+    assert row["role"] is None and row["term"] is None
+
+
+@pytest.mark.parametrize("word", ["leader", "follower", "next", "last-killed"])
+def test_every_verb_that_takes_a_node_takes_the_same_names(word, tmp_path):
+    from cluster.cli_control import CliError, _node_target
+    from cluster.rundir import RunDir
+
+    run = RunDir(tmp_path / "r")
+    assert _node_target(run, word) == word  # the supervisor resolves it, as for a scenario's action
+    with pytest.raises(CliError, match="leader, follower, next, last-killed"):
+        _node_target(run, "chief")

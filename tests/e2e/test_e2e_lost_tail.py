@@ -4,7 +4,8 @@ flipped, its last 512 bytes zeroed -- restarts, repairs its log, and is
 brought back by the leader (which used to ignore its rejections below the
 match index it believed: the follower stayed at its cut-down log for good).
 Every record here was synced, so the follower also abstains from elections
-until it has caught up with a later leader (rafting/raft/node.py)."""
+until it holds the leader's log through what it had synced
+(rafting/raft/lost_tail.py)."""
 
 from __future__ import annotations
 
@@ -57,7 +58,11 @@ def test_a_follower_that_lost_its_last_synced_record_catches_up_within_5_s(clust
                      f"node {victim} ({what}) to apply the leader's commit {target}", timeout=CATCH_UP_S)
         timings.append((how, time.monotonic() - began))
         assert c.leader() == leader  # no election was needed
-        assert c.status(victim)["lost_tail_term"] == c.status(leader)["term"]  # it abstains
+        # It abstained, and stops once it holds the leader's log through
+        # what it had synced (issue 16 item 2: it used to abstain for as
+        # long as this leader lived).
+        c.wait_until(lambda: c.status(victim)["lost_tail_term"] == 0,
+                     f"node {victim} to stop abstaining", timeout=CATCH_UP_S)
     print("catch-up after restart:", ", ".join(f"{how} {s:.2f} s" for how, s in timings))
     log = c.log_text(victim)
     assert log.count("synced records damaged") == 3, log

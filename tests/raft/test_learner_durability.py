@@ -134,3 +134,13 @@ def test_an_idle_learner_gets_a_heartbeat_once_an_election_timeout_a_voter_every
                             and isinstance(e.msg, AppendEntries))
     assert beats(2) == periods
     assert beats(5) == periods // patient
+
+
+def test_a_learner_that_loses_its_leaders_connection_does_not_campaign_early():
+    """Issue 17 item 11: a learner's log said "campaigning early" when its
+    leader's connection dropped, though a learner never campaigns; the core
+    now says whether it will."""
+    net = Network((1, 2, 3, 4, 5), config=FOUR_AND_A_LEARNER)
+    net.elect(1)
+    assert net.nodes[5].leader_id == 1 and net.nodes[5].leader_unreachable() is False
+    assert net.nodes[2].leader_unreachable() is True
