@@ -8,6 +8,7 @@
     rafting-cluster plot [RUN] [--animate] | events [RUN] [--json] | check [RUN] [--json]
     rafting-cluster summary [RUN] [--json] | chaos --seed S --duration D
     rafting-cluster partition A,B [C,D,E] | isolate ID | heal
+    rafting-cluster forget-lost-tail ID --yes-i-accept-losing-committed-entries
     rafting-cluster up --agents 5 --netns   # each agent in a network namespace (root)
 
 Every verb finds its cluster through a run directory: --run-dir DIR, or, for
@@ -30,7 +31,8 @@ if __name__ == "__main__" or sys.argv[0].endswith("rafting-cluster"):
 
 # The verbs live by what they do: cli_start.py (up, run), cli_live.py (status, logs, kill, ..., down, chaos:
 # a running cluster, through cli_control.py), cli_read.py (plot, events, check, summary: a run's files),
-# cli_net.py (partition, isolate, heal); cli_parser.py holds their command line.  Here: main and exit codes.
+# cli_net.py (partition, isolate, heal), cli_abstain.py (forget-lost-tail); cli_parser.py holds their command
+# line.  Here: main and exit codes.
 import logging  # noqa: E402
 
 from cluster import cli_net  # noqa: E402

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cluster import cli_net
+from cluster import cli_abstain, cli_net
 from cluster.actions import SIGNALS
 from cluster.cli_control import _control, _node_id
 from cluster.cli_live import cmd_chaos, cmd_down, cmd_kill, cmd_logs, cmd_status, _simple
@@ -120,6 +120,7 @@ def build_parser(doc: str) -> argparse.ArgumentParser:
                                 help="also figures/formation.gif (and .mp4 where ffmpeg is installed)")
 
     cli_net.add_verbs(verb, _control, _node_id)
+    cli_abstain.add_verb(verb, node_arg)
 
     chaos = verb("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running cluster "
                  "(and partitions in a --netns run)")

@@ -14,6 +14,7 @@ import os
 import socket
 import subprocess
 import sys
+from collections.abc import Sequence
 
 from cluster.rundir import RunDir
 
@@ -64,21 +65,23 @@ def free_base_port(host: str, count: int, start: int = 10000, stop: int | None =
 
 
 def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | None = None,
-                 address: str | None = None) -> list[str]:
+                 address: str | None = None, extra: Sequence[str] = ()) -> list[str]:
     cmd = [sys.executable, "-m", "rafting.node_cli", "--id", str(node_id),
            "--data-dir", str(run.node_dir(node_id)), "--token-file", str(run.token_file),
            "--config", str(run.config_file), "--exit-with-parent", str(parent or os.getpid())]
-    return cmd + (["--join"] if join else []) + (["--address", address] if address else [])
+    return cmd + (["--join"] if join else []) + (["--address", address] if address else []) + list(extra)
 
 
 def start_node(run: RunDir, node_id: int, join: bool = False, *, address: tuple[str, int] | None = None,
-               prefix: list[str] = (), own_address: bool = False, zygote=None) -> subprocess.Popen:
+               prefix: list[str] = (), own_address: bool = False, zygote=None,
+               extra: Sequence[str] = ()) -> subprocess.Popen:
     """Start node `node_id`: forked by `zygote` (cluster/zygote.py) when one
     is given and nothing has to run before it, else a fresh interpreter;
     `prefix` runs it elsewhere (`ip netns exec NS`), `address` is where it
     listens (recorded in nodes/<id>/address for the CLI), and `own_address`
     hands it that address on its command line (a node that is not in the
-    cluster file).  Either way its pid goes to nodes/<id>/pid."""
+    cluster file); `extra` are more options of rafting-node (a test's
+    --forget-lost-tail, say).  Either way its pid goes to nodes/<id>/pid."""
     node_dir = run.node_dir(node_id)
     node_dir.mkdir(parents=True, exist_ok=True)
     text = f"{address[0]}:{address[1]}" if address else None
@@ -86,11 +89,12 @@ def start_node(run: RunDir, node_id: int, join: bool = False, *, address: tuple[
         (node_dir / "address").write_text(text + "\n")
     own = text if own_address else None
     if zygote is not None and not prefix:
-        argv = node_command(run, node_id, join, parent=zygote.pid, address=own)[3:]  # without "python -m rafting.node_cli"
+        # Without "python -m rafting.node_cli": the zygote is that already.
+        argv = node_command(run, node_id, join, parent=zygote.pid, address=own, extra=extra)[3:]
         proc = zygote.spawn(argv, node_dir / "node.log")
         (node_dir / "pid").write_text(f"{proc.pid}\n")
         return proc
-    cmd = [*prefix, *node_command(run, node_id, join, address=own)]
+    cmd = [*prefix, *node_command(run, node_id, join, address=own, extra=extra)]
     with open(node_dir / "node.log", "ab") as log:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)

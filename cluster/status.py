@@ -7,7 +7,11 @@ question its answer came (`age_ms`), so rows read at different moments are
 marked as such.  A node that does not answer says why: its process is gone,
 stopped (SIGSTOP: the kernel still accepts its connections, nobody reads
 them), the connection was refused, or no answer came within the bound.  A node
-that left the cluster is shown as left and is not counted.
+that left the cluster is shown as left and is not counted.  A node that
+abstains from elections (its storage lost synced entries) says so in the why
+column, with the term it lost them in and what it waits for; when no leader
+is known and a majority of the voters abstain, a warning under the table
+names them and the way out (`abstention_warning`).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import time
 
 from cluster import process
 from cluster.rundir import RunDir
+from rafting.abstention import FORGET_FLAG, RISK
 from rafting.net import AdminClient
 from rafting.net.errors import HandshakeError
 
@@ -35,7 +40,8 @@ def bound_for(nodes: int) -> float:
     """The default bound when `nodes` nodes are asked."""
     return max(BOUND_S, BOUND_PER_NODE_S * nodes)
 
-FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error", "latency_ms")
+FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error",
+          "latency_ms", "lost_tail_term", "lost_tail_index")
 """What a row takes from the node's own status."""
 
 COLUMNS = (  # (header, width, right-aligned, row -> text); a new column is one more line
@@ -87,6 +93,8 @@ async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began)
     row |= {k: st.get(k) for k in FIELDS}
     row |= {"pid": pid or st.get("pid"), "alive": True, "state": "running",
             "age_ms": round((time.monotonic() - began) * 1000)}
+    if st.get("abstains"):
+        row["why"] = f"abstains: {st['abstains']}"
     if left.exists():
         row["state"] = "leaving"
     return row
@@ -124,7 +132,45 @@ def table(rows: list[dict], bound: float = BOUND_S) -> str:
     lines.append(f"{len(answered)}/{len(kept)} nodes answered within {bound:g} s"
                  + (f"; {left} left the cluster" if left else "")
                  + (f"; leader {', '.join(map(str, leaders))}" if leaders else "; no leader known"))
+    warning = abstention_warning(answered)
+    if warning:
+        lines.append(warning)
     return "\n".join(lines)
+
+
+def abstaining_majority(statuses: list[dict]) -> list[dict]:
+    """The statuses (rows of `status`, or the nodes' own status answers: the
+    same keys) of the voters that abstain, if no leader is known and they
+    are a majority of the voters; else [].  The voters are those of the
+    newest configuration among the answers."""
+    if not statuses or any(st.get("role") == "leader" for st in statuses):
+        return []
+    newest = max(statuses, key=lambda st: (st.get("term") or 0, st.get("config_index") or 0))
+    voters = set(newest.get("voters") or ())
+    abstaining = [st for st in statuses if st.get("lost_tail_term") and st.get("id") in voters]
+    return sorted(abstaining, key=lambda st: st["id"]) if len(abstaining) > len(voters) // 2 else []
+
+
+def abstention_warning(statuses: list[dict]) -> str | None:
+    """A loud line when abstention blocks elections (`abstaining_majority`):
+    who abstains, why an election cannot (or can hardly) succeed, and the
+    way out with its risk."""
+    abstaining = abstaining_majority(statuses)
+    if not abstaining:
+        return None
+    ids = ", ".join(str(st["id"]) for st in abstaining)
+    way_out = (f"`rafting-cluster forget-lost-tail ID {FORGET_FLAG}` ends one node's abstention (a node that is "
+               f"down: `rafting-node ... --forget-lost-tail`); the risk: {RISK}.")
+    if all(not st.get("lost_tail_index") for st in abstaining):
+        # Storage could not tell how far their logs reached: they grant no vote
+        # at all, and only a leader of a later term would end it -- which
+        # cannot be elected without their votes.
+        return (f"WARNING: no leader, and a majority of the voters abstain (nodes {ids}): they never campaign "
+                f"and grant no vote, so no election can succeed and waiting will not end it.  The way out: "
+                + way_out)
+    return (f"WARNING: no leader, and a majority of the voters abstain (nodes {ids}): they never campaign and "
+            f"vote only for a candidate whose log reaches the one they lost; unless some node's does, no "
+            f"election can succeed.  If none does, the way out: " + way_out)
 
 
 def dumps(rows: list[dict]) -> str:

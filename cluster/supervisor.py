@@ -90,6 +90,7 @@ class Supervisor(Watch, Faults, Membership):
         # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
         self.use_zygote = settings.cluster.agents >= ZYGOTE_MIN_AGENTS and not os.environ.get("RAFTING_NO_ZYGOTE")
         self._voters = set(range(settings.cluster.voting_set()))  # whom to ask while no leader is known
+        self._blocked_by: tuple[int, ...] = ()  # voters whose abstention blocks elections (cluster/watch.py)
         self.network: netns.Network | None = None  # --netns: every node on a "host" of its own
         self._reaper = None
 

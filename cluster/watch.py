@@ -31,6 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
+from cluster.status import abstaining_majority, abstention_warning
 from rafting.net import AdminClient, NetError, admin_request
 
 if TYPE_CHECKING:
@@ -102,6 +103,7 @@ class Watch:
     _others_next: int  # where their turn goes on
     _last_line: float
     _voters: set[int]
+    _blocked_by: tuple[int, ...]  # the abstaining majority of the voters while no leader is known, if any
     _wake: asyncio.Event  # set when there is something new to look at
     _fresh: bool  # a poll round ended since the main loop last looked
     _record: Callable[..., Any]  # Supervisor's
@@ -207,6 +209,23 @@ class Watch:
             self.max_error = best.get("max_error")
         else:
             self.leader = None  # look at everyone next round
+        self._watch_abstention()
+
+    def _watch_abstention(self) -> None:
+        """Say it loudly, once each time it changes, when no leader is known
+        and a majority of the voters abstain (cluster/status.py): in the
+        supervisor's log, and on the live line while it lasts.  While no
+        leader is known the voters are asked every round, so their answers
+        are fresh."""
+        statuses = [n.status for n in self.nodes.values() if n.status] if self.leader is None else []
+        blocked = tuple(st["id"] for st in abstaining_majority(statuses))
+        if blocked == self._blocked_by:
+            return
+        if blocked:
+            log.warning("%s", abstention_warning(statuses))
+        else:
+            log.info("abstention no longer blocks elections (nodes %s)", ", ".join(map(str, self._blocked_by)))
+        self._blocked_by = blocked
 
     async def _last_words(self) -> None:
         """Every running node's status at the end (its status.json: the
@@ -242,4 +261,6 @@ class Watch:
         up = sum(1 for n in members if n.running)
         line = (f"leader {self.leader if self.leader is not None else '-'}  term {self.term}  "
                 f"frame {self.frame}  max error {err}  nodes up {up}/{len(members)}")
+        if self._blocked_by:  # see _watch_abstention
+            line += f"  ABSTAINING: {', '.join(map(str, self._blocked_by))} (see status)"
         print(f"\r{line:<78}" if tty else line, end="" if tty else "\n", flush=True)

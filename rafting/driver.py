@@ -28,11 +28,13 @@ from __future__ import annotations
 from typing import Protocol
 
 from rafting.interfaces import StateMachine, Storage, Transport
-from rafting.raft import RaftNode, Ready
+from rafting.raft import HardState, RaftNode, Ready
 
 
 class ReadyEvents(Protocol):
     """What a Ready may carry that is worth a line in a node's record."""
+
+    def hard_state_saved(self, hs: HardState) -> None: ...
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None: ...
 
@@ -79,6 +81,8 @@ class ReadyDriver:
             for dst, message in rd.messages:
                 send(dst, message)
             if self.events is not None:
+                if rd.hard_state is not None:  # durable now: an abstention's end may be told
+                    self.events.hard_state_saved(rd.hard_state)
                 for peer, believed, last in rd.lost_tails:
                     self.events.lost_tail(peer, believed, last)
             if not self.apply_first:

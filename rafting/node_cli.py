@@ -12,7 +12,8 @@ cluster and waits for the leader to add it; one that is not in the cluster
 file is given its own address with --address, and the others learn it from
 the configuration entry that adds it.  Settings may come from a cluster.toml
 (--config, else the cluster file) with options laid over it.  SIGTERM stops
-it cleanly.
+it cleanly.  --forget-lost-tail ends, at start and at the risk it names, a
+node's abstention from elections after its storage lost synced entries.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import sys
 from pathlib import Path
 
 from rafting import cluster_file
+from rafting.abstention import RISK
 from rafting.agent import Agent
 from rafting.net.limits import raise_nofile_limit
 from rafting.options import add_options, from_options
@@ -134,6 +136,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--peers", type=parse_peers, help="ID=HOST:PORT,... of the founding members "
                         "(default: 0..agents-1 on host:base_port+i)")
     parser.add_argument("--join", action="store_true", help="start outside the cluster, to be added by the leader")
+    # An act, once, at this start -- not a setting: kept in a settings file it
+    # would end, unseen, every later abstention of the node.
+    parser.add_argument("--forget-lost-tail", action="store_true",
+                        help="if this node abstains from elections (its storage lost synced entries), end that at "
+                             f"start, as `rafting-cluster forget-lost-tail` does for a running node; the risk: {RISK}")
     parser.add_argument("--config", type=Path, help="a cluster.toml to take settings from")
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
@@ -162,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     token = read_token(args)
     describe(data_dir, args.id, settings, peers)
     agent = Agent(args.id, settings, data_dir, token, peers=peers, join=args.join,
-                  parent_pid=args.exit_with_parent)
+                  parent_pid=args.exit_with_parent, forget_lost_tail=args.forget_lost_tail)
     try:
         import uvloop
         runner = uvloop.run

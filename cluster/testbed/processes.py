@@ -104,11 +104,12 @@ class Cluster:
         for i in self.ids if ids is None else ids:
             self.start_node(i)
 
-    def start_node(self, node_id: int, join: bool = False) -> subprocess.Popen:
+    def start_node(self, node_id: int, join: bool = False, extra: Iterable[str] = ()) -> subprocess.Popen:
+        """Start node `node_id` (`extra`: more rafting-node options)."""
         old = self.procs.get(node_id)
         assert old is None or old.poll() is not None, f"node {node_id} is still running (pid {old.pid})"
         self.popen_wall[node_id] = time.time()
-        proc = start_node(self.run, node_id, join)
+        proc = start_node(self.run, node_id, join, extra=tuple(extra))
         self.procs[node_id] = proc
         self._all.append(proc)
         return proc

@@ -3,9 +3,11 @@
 
 status, transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
-heal (chaos), shutdown, and propose (with `wait`: answered once applied
-here).  A refusal is an answer `{"error": ...}` -- with `leader` when this
-node is not the leader -- never a broken connection.
+heal (chaos), shutdown, propose (with `wait`: answered once applied here),
+and forget_lost_tail (the operator's way out of an abstention that blocks
+elections, answered once it is durable).  A refusal is an answer
+`{"error": ...}` -- with `leader` when this node is not the leader -- never
+a broken connection.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ Request = dict[str, Any]
 
 class AdminHandlers:
     def __init__(self, raft: RaftNode, machine: FormationMachine, telemetry: Telemetry, net: NetTransport,
-                 waiters: Waiters, schedule: Callable[[], None], stop: Callable[[], None]) -> None:
+                 waiters: Waiters, schedule: Callable[[], None], stop: Callable[[], None],
+                 flush: Callable[[], bool]) -> None:
         self._raft = raft
         self._machine = machine
         self._telemetry = telemetry
@@ -36,6 +39,7 @@ class AdminHandlers:
         self._waiters = waiters  # proposals with `wait`, by (index, term)
         self._schedule = schedule  # process the core's Ready at the end of this turn of the loop
         self._stop = stop
+        self._flush = flush  # process the core's Ready now; False if that failed (the node then stops)
 
     def handle(self, request: Request) -> Request | Awaitable[Request]:
         """The answer to `request`, or an awaitable of it for one that waits
@@ -105,6 +109,27 @@ class AdminHandlers:
         self._net.heal()
         self._telemetry.event("heal")
         return {"ok": True}
+
+    def op_forget_lost_tail(self, request: Request) -> Request:
+        return self.forget_lost_tail("an admin request: rafting-cluster forget-lost-tail")
+
+    def forget_lost_tail(self, by: str) -> Request:
+        """End this node's abstention by hand (RaftNode.forget_lost_tail: the
+        way out when a majority truly lost synced records and no election
+        can succeed), with a warning and an `abstain` row that name the risk.
+        Answered once the hard state that ends it is durable, so that a
+        success means it stays ended across a crash.  `by` says who asked
+        (the admin request, or the node option at start)."""
+        raft = self._raft
+        if not raft.lost_tail_term:
+            return {"error": "not abstaining: this node lost no synced entries, there is nothing to forget"}
+        raft.forget_lost_tail()
+        detail = self._telemetry.forgot_lost_tail(by)
+        if not self._flush():
+            return {"error": "the hard state that ends the abstention could not be saved; the node stops "
+                             "(see its log)"}
+        return {"ok": True, "done": f"node {raft.id} no longer abstains: it votes and campaigns again",
+                "detail": detail}
 
     def op_shutdown(self, request: Request) -> Request:
         asyncio.get_running_loop().call_later(0.05, self._stop)

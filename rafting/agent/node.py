@@ -104,7 +104,7 @@ class AgentNode:
         self.frames = FramePacer(node_id, s, self.raft, self.machine, self.inputs, self.telemetry, self.process)
         self.machine.on_frame = self.frames.frame_written
         self.admin = AdminHandlers(self.raft, self.machine, self.telemetry, self.net, self.waiters,
-                                   self._schedule, lambda: self._stop(0))
+                                   self._schedule, lambda: self._stop(0), self._process_now)
         self._tick_wake = asyncio.Event()  # the ticker of a learner sleeps on it (see ticker)
         self._process_scheduled = False
         self._failed = False  # a Ready could not be carried out: touch nothing more
@@ -216,6 +216,13 @@ class AgentNode:
                          exc_info=True)
             self._failed = True
             self._stop(EXIT_INTERNAL_ERROR)
+
+    def _process_now(self) -> bool:
+        """Carry out the core's Ready now, not at the end of this turn (an
+        admin op that answers only once what it changed is durable); False
+        if that failed."""
+        self.process()
+        return not self._failed
 
     def _observe(self) -> None:
         changes = self.telemetry.observe()

@@ -39,7 +39,7 @@ __all__ = ["EXIT_INTERNAL_ERROR", "EXIT_NET", "EXIT_STORAGE", "EXIT_STORAGE_FAIL
 class Agent:
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
                  peers: dict[int, Address] | None = None, join: bool = False,
-                 parent_pid: int | None = None) -> None:
+                 parent_pid: int | None = None, forget_lost_tail: bool = False) -> None:
         self.id = node_id
         self.settings = settings
         self.dir = Path(data_dir)
@@ -47,6 +47,7 @@ class Agent:
         self._peers = dict(peers or {})
         self._join = join
         self._parent_pid = parent_pid
+        self._forget_lost_tail = forget_lost_tail  # rafting-node --forget-lost-tail: once, at this start
         self._stopping = asyncio.Event()
         self._started = time.monotonic()
         self.exit_code = 0
@@ -72,8 +73,13 @@ class Agent:
                  raft.term, raft.log.last_index, sorted(raft.config.voters))
         node.telemetry.event("start", f"pid {os.getpid()}")
         if raft.lost_tail_term:
-            node.telemetry.event("abstain", f"lost acknowledged entries in term {raft.lost_tail_term}: no vote "
-                                 "until caught up with a leader of a later term")
+            node.telemetry.abstaining()
+            if self._forget_lost_tail:
+                # Saved before anything else runs; should that fail, the node has
+                # already been told to stop, and stops below like any other.
+                node.admin.forget_lost_tail("the option rafting-node --forget-lost-tail")
+        elif self._forget_lost_tail:
+            log.info("--forget-lost-tail: this node does not abstain, there is nothing to forget")
         tasks = [self._spawn(node.ticker(), "ticker"), self._spawn(node.frames.run(), "frames")]
         if self._parent_pid:
             tasks.append(self._spawn(self._watch_parent(), "watch-parent"))

@@ -1,7 +1,8 @@
 """What a node tells of itself: `events.csv` (its roles and terms, the
 peers it finds silent -- the paper's Table III `failure` and `recovery` --,
-snapshots, lost tails, partitions), the status the admin protocol answers,
-and the commit latencies of the frames it led.
+snapshots, lost tails, its own abstention from elections, partitions), the
+status the admin protocol answers, and the commit latencies of the frames it
+led.
 
 It also implements the driver's `ReadyEvents` (rafting/driver.py): what a
 Ready carries that is worth a row.
@@ -9,6 +10,7 @@ Ready carries that is worth a row.
 
 from __future__ import annotations
 
+import logging
 import os
 import statistics
 import time
@@ -17,12 +19,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from rafting import abstention
 from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Peers
 from rafting.formation import Swarm
-from rafting.raft import ClusterConfig, RaftNode, Role
+from rafting.raft import ClusterConfig, HardState, RaftNode, Role
 from rafting.records import EventLog
 from rafting.settings import Settings
+
+log = logging.getLogger(__name__)
 
 LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure` (Telemetry.watch_followers)
 
@@ -48,6 +53,9 @@ class Telemetry:
         self.silent: set[int] = set()
         self._role: tuple[Role | None, int | None] = (None, None)
         self._config: ClusterConfig | None = None
+        # The abstention (lost_tail_term, lost_tail_index) as last saved: a
+        # Ready's hard state is compared with it, nothing else is.
+        self._lost_tail = (raft.lost_tail_term, raft.lost_tail_index)
         self._latencies: deque[float] = deque(maxlen=10000)
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
@@ -61,6 +69,38 @@ class Telemetry:
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
                    "replicating again from there", node=peer)
+
+    def hard_state_saved(self, hs: HardState) -> None:
+        """A Ready's hard state is durable: an abstention that ended (or
+        began) with it is a row.  Called only for a Ready that carries a hard
+        state, and compares two integers: nothing on the path of each message."""
+        if hs.lost_tail_term == self._lost_tail[0]:
+            return
+        (term, index), self._lost_tail = self._lost_tail, (hs.lost_tail_term, hs.lost_tail_index)
+        raft = self._raft
+        if hs.lost_tail_term:  # storage sets it only at open (told by `abstaining`); any other way, told here
+            self.abstaining()
+            return
+        detail = abstention.ended(term, index, raft.leader_id, raft.term)
+        log.info("abstention %s", detail)
+        self.event("abstain", detail)
+
+    def abstaining(self) -> None:
+        """The node abstains (it opened so): a row and a log line naming what
+        it lost and what it waits for."""
+        detail = abstention.describe(*self._lost_tail)
+        log.warning("abstains from elections: %s", detail)
+        self.event("abstain", detail)
+
+    def forgot_lost_tail(self, by: str) -> str:
+        """The operator ended the abstention (RaftNode.forget_lost_tail was
+        just called): the row and the warning, which name the risk.  The
+        hard state that follows is then no news."""
+        detail = abstention.forgotten(*self._lost_tail, by=by)
+        self._lost_tail = (0, 0)
+        log.warning("abstention %s", detail)
+        self.event("abstain", detail)
+        return detail
 
     def restored(self, index: int) -> None:
         self.event("snapshot", f"installed from the leader at index {index}")
@@ -173,6 +213,8 @@ class Telemetry:
             snapshot_index=raft.log.snapshot_index,
             membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
         )
+        if raft.lost_tail_term:  # `status`'s why column shows it
+            status["abstains"] = abstention.describe(raft.lost_tail_term, raft.lost_tail_index)
         return status
 
     def close(self) -> None:

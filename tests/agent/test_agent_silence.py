@@ -18,7 +18,8 @@ from rafting.settings import Settings
 def test_a_learner_is_a_failure_only_after_learner_silence_a_voter_after_an_election_timeout(tmp_path, monkeypatch):
     now = [100.0]
     monkeypatch.setattr(telemetry_module.time, "monotonic", lambda: now[0])
-    raft = SimpleNamespace(role=Role.LEADER, term=1, config=ClusterConfig(frozenset({1, 2}), frozenset({3})))
+    raft = SimpleNamespace(role=Role.LEADER, term=1, config=ClusterConfig(frozenset({1, 2}), frozenset({3})),
+                           lost_tail_term=0, lost_tail_index=0)
     machine = SimpleNamespace(swarm=SimpleNamespace(frame=0))
     peers = SimpleNamespace(address_of=lambda node: ("127.0.0.1", 4320 + node))
     settings = Settings()
@@ -48,7 +49,8 @@ def test_a_learner_is_given_both_election_bounds_when_they_are_longer_than_learn
 
     now = [100.0]
     monkeypatch.setattr(telemetry_module.time, "monotonic", lambda: now[0])
-    raft = SimpleNamespace(role=Role.LEADER, term=1, config=ClusterConfig(frozenset({1}), frozenset({3})))
+    raft = SimpleNamespace(role=Role.LEADER, term=1, config=ClusterConfig(frozenset({1}), frozenset({3})),
+                           lost_tail_term=0, lost_tail_index=0)
     machine = SimpleNamespace(swarm=SimpleNamespace(frame=0))
     peers = SimpleNamespace(address_of=lambda node: ("127.0.0.1", 4320 + node))
     base = Settings()
