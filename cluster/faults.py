@@ -178,6 +178,7 @@ class Faults:
                 self._record("simulate failure", node_id, signal.Signals(sig).name)
             if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
                 self.last_killed = node_id
+                node.signalled = True
             node.paused = sig == signal.SIGSTOP or (node.paused and sig != signal.SIGCONT)
             send_signal(node.proc, sig)
             return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}

@@ -211,9 +211,32 @@ class Supervisor(Watch, Faults, Membership):
             check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
             node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id),
                                    zygote=self._zygote())
-        node.status, node.stopped, node.paused = {}, False, False
+        node.status, node.stopped, node.paused, node.signalled = {}, False, False, False
         self.nodes[node_id] = node
+        self._wake_on_exit(node)
         return node
+
+    def _wake_on_exit(self, node: NodeProc) -> None:
+        """Wake the main loop the moment `node`'s process ends (a pidfd turns
+        readable), so that its exit -- a failover's start, when nobody here
+        killed it -- is stamped when it happened, not a poll round later.
+        Where there is no pidfd (not Linux), the poll rounds notice it."""
+        loop = self._loop
+        try:
+            fd = os.pidfd_open(node.proc.pid)
+        except (AttributeError, OSError):
+            return
+        if loop is None or loop.is_closed():
+            os.close(fd)
+            return
+
+        def ended() -> None:
+            loop.remove_reader(fd)
+            os.close(fd)
+            self._notice_exits()
+            self._wake.set()
+
+        loop.add_reader(fd, ended)
 
     def _zygote(self):
         """The pre-imported parent that forks the nodes (cluster/zygote.py);

@@ -71,6 +71,7 @@ class NodeProc:
     status: dict = field(default_factory=dict)
     client: AdminClient | None = None
     stopped: bool = False  # we stopped it on purpose (leave / down)
+    signalled: bool = False  # we sent it a signal that ends it (a kill that is a fault we made)
     paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
     left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
@@ -106,6 +107,7 @@ class Watch:
     _blocked_by: tuple[int, ...]  # the abstaining majority of the voters while no leader is known, if any
     _wake: asyncio.Event  # set when there is something new to look at
     _fresh: bool  # a poll round ended since the main loop last looked
+    last_killed: int | None  # the node a kill took last (`last-killed`)
     _record: Callable[..., Any]  # Supervisor's
     _spawn: Callable[..., asyncio.Task]  # Supervisor's
 
@@ -117,6 +119,13 @@ class Watch:
                 code = proc.returncode
                 how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
                 how += " (stopped by the supervisor)" if node.stopped else ""
+                if code < 0 and not (node.stopped or node.signalled):
+                    # A signal nobody here sent: a chaos script's kill -9 -- a
+                    # fault like the ones we make, counted as one (summary's
+                    # failovers, the figures' x, check).  A node that exits by
+                    # itself is no fault of anyone's: its exit row says so.
+                    self._record("simulate failure", node.id, f"{how}, not by the supervisor")
+                    self.last_killed = node.id
                 self._record("exit", node.id, how)
                 node.status = {}
 

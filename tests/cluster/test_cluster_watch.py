@@ -181,3 +181,21 @@ def test_every_running_node_gives_its_last_word_and_a_silent_one_keeps_its_statu
     asyncio.run(sup._last_words())
     assert sup.nodes[0].status["role"] == "follower"
     assert sup.nodes[1].status == {"old": True} and sup.nodes[2].status == {"older": True}
+
+
+def test_a_kill_from_outside_is_recorded_as_a_fault_and_one_the_supervisor_made_is_not(sup, monkeypatch):
+    """Issue 17 item 10: after `kill -9` from a shell the supervisor logged
+    the exit, yet summary.json had no failover and the figures no x: the
+    fault rows (`simulate failure`) were only the supervisor's own."""
+    recorded = []
+    monkeypatch.setattr(sup, "_record", lambda kind, node, detail="": recorded.append((kind, node, detail)))
+    killed, ours, crashed = Running(), Running(), Running()
+    killed.returncode = ours.returncode = -9
+    crashed.returncode = 4
+    sup.nodes = {0: NodeProc(0, killed), 1: NodeProc(1, ours, signalled=True), 2: NodeProc(2, crashed)}
+    sup._notice_exits()
+    assert recorded == [("simulate failure", 0, "killed by SIGKILL, not by the supervisor"),
+                        ("exit", 0, "killed by SIGKILL"),
+                        ("exit", 1, "killed by SIGKILL"),
+                        ("exit", 2, "exit status 4")]
+    assert sup.last_killed == 0

@@ -118,6 +118,13 @@ def test_kill_9_of_the_leader_from_outside_gives_a_new_leader_and_contiguous_fra
         wait_for(caught_up, "the restarted node to catch up", timeout=20)
         applied = [int(r["index"]) for r in read_rows(up.run / "nodes" / str(first["id"]) / "applied.csv")]
         assert applied == sorted(set(applied))  # no index written twice across the restart
+    # Issue 17 item 10: the kill from outside is a failover like one the
+    # supervisor makes (summary.json had "failovers": [] and no median).
+    summary = json.loads((up.run / "summary.json").read_text())
+    (failover,) = summary["failovers"]
+    assert failover["node"] == first["id"] and failover["new_leader"] == second["id"]
+    assert 0 < failover["to_leader_s"] < 2.0 and summary["failover_median_s"]["to_leader"] == failover["to_leader_s"]
+    print(f"kill -9 from outside: a new leader after {failover['to_leader_s'] * 1000:.0f} ms")
 
 
 @pytest.mark.timeout(120)
