@@ -331,9 +331,9 @@ class SegmentLog:
                 fsync_dir(self.directory)
         self._dirty = False
         self._dir_dirty = False
-        self._write_marker()
+        self._mark_synced()
 
-    def _write_marker(self) -> None:
+    def _mark_synced(self) -> None:
         """Record the last segment's synced length and the last entry
         synced (`synced`): only after the fsync it reports."""
         last = self._segments[-1] if self._segments else None
