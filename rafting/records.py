@@ -5,12 +5,23 @@ are written and read back (../DESIGN.md).
     applied.csv    `AppliedRow`   index,term,kind,digest
     positions.csv  `PositionRow`  frame,agent,x,y,goal_x,goal_y,error
 
-Every file is append-only and written one whole line per `write()`, flushed
-at once, so a process killed with SIGKILL leaves at worst one partial last
-line, which readers skip.  A node that restarts appends to the files it
-already has; `last_key()` tells it where it left off, so a re-applied entry
-or frame is not written twice.  The files a run merges from its nodes' are
-written whole or not at all (`write_table`).
+Every file is append-only and written whole rows per `write()`, flushed at
+once, so a process killed with SIGKILL -- or whose disk filled up (ENOSPC)
+part-way through a write -- leaves at worst one torn last line.  A node that
+restarts appends to the files it already has, so `CsvLog` repairs a file
+when it opens it: a last line with no newline, or one that is not a whole
+row, is cut off (and logged) before anything is appended -- else the next
+row would be glued to the torn one (`150,1,s150,1,step,...`) and read back
+as a different entry.  `last_key()` then tells the node where it left off,
+so a re-applied entry or frame is not written twice.  A write that fails
+raises `RecordError` and the file refuses every later write, as the log's
+store does (rafting/storage/errors.py).  The files a run merges from its
+nodes' are written whole or not at all (`write_table`).
+
+Readers take whole rows only: a line with the wrong number of fields, or
+whose key columns do not read as numbers, is a torn line, never a row;
+`read_rows(path, torn)` lists them in `torn` for whoever wants to say so
+(`rafting-cluster check` does).
 
 A positions.csv row read back keeps its five values as the text written:
 floats are written as repr, which round-trips exactly, so two nodes' rows
@@ -127,13 +138,79 @@ APPLIED_FIELDS = tuple(f.name for f in fields(AppliedRow))
 EVENT_FIELDS = ("time_s",) + tuple(f.name for f in fields(Event) if f.name != "source")
 
 
+def _number(value: str) -> None:
+    if value:  # a blank value reads as NaN (PositionRow.numbers)
+        float(value)
+
+
+def _something(value: str) -> None:
+    if not value:
+        raise ValueError("blank")
+
+
+_WHOLE: dict[tuple[str, ...], dict[str, tuple]] = {
+    APPLIED_FIELDS: {"index": (int, "an integer"), "term": (int, "an integer"), "kind": (_something, "a word"),
+                     "digest": (_something, "a digest")},
+    POSITION_FIELDS: {"frame": (int, "an integer"), "agent": (int, "an integer"),
+                      **{name: (_number, "a number") for name in VALUE_FIELDS}},
+    EVENT_FIELDS: {"time_s": (float, "a number"), "wall_time": (float, "a number")},
+}
+"""What a whole row of each record file holds, column by column (`not_whole`)."""
+
+
+TAIL_BYTES = 65536
+"""How much of a file's end is read at a time on open (a frame of a
+hundred agents' rows is about 8 KB)."""
+
+NO_NEWLINE = "no newline at its end: its write was cut short"
+
+
+class RecordError(Exception):
+    """A record file could not be written (the OSError is the cause): the
+    node stops, as it does when its log's store fails."""
+
+
+@dataclass(frozen=True)
+class TornLine:
+    """A line of a record file that is no whole row: a write cut short (a
+    SIGKILL, a full disk), maybe with a later row glued to it."""
+
+    path: Path
+    line: int  # its line number in the file (the header is line 1)
+    text: str  # the line as read, shortened
+    why: str  # what makes it no row
+    after: int  # how many whole rows come before it in the file
+
+    def describe(self) -> str:
+        return f"{self.path.name} line {self.line} ({self.text}: {self.why})"
+
+
+def not_whole(columns: tuple[str, ...], fields: list[str]) -> str | None:
+    """Why `fields` is no whole row of a file with these `columns` (None: it is one)."""
+    if len(fields) != len(columns):
+        return f"{len(fields)} field{'' if len(fields) == 1 else 's'} where a row has {len(columns)}"
+    for name, (read, what) in _WHOLE.get(tuple(columns), {}).items():
+        value = fields[columns.index(name)]
+        try:
+            read(value)
+        except ValueError:
+            return f"its {name} {value!r} is not {what}"
+    return None
+
+
 class CsvLog:
+    """One record file a process appends to (module docstring): repaired on
+    open, whole rows flushed per call, every write refused after one failed."""
+
     def __init__(self, path: Path, columns: tuple[str, ...]) -> None:
         self.path = Path(path)
         self.columns = columns
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists():
+            _repair(self.path, columns)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
-        self._last = None if fresh else _last_complete_row(self.path)
+        self._tail = [] if fresh else _tail_rows(self.path)
+        self._failed: OSError | None = None
         self._file = open(self.path, "a", encoding="utf-8", newline="")
         self._writer = csv.writer(self._file, lineterminator="\n")  # into the file's buffer, flushed per call
         if fresh:
@@ -142,23 +219,58 @@ class CsvLog:
     def last_key(self) -> int | None:
         """The first column of the last complete row written before, as an int."""
         try:
-            return int(self._last[0]) if self._last else None
+            return int(self._tail[-1][0]) if self._tail else None
         except ValueError:
             return None
+
+    def last_group(self) -> list[list[str]]:
+        """The rows written before that end the file and share the last
+        one's first column: in positions.csv, the last frame's rows (a frame
+        a full disk cut short is finished on restart, not written again)."""
+        group: list[list[str]] = []
+        for row in reversed(self._tail):
+            if row[0] != self._tail[-1][0]:
+                break
+            group.append(row)
+        return group[::-1]
 
     def write(self, row: Iterable) -> None:
         self._write(row)
 
     def write_many(self, rows: Iterable[Iterable]) -> None:
-        self._writer.writerows(rows)
-        self._file.flush()
+        self._refuse_after_failure()
+        try:
+            self._writer.writerows(rows)
+            self._file.flush()
+        except OSError as exc:
+            raise self._write_failed(exc) from exc
 
     def _write(self, row: Iterable) -> None:
-        self._writer.writerow(row)
-        self._file.flush()
+        self._refuse_after_failure()
+        try:
+            self._writer.writerow(row)
+            self._file.flush()
+        except OSError as exc:
+            raise self._write_failed(exc) from exc
+
+    def _refuse_after_failure(self) -> None:
+        if self._failed is not None:
+            raise RecordError(f"{self.path}: cannot write: refused after an earlier failure "
+                              f"({self._failed.strerror or self._failed})")
+
+    def _write_failed(self, exc: OSError) -> RecordError:
+        # What did not fit stays in the file's buffer, after a torn line on
+        # disk: like the log's store, write nothing more.
+        self._failed = exc
+        return RecordError(f"{self.path}: cannot write: {exc}")
 
     def close(self) -> None:
-        self._file.close()
+        """Close the file.  Never raises: a flush that fails now (the disk
+        still full) loses the unwritten tail, which the next open cuts off."""
+        try:
+            self._file.close()
+        except OSError as exc:
+            log.warning("%s: closed without its unwritten tail: %s", self.path, exc)
 
 
 class NumberLog(CsvLog):
@@ -173,33 +285,108 @@ class NumberLog(CsvLog):
         self._format = ",".join(["%s"] * len(columns)) + "\n"
 
     def write_many(self, rows: Iterable[Iterable]) -> None:
+        self._refuse_after_failure()
         fmt = self._format
-        self._file.write("".join([fmt % (r if type(r) is tuple else tuple(r)) for r in rows]))
-        self._file.flush()
+        text = "".join([fmt % (r if type(r) is tuple else tuple(r)) for r in rows])
+        try:
+            self._file.write(text)
+            self._file.flush()
+        except OSError as exc:
+            raise self._write_failed(exc) from exc
 
 
-def _last_complete_row(path: Path) -> list[str] | None:
+def _repair(path: Path, columns: tuple[str, ...]) -> None:
+    """Cut a torn last line off `path` before anything is appended to it: a
+    last line with no newline (the write that made it was cut short), then a
+    last line that is no whole row (a torn line a restart glued a row to,
+    before files were repaired).  One of each at most: a write cut short
+    leaves one partial line.  Each cut is logged, with what and why."""
+    with open(path, "r+b") as f:
+        size = f.seek(0, 2)
+        if size == 0:
+            return
+        f.seek(size - 1)
+        end = size
+        if f.read(1) != b"\n":
+            end = _last_newline(f, size) + 1
+            _cut(f, path, end, size, NO_NEWLINE)
+        if end == 0:
+            return
+        start = _last_newline(f, end - 1) + 1
+        if start == 0:
+            return  # the header
+        f.seek(start)
+        line = f.read(end - 1 - start).decode("utf-8", errors="replace")
+        why = not_whole(columns, next(csv.reader([line]), []))
+        if why is not None:
+            _cut(f, path, start, end, why)
+
+
+def _cut(f, path: Path, start: int, end: int, why: str) -> None:
+    f.seek(start)
+    text = f.read(end - start).decode("utf-8", errors="replace").rstrip("\n")
+    f.truncate(start)
+    log.warning("%s: cut its torn last line %s (%d bytes; %s) before appending", path, _shortened(text),
+                end - start, why)
+
+
+def _last_newline(f, end: int) -> int:
+    """The offset of the last newline before `end` (-1: none)."""
+    pos = end
+    while pos > 0:
+        start = max(0, pos - TAIL_BYTES)
+        f.seek(start)
+        at = f.read(pos - start).rfind(b"\n")
+        if at >= 0:
+            return start + at
+        pos = start
+    return -1
+
+
+def _tail_rows(path: Path) -> list[list[str]]:
+    """The complete rows (not the header) in a file's last TAIL_BYTES."""
     with open(path, "rb") as f:
-        f.seek(0, 2)
-        size = f.tell()
-        f.seek(max(0, size - 65536))
+        size = f.seek(0, 2)
+        start = max(0, size - TAIL_BYTES)
+        f.seek(start)
         tail = f.read().decode("utf-8", errors="replace")
-    lines = tail.split("\n")
-    complete = lines[:-1]  # whatever follows the last newline is partial (or empty)
-    for line in reversed(complete):
-        if line.strip():
-            row = next(csv.reader([line]))
-            return None if row[0] in ("index", "frame", "time_s") else row
-    return None
+    lines = tail.split("\n")[:-1]  # whatever follows the last newline is partial (or empty)
+    return [row for row in csv.reader(lines[1:]) if row]  # the first: the header, or begun before the tail
 
 
-def read_rows(path: Path) -> Iterator[dict[str, str]]:
-    """The complete rows of a CSV file as dicts; a partial last line is skipped."""
+def _shortened(text: str, limit: int = 60) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
+def read_rows(path: Path, torn: list[TornLine] | None = None) -> Iterator[dict[str, str]]:
+    """The whole rows of a CSV file as dicts.  A line that is no whole row
+    -- a last line without its newline, one with the wrong number of fields,
+    or whose key columns do not read (`not_whole`) -- is skipped, and added
+    to `torn` if given."""
+    path = Path(path)
     with open(path, encoding="utf-8", newline="") as f:
         text = f.read()
+    partial = ""
     if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    yield from csv.DictReader(io.StringIO(text))
+        cut = text.rfind("\n") + 1
+        text, partial = text[:cut], text[cut:]
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    whole = 0
+    if header is not None:
+        columns = tuple(header)
+        for fields in reader:
+            if not fields:
+                continue  # a blank line, as csv.DictReader skips it
+            why = not_whole(columns, fields)
+            if why is not None:
+                if torn is not None:
+                    torn.append(TornLine(path, reader.line_num, _shortened(",".join(fields)), why, whole))
+                continue
+            whole += 1
+            yield dict(zip(columns, fields))
+    if partial and torn is not None:
+        torn.append(TornLine(path, text.count("\n") + 1, _shortened(partial), NO_NEWLINE, whole))
 
 
 class EventLog(CsvLog):
@@ -248,18 +435,19 @@ def read_positions(path: Path) -> Iterator[PositionRow]:
                 yield row
 
 
-def read_applied(path: Path) -> list[AppliedRow]:
-    """An applied.csv's rows with a readable index, in file order."""
-    return [row for r in read_rows(path) if (row := AppliedRow.parse(r)) is not None]
+def read_applied(path: Path, torn: list[TornLine] | None = None) -> list[AppliedRow]:
+    """An applied.csv's rows with a readable index, in file order (its torn lines into `torn`)."""
+    return [row for r in read_rows(path, torn) if (row := AppliedRow.parse(r)) is not None]
 
 
-def read_events(path: Path, source: int | None = None) -> list[Event]:
+def read_events(path: Path, source: int | None = None, torn: list[TornLine] | None = None) -> list[Event]:
     """The complete rows of one events.csv, in file order (none if there is no
-    file; rows without a readable time are skipped, with a warning)."""
+    file; rows without a readable time are skipped, with a warning; its torn
+    lines into `torn`)."""
     if not Path(path).is_file():
         return []
     out = []
-    for r in read_rows(path):
+    for r in read_rows(path, torn):
         event = Event.parse(r, source)
         if event is None:
             log.warning("%s: skipping a row without a time: %r", path, r)
