@@ -5,7 +5,8 @@ and the rows each application leaves behind.
 Every node writes what it applies to `applied.csv` (index, term, kind and
 the swarm's digest after it, one row per entry) and each frame it sees to
 `positions.csv`.  A node that restarts re-applies its log from its
-snapshot; rows it wrote before are not written twice (`CsvLog.last_key`).
+snapshot; rows it wrote before are not written twice (`CsvLog.last_key`),
+and a frame a full disk cut short is finished (`_finish_last_frame`).
 Proposals waiting for their entry (rafting/waiters.py) learn here that it
 was applied -- or skipped by a snapshot.
 """
@@ -32,6 +33,9 @@ class FormationMachine:
         self.positions_csv = NumberLog(data_dir / "positions.csv", POSITION_FIELDS)
         self._applied_written = self.applied_csv.last_key() or 0
         self._frame_written = self.positions_csv.last_key()
+        # The agents of the last frame in the file: all of them, unless a
+        # full disk cut its write short -- then the re-applied frame finishes it.
+        self._last_frame_agents = {row[1] for row in self.positions_csv.last_group()}
         self.on_frame: Callable[[int], None] = lambda frame: None  # a frame was written (frame pacing listens)
 
     def apply(self, entries: Sequence[Entry]) -> None:
@@ -60,16 +64,28 @@ class FormationMachine:
 
     def _write_frame(self) -> None:
         frame = self.swarm.frame
-        if self._frame_written is not None and frame <= self._frame_written:
-            return  # written before a restart
         # A voter writes the whole swarm; a learner -- most nodes of a large
         # swarm -- only its own agent (applied.csv's digests still compare whole
         # states): writing every agent on every node made the CSV the largest
         # cost per frame, N^2 rows a frame for the machine.
         own = not self._raft.is_voter and self.id in self.swarm.agents
+        if self._frame_written is not None and frame <= self._frame_written:
+            if frame == self._frame_written and self._last_frame_agents:
+                self._finish_last_frame(self.swarm.rows(only=self.id if own else None))
+            return  # written before a restart
         self.positions_csv.write_many(self.swarm.rows(only=self.id if own else None))
-        self._frame_written = frame
+        self._frame_written, self._last_frame_agents = frame, set()
         self.on_frame(frame)
+
+    def _finish_last_frame(self, rows: list[tuple]) -> None:
+        """The rows of the last frame written before a restart that its file
+        lacks: a write the full disk cut short holds the frame's first rows
+        only (its torn line cut on open), and the frame was not snapshotted
+        (the failed write stopped that Ready), so it is re-applied here."""
+        written, self._last_frame_agents = self._last_frame_agents, set()
+        missing = [r for r in rows if str(r[1]) not in written]
+        if missing:
+            self.positions_csv.write_many(missing)
 
     def close(self) -> None:
         self.applied_csv.close()
