@@ -486,5 +486,37 @@ def write_whole(path: Path, text: str) -> None:
     """Whole or not at all: a reader never sees half a file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a full disk: leave no half-written stray behind
+        raise
+
+
+def write_whole_or_over(path: Path, text: str, short: str) -> str:
+    """`write_whole`, or, when that fails -- a full disk has no room for a
+    new file -- `text` written over the old file in place, into the blocks
+    the disk already gave it; `short` instead if `text` would not fit in
+    them.  Which it wrote: "whole", "over" or "short"; raises OSError when
+    none of it could be written."""
+    path = Path(path)
+    try:
+        write_whole(path, text)
+        return "whole"
+    except OSError as exc:
+        failed = exc
+    try:
+        with open(path, "r+b") as f:
+            room = max(f.seek(0, 2), os.fstat(f.fileno()).st_blocks * 512)
+            body, how = (text, "over") if len(text.encode()) <= room else (short, "short")
+            data = body.encode()
+            if len(data) > room:
+                raise failed
+            f.seek(0)
+            f.write(data)
+            f.truncate(len(data))
+            f.flush()
+    except FileNotFoundError:
+        raise failed from None
+    return how

@@ -32,13 +32,14 @@ from rafting.agent.frames import FramePacer
 from rafting.agent.inputs import InputForwarder
 from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Address, Peers, WireTransport
-from rafting.agent.telemetry import Telemetry
+from rafting.agent.telemetry import Telemetry, failure_reason
 from rafting.aio import wait_set
 from rafting.driver import ReadyDriver
 from rafting.formation import formation_command
 from rafting.net import ProtocolError, Transport as NetTransport
 from rafting.raft import ClusterConfig, NotLeader, RaftNode, Role
 from rafting.raft_wire import CodecError, decode
+from rafting.records import RecordError
 from rafting.settings import Settings
 from rafting.storage import DiskStorage, StorageError
 from rafting.waiters import Waiters
@@ -49,26 +50,32 @@ LEARNER_TICK_S = 1.0  # how often a node whose ticks do not matter (a learner) w
 LEARNER_NICE = 19  # how much lower a learner's CPU priority is (see _set_priority)
 AUTOGROUP = Path("/proc/self/autogroup")  # Linux's per-session CPU share (see set_session_nice)
 LATE_TICKS = 2  # how far a late loop turn may move a node's election (or check-quorum) timer
-EXIT_STORAGE_FAILED = 4  # a write or fsync failed: the node stops rather than carrying on
+EXIT_STORAGE_FAILED = 4  # a write or fsync failed (the log's, or a record's): the node stops rather than carrying on
 EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
 
 
 class AgentNode:
     @classmethod
     def open(cls, node_id: int, settings: Settings, data_dir: Path, token: str, founders: dict[int, Address],
-             join: bool, started: float, stop: Callable[[int], None], *, owns_process: bool = False) -> AgentNode:
+             join: bool, started: float, stop: Callable[..., None], *, owns_process: bool = False) -> AgentNode:
         """Open (recovering) the node's storage in `data_dir` and wire the
-        rest around it.  Raises StorageError if the disk cannot be opened.
+        rest around it.  Raises StorageError if the disk cannot be opened,
+        RecordError if its record files cannot be written (a full disk).
+        `stop(code, reason)` stops the node.
         `owns_process`: the node is the process (rafting/agent/process.py)
         and may set its CPU priority; a node run inside a test or a
         benchmark must not renice its host."""
         data_dir.mkdir(parents=True, exist_ok=True)
         storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
-        return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
-                   owns_process=owns_process)
+        try:
+            return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
+                       owns_process=owns_process)
+        except RecordError:
+            storage.close()  # its lock, for whoever opens the directory next
+            raise
 
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str, storage: DiskStorage,
-                 founders: dict[int, Address], join: bool, started: float, stop: Callable[[int], None],
+                 founders: dict[int, Address], join: bool, started: float, stop: Callable[..., None],
                  *, owns_process: bool = False) -> None:
         s = settings
         self._owns_process = owns_process
@@ -94,6 +101,7 @@ class AgentNode:
         self.peers = Peers(node_id, s, founders, self.raft)
         self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
         self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
+        self.telemetry.on_record_error = self._storage_failed
         self.net = NetTransport(
             node_id, self.peers.address_of(node_id), self.peers.wanted(), s.cluster.cluster_id, token,
             on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
@@ -207,10 +215,8 @@ class AgentNode:
         try:
             self.driver.process()
             self._observe()
-        except StorageError as exc:
-            log.critical("storage failed, stopping rather than carrying on: %s", exc)
-            self._failed = True
-            self._stop(EXIT_STORAGE_FAILED)
+        except (StorageError, RecordError) as exc:
+            self._storage_failed(exc)
         except Exception:
             # A Ready taken and not carried out leaves memory and disk apart:
             # every later Ready would build on a log that is not on disk.
@@ -225,6 +231,17 @@ class AgentNode:
         if that failed."""
         self.process()
         return not self._failed
+
+    def _storage_failed(self, exc: Exception) -> None:
+        """A write to the log or to a record failed (a full disk, say): the
+        records are on the same disk as the log, and a node that carried on
+        without them would leave a run nobody can check."""
+        if self._failed:
+            return
+        reason = failure_reason(exc)
+        log.critical("storage failed, stopping rather than carrying on: %s (%s)", reason, exc)
+        self._failed = True
+        self._stop(EXIT_STORAGE_FAILED, reason)
 
     def _observe(self) -> None:
         changes = self.telemetry.observe()
@@ -267,8 +284,8 @@ class AgentNode:
 
     # --- the end --------------------------------------------------------------------
 
-    async def shutdown(self, exit_code: int) -> None:
-        self.telemetry.event("stop", f"exit code {exit_code}")
+    async def shutdown(self, exit_code: int, reason: str = "") -> None:
+        self.telemetry.stopping(exit_code, reason)
         await self.inputs.close()
         await self.net.close()
         try:

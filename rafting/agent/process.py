@@ -6,7 +6,12 @@ ended in the exit code.
     2  the storage could not be opened            (EXIT_STORAGE)
     3  the network could not be set up            (EXIT_NET)
     4  a write or fsync failed while running      (EXIT_STORAGE_FAILED)
+       -- to the log, or to a record file (applied.csv, positions.csv, events.csv)
     5  an unexpected exception in the loop or a background task (EXIT_INTERNAL_ERROR)
+
+A node that a failure stops says why, as far as its disk lets it: in its
+log, its last `stop` row and its status.json ("disk full: No space left on
+device"; rafting/agent/telemetry.py).
 
 No background task may die silently while the process lives on: the end
 of any of them, unless we are stopping, stops the node.
@@ -25,7 +30,9 @@ from typing import Any
 
 from rafting.agent.node import EXIT_INTERNAL_ERROR, EXIT_STORAGE_FAILED, AgentNode
 from rafting.agent.peers import Address
+from rafting.agent.telemetry import failure_reason
 from rafting.net import NetError
+from rafting.records import RecordError
 from rafting.settings import Settings
 from rafting.storage import StorageError
 
@@ -51,13 +58,14 @@ class Agent:
         self._stopping = asyncio.Event()
         self._started = time.monotonic()
         self.exit_code = 0
+        self.stop_reason = ""  # why a failure stops the node ("disk full: No space left on device")
 
     async def run(self) -> int:
         try:
             node = AgentNode.open(self.id, self.settings, self.dir, self.token, self._peers, self._join,
                                   self._started, self.stop, owns_process=True)
-        except StorageError as exc:
-            log.error("cannot open storage: %s", exc)
+        except (StorageError, RecordError) as exc:
+            log.error("cannot open storage (%s): %s", failure_reason(exc), exc)
             return EXIT_STORAGE
         try:
             await node.net.start()
@@ -72,6 +80,7 @@ class Agent:
         log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, node.peers.address,
                  raft.term, raft.log.last_index, sorted(raft.config.voters))
         node.telemetry.event("start", f"pid {os.getpid()}")
+        node.telemetry.save_status()  # so that a full disk later leaves room to say why it stopped
         if raft.lost_tail_term:
             node.telemetry.abstaining()
             if self._forget_lost_tail:
@@ -88,12 +97,12 @@ class Agent:
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
-        await node.shutdown(self.exit_code)
+        await node.shutdown(self.exit_code, self.stop_reason)
         return self.exit_code
 
-    def stop(self, code: int = 0) -> None:
+    def stop(self, code: int = 0, reason: str = "") -> None:
         if not self._stopping.is_set():
-            self.exit_code = code
+            self.exit_code, self.stop_reason = code, reason
             self._stopping.set()
 
     def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:

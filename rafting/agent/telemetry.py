@@ -6,10 +6,20 @@ led.
 
 It also implements the driver's `ReadyEvents` (rafting/driver.py): what a
 Ready carries that is worth a row.
+
+A node also says why it stopped, when a failure stopped it: its last
+`stop` row reads `exit code 4: disk full: No space left on device`, and its
+status.json carries the reason (`stopped`, and `why`).  The disk that
+failed may have no room for either: the row is an append (the file's last
+block often has room), and status.json is written at start, so that a
+status can later be written over its blocks in place (records.py
+`write_whole_or_over`).  Whatever cannot be written is logged, never raised.
 """
 
 from __future__ import annotations
 
+import errno
+import json
 import logging
 import os
 import statistics
@@ -24,10 +34,18 @@ from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Peers
 from rafting.formation import Swarm
 from rafting.raft import ClusterConfig, HardState, RaftNode, Role
-from rafting.records import EventLog
+from rafting.records import EventLog, RecordError, write_whole_or_over
 from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
+
+STATUS_FILE = "status.json"
+SHORT_STATUS = ("id", "pid", "address", "role", "term", "leader", "commit", "applied", "frame", "exit_code",
+                "stopped", "why")
+"""What status.json keeps when a full disk leaves room for no more than the file written at start."""
+
+DISK_ERRORS = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded", errno.EIO: "disk I/O error",
+               errno.EROFS: "disk read-only"}
 
 LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure` (Telemetry.watch_followers)
 
@@ -47,7 +65,10 @@ class Telemetry:
         self._raft = raft
         self._machine = machine
         self._peers = peers
+        self._dir = data_dir
         self.events = EventLog(data_dir / "events.csv")
+        self.stop_reason = ""  # why a failure stops the node ("disk full: ..."), once one does
+        self.on_record_error: Callable[[RecordError], None] = lambda exc: None  # the node stops (node.py)
         self._started = started  # time.monotonic() when the process began
         self._last_heard: dict[int, float] = {}
         self.silent: set[int] = set()
@@ -62,7 +83,38 @@ class Telemetry:
     def event(self, kind: str, detail: str = "", node: int | None = None) -> None:
         node = self.id if node is None else node
         host, port = self._peers.address_of(node)
-        self.events.write(kind, self._machine.swarm.frame, node, f"{host}:{port}", self._raft.term, detail)
+        try:
+            self.events.write(kind, self._machine.swarm.frame, node, f"{host}:{port}", self._raft.term, detail)
+        except RecordError as exc:
+            # Wherever the row was due (a tick, an admin op): the disk is
+            # failing, which stops the node as a failed log write does.
+            log.error("%s (the %r row is lost)", exc, kind)
+            self.on_record_error(exc)
+
+    # --- the end ------------------------------------------------------------------
+
+    def stopping(self, exit_code: int, reason: str = "") -> None:
+        """The node's last words: its `stop` row, with the reason when a
+        failure stopped it -- and then its status.json (module docstring)."""
+        self.stop_reason = reason or self.stop_reason
+        self.event("stop", f"exit code {exit_code}" + (f": {reason}" if reason else ""))
+        if reason:
+            self.save_status(exit_code=exit_code)
+
+    def save_status(self, **extra: Any) -> None:
+        """status.json: this node's status now (written at start, and by a
+        node a failure stops); logged, not raised, when it cannot be written."""
+        status = self.status() | extra
+        short = {k: status[k] for k in SHORT_STATUS if k in status}
+        path = self._dir / STATUS_FILE
+        try:
+            how = write_whole_or_over(path, json.dumps(status, indent=1), json.dumps(short, indent=1))
+        except OSError as exc:
+            log.error("cannot write %s: %s", path, exc)
+            return
+        if how != "whole":
+            log.warning("%s written over the old one in place%s: no room for a new file", path,
+                        " (its main fields only)" if how == "short" else "")
 
     # --- what a Ready carries (rafting/driver.py ReadyEvents) ---------------------
 
@@ -215,10 +267,25 @@ class Telemetry:
         )
         if raft.lost_tail_term:  # `status`'s why column shows it
             status["abstains"] = abstention.describe(raft.lost_tail_term, raft.lost_tail_index)
+        if self.stop_reason:
+            status.update(stopped=self.stop_reason, why=self.stop_reason)
         return status
 
     def close(self) -> None:
         self.events.close()
+
+
+def failure_reason(exc: BaseException) -> str:
+    """Why a failed write stops the node, in a few words: "disk full: No
+    space left on device" when the OSError behind it (its cause, or that
+    one's) is ENOSPC."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.errno is not None:
+            what = DISK_ERRORS.get(seen.errno, "storage failed")
+            return f"{what}: {seen.strerror or os.strerror(seen.errno)}"
+        seen = seen.__cause__ or seen.__context__
+    return f"storage failed: {exc}"
 
 
 def _membership(config: ClusterConfig, node_id: int) -> str:

@@ -165,3 +165,24 @@ def test_read_rows_lists_the_torn_lines_it_skips(tmp_path):
         (3, 1, "6 fields where a row has 4"), (5, 2, "no newline at its end: its write was cut short")]
     assert "150,1,s150,1,step,cc" in torn[0].describe()
     assert read_events(tmp_path / "nothing.csv") == []
+
+
+def test_a_status_file_is_written_over_in_place_when_the_disk_has_no_room_for_a_new_one(tmp_path, monkeypatch):
+    """A full disk has no block for status.json's new copy, but the old file
+    has its blocks: the reason a node stopped is written over it -- whole if
+    it fits, else the short form -- never a half of either."""
+    from rafting import records
+
+    path = tmp_path / "status.json"
+    records.write_whole(path, "x" * 5000)  # two 4 KB blocks on most disks
+    def full(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(records, "write_whole", full)
+    room = max(5000, path.stat().st_blocks * 512)
+    assert records.write_whole_or_over(path, '{"stopped": "disk full"}', "{}") == "over"
+    assert path.read_text() == '{"stopped": "disk full"}'
+    assert records.write_whole_or_over(path, "y" * (room + 1), '{"why": "disk full"}') == "short"
+    assert path.read_text() == '{"why": "disk full"}'
+    path.unlink()
+    with pytest.raises(OSError, match="No space left"):
+        records.write_whole_or_over(path, "{}", "{}")
