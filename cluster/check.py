@@ -12,6 +12,12 @@ with every error below the tolerance, each agent lies within it of its
 vertex, so its distance from the formation's centroid is within 2·tol of
 the radius and each side within 2·tol of 2R·sin(π/n).
 
+A line of a node's file that is no whole row -- a write a crash or a full
+disk cut short, perhaps with a row a restart glued to it (`150,1,s150,1,
+step,...`) -- is a torn record, not what the node applied: it is read as no
+row (rafting/records.py), so it can neither disagree with another node nor
+hide a real disagreement, and it is named in a note, which fails nothing.
+
 Comparing nodes where both have a row cannot see what a node skipped, nor a
 node that applied nothing at all; cluster/node_checks.py adds that each
 node's files have no hole (but inside snapshots it installed) and that every
@@ -19,8 +25,8 @@ member running at the end applied what was committed, within a stated bound.
 
 `check(run)` returns one `Verdict` per property, saying what was checked
 and what was found; the run passes if none failed (`passed`).  The CLI
-prints each as a line ("[ok]   ...", "[FAIL] ...", "[skip] ..."); a
-scenario's judge reads them as they are.
+prints each as a line ("[ok]   ...", "[FAIL] ...", "[skip] ...", "[note]
+..."); a scenario's judge reads them as they are.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ SHOWN = 5
 """Defects named one by one in a line (all are counted)."""
 
 
-MARKS = {"ok": "[ok]  ", "fail": "[FAIL]", "skip": "[skip]"}
+MARKS = {"ok": "[ok]  ", "fail": "[FAIL]", "skip": "[skip]", "note": "[note]"}
 
 
 @dataclass(frozen=True)
@@ -52,17 +58,18 @@ class Verdict:
     """One property of the run: `name` says which (a short key), `ok` whether
     it held, `detail` what was checked and what was found.  A property that
     could not be judged (nothing to judge it by) is `skipped`, and fails
-    nothing."""
+    nothing; nor does a `note`, which says what else was found (torn lines)."""
 
     name: str
     ok: bool
     detail: str
     skipped: bool = False
+    note: bool = False
 
     @property
     def result(self) -> str:
-        """"ok", "fail" or "skip"."""
-        return "skip" if self.skipped else "ok" if self.ok else "fail"
+        """"ok", "fail", "skip" or "note"."""
+        return "skip" if self.skipped else "note" if self.note else "ok" if self.ok else "fail"
 
     @property
     def line(self) -> str:
@@ -81,6 +88,9 @@ class Verdicts(list):
 
     def skipped(self, name: str, detail: str) -> None:
         self.append(Verdict(name, True, detail, skipped=True))
+
+    def noted(self, name: str, detail: str) -> None:
+        self.append(Verdict(name, True, detail, note=True))
 
 
 def passed(verdicts: list[Verdict]) -> bool:
@@ -101,6 +111,7 @@ def check(run: RunDir, expected_order: int | None = None) -> list[Verdict]:
     _frames(out, run_view, where)
     _nodes_equal_run(out, run_view, run.views)
     _applied(out, run)
+    _torn(out, run)
     node_checks.completeness(out, run)
     node_checks.liveness(out, run)
     _one_leader_per_term(out, run)
@@ -140,8 +151,8 @@ def _nodes_equal_run(out: Verdicts, run_view: NodeView, views: dict[int, NodeVie
             if mine == theirs:
                 continue
             partial = set(mine) < set(theirs) and all(mine[a] == theirs[a] for a in mine)
-            if partial and (frame == view.last_frame or set(mine) == {node}):
-                continue  # its file ends part-way through its last frame, or a learner's own row
+            if partial and (frame == view.last_frame or set(mine) == {node} or frame in view.torn_frames):
+                continue  # its file ends part-way through its last frame, a learner's own row, or a torn line
             bad.append(frame)
         own_dupes = [d for d in view.duplicates if not d[2]]
         name = f"node {node} positions equal the run's"
@@ -185,6 +196,17 @@ def _applied(out: Verdicts, run: Run) -> None:
         out.failed("applied entries agree", f"{what}: {len(defects)} disagreement(s): " + " | ".join(defects[:SHOWN]))
     else:
         out.passed("applied entries agree", what)
+
+
+def _torn(out: Verdicts, run: Run) -> None:
+    """A note naming the torn lines of the nodes' files, if there are any."""
+    torn = run.torn
+    if not torn:
+        return
+    lines = [(n, t) for n, ts in sorted(torn.items()) for t in ts]
+    named = "; ".join(f"node {n}: {t.describe()}" for n, t in lines[:SHOWN])
+    out.noted("torn records", f"{len(lines)} torn line(s) in the nodes' files, read as no row -- a write cut "
+              f"short (a crash, a full disk), not a disagreement: {named}" + ("; ..." if len(lines) > SHOWN else ""))
 
 
 def _one_leader_per_term(out: Verdicts, run: Run) -> None:

@@ -10,7 +10,10 @@ leader (§7): the state machine then jumps to the snapshot's last index and
 frame, and the entries and frames inside it are never applied one by one.
 The node records each install in its events.csv ("snapshot", "installed
 from the leader at index N", at the snapshot's frame), and exactly those
-jumps are allowed: a gap must end at N (next row N + 1), or at that frame.
+jumps are allowed: a gap must end at N (next row N + 1), or at that frame --
+or stand where a torn line does (a write a crash or a full disk cut short,
+which a restart glued a row to before files were repaired on open): what it
+swallowed is a record lost, not an entry skipped, and check notes it.
 Comparing nodes only where both have a frame (as check.py's other lines do)
 cannot see a frame or an index a node silently skipped; this does.
 
@@ -58,6 +61,8 @@ class _Node:
     applied: list[int]  # indexes, in file order
     frames: list[int]  # distinct frames, in file order
     events: list[Event]
+    torn_applied: set[int]  # where applied.csv's torn lines stand: how many of `applied` come before each
+    torn_frames: set[int]  # ... and positions.csv's, in `frames`
 
     @property
     def installs(self) -> list[tuple[int, int | None]]:
@@ -71,19 +76,22 @@ class _Node:
 
 
 def read_nodes(run: Run) -> dict[int, _Node]:
-    return {n: _Node(n, [row.index for row in run.applied.get(n, [])], run.views[n].sequence, run.node_events[n])
+    torn = run.torn
+    return {n: _Node(n, [row.index for row in run.applied.get(n, [])], run.views[n].sequence, run.node_events[n],
+                     {t.after for t in torn.get(n, []) if t.path.name == "applied.csv"}, run.views[n].torn_at)
             for n in run.node_ids()}
 
 
-def _holes(values: list[int], jumps: set[int]) -> list[tuple[int, int]]:
+def _holes(values: list[int], jumps: set[int], torn_at: set[int] = frozenset()) -> list[tuple[int, int]]:
     """(after, before) for each place where `values` does not step by one,
     unless it lands right after one of `jumps` (a snapshot's last index or
-    frame that lies beyond the value before)."""
+    frame that lies beyond the value before), or a torn line stands there
+    (`torn_at`: how many values come before it)."""
     holes = []
-    for a, b in zip(values, values[1:]):
+    for i, (a, b) in enumerate(zip(values, values[1:])):
         if b == a + 1:
             continue
-        if b > a + 1 and (b - 1) in jumps:
+        if b > a + 1 and ((b - 1) in jumps or i + 1 in torn_at):
             continue
         holes.append((a, b))
     return holes
@@ -111,11 +119,11 @@ def completeness(out, run: Run) -> None:
                 continue
             checked += 1
             jumps = {i if attr == "applied" else f for i, f in node.installs if (f if attr == "frames" else i) is not None}
-            holes = _holes(values, jumps)
+            holes = _holes(values, jumps, node.torn_applied if attr == "applied" else node.torn_frames)
             if holes:
                 bad.append(f"node {node.id}: {len(holes)} hole(s), {_describe(holes, unit)}")
         what = (f"no {unit} missing in any node's {file}, first row to last, but inside snapshots installed "
-                f"from the leader ({checked} node(s))")
+                f"from the leader or at a torn line ({checked} node(s))")
         if bad:
             out.failed(name, f"{what}: " + "; ".join(bad[:SHOWN]))
         elif not checked:

@@ -27,7 +27,7 @@ from pathlib import Path
 from cluster import events as timeline
 from cluster import trajectory as merging
 from cluster.rundir import RunDir
-from rafting.records import AppliedRow, Event, PositionRow, as_int, read_applied, read_events, read_rows
+from rafting.records import AppliedRow, Event, PositionRow, TornLine, as_int, read_applied, read_events, read_rows
 from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -41,6 +41,9 @@ class NodeView:
     duplicates: list[tuple[int, int, bool]] = field(default_factory=list)  # (frame, agent, same values) seen again
     sequence: list[int] = field(default_factory=list)  # frames in file order, a frame's rows counted once
     unreadable: int = 0
+    torn: list[TornLine] = field(default_factory=list)  # lines that are no whole rows, read as none
+    torn_at: set[int] = field(default_factory=set)  # where they stand: how many of `sequence` come before
+    torn_frames: set[int] = field(default_factory=set)  # the frames next to them, which may be short of rows
 
     @functools.cached_property
     def last_frame(self) -> int | None:
@@ -52,8 +55,12 @@ class NodeView:
         view = cls()
         if not Path(path).is_file():
             return view
-        for r in read_rows(path):
+        seen = 0
+        for r in read_rows(path, view.torn):
             frame = as_int(r.get("frame"))
+            if len(view.torn) > seen:  # a torn line stood between the row before and this one
+                seen = len(view.torn)
+                view._torn_between(frame)
             if frame is not None and (not view.sequence or view.sequence[-1] != frame):
                 view.sequence.append(frame)
             row = PositionRow.parse(r)
@@ -65,7 +72,15 @@ class NodeView:
                 view.duplicates.append((row.frame, row.agent, agents[row.agent] == row))
                 continue
             agents[row.agent] = row
+        if len(view.torn) > seen:
+            view._torn_between(None)
         return view
+
+    def _torn_between(self, frame: int | None) -> None:
+        """A torn line stands before a row of `frame` (None: at the end):
+        the frames on either side may each miss the rows it swallowed."""
+        self.torn_at.add(len(self.sequence))  # between the last frame so far and the next one
+        self.torn_frames.update(f for f in (self.sequence[-1] if self.sequence else None, frame) if f is not None)
 
 
 class Run(RunDir):
@@ -99,7 +114,8 @@ class Run(RunDir):
     @cached_property
     def node_events(self) -> dict[int, list[Event]]:
         """node -> the rows of its events.csv, in file order."""
-        return {n: read_events(self.node_dir(n) / "events.csv", n) for n in self.node_ids()}
+        self._events_torn: dict[int, list[TornLine]] = {n: [] for n in self.node_ids()}
+        return {n: read_events(self.node_dir(n) / "events.csv", n, self._events_torn[n]) for n in self.node_ids()}
 
     @cached_property
     def views(self) -> dict[int, NodeView]:
@@ -110,7 +126,21 @@ class Run(RunDir):
     def applied(self) -> dict[int, list[AppliedRow]]:
         """node -> the rows of its applied.csv, for the nodes that have one."""
         files = {n: self.node_dir(n) / "applied.csv" for n in self.node_ids()}
-        return {n: read_applied(path) for n, path in files.items() if path.is_file()}
+        self._applied_torn: dict[int, list[TornLine]] = {n: [] for n in files}
+        return {n: read_applied(path, self._applied_torn[n]) for n, path in files.items() if path.is_file()}
+
+    @cached_property
+    def torn(self) -> dict[int, list[TornLine]]:
+        """node -> the lines of its applied.csv, positions.csv and events.csv
+        that are no whole rows (a write cut short: a crash, a full disk),
+        which were read as no row at all (rafting/records.py)."""
+        self.applied, self.node_events  # noqa: B018 - read (once), keeping their torn lines aside
+        out = {}
+        for n in self.node_ids():
+            lines = self._applied_torn.get(n, []) + self.views[n].torn + self._events_torn.get(n, [])
+            if lines:
+                out[n] = lines
+        return out
 
     @cached_property
     def positions(self) -> NodeView | None:

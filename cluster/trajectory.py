@@ -82,8 +82,8 @@ def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -
         mine, yours = rows.get(agent), theirs.get(agent)
         if mine == yours:
             continue
-        if yours is None and at_end:
-            continue  # that node's file ends in the middle of this frame (killed while writing)
+        if yours is None and (at_end or frame in view.torn_frames):
+            continue  # that node's file ends in the middle of this frame (killed while writing), or a torn line
         if yours is None and alone:
             continue  # a learner writes its own agent's row alone
         what = ("agent missing" if yours is None or mine is None else

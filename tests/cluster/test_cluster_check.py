@@ -133,3 +133,64 @@ def test_a_learner_that_wrote_its_own_agents_rows_alone_passes_and_is_still_comp
     report.finish(run)
     ok, lines = printed(run)
     assert not ok and "1 frame(s) differ (40)" in line(lines, "node 2's")
+
+
+# --- issue 16 item 6: a torn record line is no disagreement --------------------------------
+
+
+def _glue(path, line: int, torn: str, lost: int = 0) -> str:
+    """Glue `torn` in front of `path`'s line `line` (1 is the header), the
+    `lost` lines before it gone: what a node left that a full disk stopped
+    mid-write and that was restarted before files were repaired on open
+    (its next row appended to the torn one).  The glued line."""
+    lines = path.read_text().split("\n")
+    glued = lines[line - 1] = torn + lines[line - 1]
+    del lines[line - 1 - lost:line - 1]
+    path.write_text("\n".join(lines))
+    return glued
+
+
+def test_check_names_a_torn_record_line_not_a_disagreement(run):
+    """`150,1,s150,1,step,...` was read as node 2 applying something else
+    at index 150 ("nodes disagree"): it is a torn line, noted, failing nothing."""
+    path = run.node_dir(1) / "applied.csv"
+    rows = rows_of(path, APPLIED_FIELDS)
+    assert rows[20][0] == "21"
+    glued = _glue(path, 22, "21,1,s")  # row 21 torn, row 21 written again after it
+    assert glued.startswith("21,1,s21,1,step,")
+    report.finish(run)
+    ok, lines = printed(run)
+    assert ok, "\n".join(lines)
+    assert line(lines, "applied.csv agrees").startswith("[ok]") and not any("disagreement(s)" in x for x in lines)
+    note = line(lines, "torn line(s)")
+    assert note.startswith("[note]") and "node 1: applied.csv line 22" in note and "21,1,s21,1,step," in note
+    assert "6 fields where a row has 4" in note
+    assert line(lines, "no index missing").startswith("[ok]")
+    assert [v.result for v in check(run) if v.name == "torn records"] == ["note"]
+
+
+def test_a_torn_positions_line_is_noted_and_the_frames_beside_it_may_be_short(run):
+    """Node 2's frame 50 lost its last row to the tear, frame 51 its first
+    to the glue: neither differs from the run's."""
+    path = run.node_dir(2) / "positions.csv"
+    first_of_51 = 1 + 51 * 3 + 1  # header, frames 0..50 of three agents, then frame 51's first row
+    _glue(path, first_of_51, "50,2,0.12", lost=1)
+    report.finish(run)
+    ok, lines = printed(run, expected_order=3)
+    assert ok, "\n".join(lines)
+    assert line(lines, "node 2's").startswith("[ok]")
+    assert line(lines, "torn line(s)").startswith("[note]") and "positions.csv" in line(lines, "torn line(s)")
+    assert report.summary(run, write=False)["disagreements"] == 0
+
+
+def test_a_real_divergence_is_still_flagged_beside_a_torn_line(run):
+    path = run.node_dir(1) / "applied.csv"
+    _glue(path, 22, "21,1,s")
+    rows = rows_of(path, APPLIED_FIELDS)
+    (at,) = [i for i, r in enumerate(rows) if r[0] == "30"]
+    rows[at][3] = "0123456789abcdef"
+    write_applied(run, 1, rows)
+    ok, lines = printed(run)
+    assert not ok
+    found = line(lines, "applied.csv agrees")
+    assert found.startswith("[FAIL]") and "1 disagreement(s)" in found and "index 30" in found, found

@@ -80,9 +80,9 @@ def count_reads(monkeypatch) -> collections.Counter:
     reads: collections.Counter = collections.Counter()
     real = records.read_rows
 
-    def counting(path):
+    def counting(path, torn=None):
         reads[str(path)] += 1
-        return real(path)
+        return real(path, torn)
 
     monkeypatch.setattr(records, "read_rows", counting)
     monkeypatch.setattr("cluster.run.read_rows", counting)
