@@ -8,7 +8,8 @@
       events.csv                 the supervisor's rows; merged with the nodes' at the end
       supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/events.py)
       positions.csv              the committed trajectory
-      nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv
+      nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv,
+                                 status.json (its last status; `stopped`: why a failure stopped it)
       netns.json                 --netns only: the run's namespaces and links (cluster/netns.py)
       figures/                   the four panels
       summary.json
@@ -22,6 +23,7 @@ clear line when it is missing.
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import time
@@ -183,6 +185,20 @@ class RunDir:
     def pid(self, node_id: int) -> int | None:
         """What the node's pid file says (maybe stale: see `node_pid`)."""
         return _read_int(self.node_dir(node_id) / "pid")
+
+    def stop_reason(self, node_id: int) -> str | None:
+        """Why the node's last process stopped, if a failure stopped it and
+        it could say so ("disk full: No space left on device"): status.json's
+        `stopped`, when that process wrote it (its pid is the pid file's; a
+        restarted node's file is its own, and says nothing of the last one)."""
+        try:
+            status = json.loads((self.node_dir(node_id) / "status.json").read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(status, dict) or not status.get("stopped"):
+            return None
+        pid = self.pid(node_id)
+        return str(status["stopped"]) if pid is not None and status.get("pid") == pid else None
 
     def node_pid(self, node_id: int) -> int | None:
         """The node's pid if that process is running and is this run's node

@@ -4,10 +4,12 @@ Each node is asked over its admin port at the same moment and given at most
 `BOUND_S` to answer, so `status` answers within that bound (plus the time to
 start) however many nodes hang; every row says how long after the first
 question its answer came (`age_ms`), so rows read at different moments are
-marked as such.  A node that does not answer says why: its process is gone,
-stopped (SIGSTOP: the kernel still accepts its connections, nobody reads
-them), the connection was refused, or no answer came within the bound.  A node
-that left the cluster is shown as left and is not counted.  A node that
+marked as such.  A node that does not answer says why: its process is gone
+(and, if a failure stopped it, what the node said: "process gone: disk
+full: No space left on device", from its status.json), stopped (SIGSTOP:
+the kernel still accepts its connections, nobody reads them), the
+connection was refused, or no answer came within the bound.  A node that
+left the cluster is shown as left and is not counted.  A node that
 abstains from elections (its storage lost synced entries) says so in the why
 column, with the term it lost them in and what it waits for; when no leader
 is known and a majority of the voters abstain, a warning under the table
@@ -44,7 +46,7 @@ FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", 
           "latency_ms", "lost_tail_term", "lost_tail_index")
 """What a row takes from the node's own status."""
 
-ROW_KEYS = ("id", "address", "pid", "alive", "state") + FIELDS + ("age_ms", "why")
+ROW_KEYS = ("id", "address", "pid", "alive", "state") + FIELDS + ("age_ms", "why", "stopped")
 """Every row has every one of these keys (None where unknown), answered or not."""
 
 COLUMNS = (  # (header, least width, right-aligned, row -> text); a new column is one more line
@@ -89,10 +91,12 @@ async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began)
             st = await client.request({"op": "status"})
     except Exception as exc:  # noqa: BLE001 - every failure is a reason to show
         state = process.state(pid) if pid else None
+        why = _why(exc, state, bound)
+        reason = run.stop_reason(node_id) if state in (process.GONE, process.ZOMBIE) else None
         row |= {"alive": state not in (process.GONE, process.ZOMBIE) if pid else None,
                 "state": {None: "unknown", process.RUNNING: "running", process.STOPPED: "stopped",
                           process.ZOMBIE: "exited", process.GONE: "exited"}[state],
-                "why": _why(exc, state, bound)}
+                "why": f"{why}: {reason}" if reason else why, "stopped": reason}
         return row
     row |= {k: st.get(k) for k in FIELDS}
     row |= {"pid": pid or st.get("pid"), "alive": True, "state": "running",

@@ -37,6 +37,7 @@ from rafting.net import AdminClient, NetError, admin_request
 if TYPE_CHECKING:
     from cluster.actions import Action
     from cluster.netns import Network
+    from cluster.rundir import RunDir
     from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,7 @@ class Watch:
     __init__ sets the attributes named here)."""
 
     settings: Settings
+    run_dir: RunDir
     token: str
     network: Network | None
     nodes: dict[int, NodeProc]
@@ -119,6 +121,8 @@ class Watch:
                 code = proc.returncode
                 how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
                 how += " (stopped by the supervisor)" if node.stopped else ""
+                reason = self.run_dir.stop_reason(node.id) if code > 0 else None
+                how += f": {reason}" if reason else ""  # what the node said of it (a full disk)
                 if code < 0 and not (node.stopped or node.signalled):
                     # A signal nobody here sent: a chaos script's kill -9 -- a
                     # fault like the ones we make, counted as one (summary's

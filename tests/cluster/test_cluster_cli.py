@@ -387,3 +387,22 @@ def test_every_verb_that_takes_a_node_takes_the_same_names(word, tmp_path):
     assert _node_target(run, word) == word  # the supervisor resolves it, as for a scenario's action
     with pytest.raises(CliError, match="leader, follower, next, last-killed"):
         _node_target(run, "chief")
+
+
+def test_status_of_a_node_a_full_disk_stopped_says_why(tmp_path):
+    """Issue 16 item 6: a node a failure stopped left the reason in its
+    status.json; `status` shows it for that process -- not for a later one
+    (the pid file names another process, which wrote no reason)."""
+    from cluster import status
+
+    run, _, _ = build_run(tmp_path / "run", agents=2, frames=5)
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    reason = "disk full: No space left on device"
+    for node, writer in ((0, gone.pid), (1, gone.pid + 1)):
+        (run.node_dir(node) / "pid").write_text(f"{gone.pid}\n")
+        (run.node_dir(node) / "status.json").write_text(json.dumps({"id": node, "pid": writer, "stopped": reason}))
+    port = free_base_port("127.0.0.1", 2)
+    rows = status.snapshot(run, {0: ("127.0.0.1", port), 1: ("127.0.0.1", port + 1)}, "c", "t0ken", bound=0.5)
+    assert [(r["state"], r["why"]) for r in rows] == [("exited", f"process gone: {reason}"), ("exited", "process gone")]
+    assert rows[0]["stopped"] == reason and rows[1]["stopped"] is None
