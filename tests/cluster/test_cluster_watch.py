@@ -199,3 +199,21 @@ def test_a_kill_from_outside_is_recorded_as_a_fault_and_one_the_supervisor_made_
                         ("exit", 1, "killed by SIGKILL"),
                         ("exit", 2, "exit status 4")]
     assert sup.last_killed == 0
+
+
+def test_the_exit_row_of_a_node_a_full_disk_stopped_says_why(sup, monkeypatch):
+    """Issue 16 item 6: the supervisor's `exit` row carries what the node
+    left in its status.json -- a row on the run's own disk, which may have
+    room when the node's had none."""
+    import json
+
+    recorded = []
+    monkeypatch.setattr(sup, "_record", lambda kind, node, detail="": recorded.append((kind, node, detail)))
+    proc = Running()
+    proc.pid, proc.returncode = 4242, 4
+    (sup.run_dir.node_dir(1) / "pid").write_text("4242\n")
+    (sup.run_dir.node_dir(1) / "status.json").write_text(
+        json.dumps({"pid": 4242, "stopped": "disk full: No space left on device"}))
+    sup.nodes = {1: NodeProc(1, proc)}
+    sup._notice_exits()
+    assert recorded == [("exit", 1, "exit status 4: disk full: No space left on device")]
