@@ -82,7 +82,7 @@ def read_nodes(run: Run) -> dict[int, _Node]:
             for n in run.node_ids()}
 
 
-def _holes(values: list[int], jumps: set[int], torn_at: set[int] = frozenset()) -> list[tuple[int, int]]:
+def _holes(values: list[int], jumps: set[int], torn_at: set[int] | frozenset[int] = frozenset()) -> list[tuple[int, int]]:
     """(after, before) for each place where `values` does not step by one,
     unless it lands right after one of `jumps` (a snapshot's last index or
     frame that lies beyond the value before), or a torn line stands there
