@@ -39,7 +39,7 @@ import os
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple
+from typing import Callable, Iterable, Iterator, NamedTuple
 
 log = logging.getLogger(__name__)
 
@@ -138,24 +138,41 @@ APPLIED_FIELDS = tuple(f.name for f in fields(AppliedRow))
 EVENT_FIELDS = ("time_s",) + tuple(f.name for f in fields(Event) if f.name != "source")
 
 
-def _number(value: str) -> None:
-    if value:  # a blank value reads as NaN (PositionRow.numbers)
-        float(value)
-
-
 def _something(value: str) -> None:
     if not value:
         raise ValueError("blank")
 
 
-_WHOLE: dict[tuple[str, ...], dict[str, tuple]] = {
+_WHOLE: dict[tuple[str, ...], dict[str, tuple[Callable[[str], object], str]]] = {
     APPLIED_FIELDS: {"index": (int, "an integer"), "term": (int, "an integer"), "kind": (_something, "a word"),
                      "digest": (_something, "a digest")},
-    POSITION_FIELDS: {"frame": (int, "an integer"), "agent": (int, "an integer"),
-                      **{name: (_number, "a number") for name in VALUE_FIELDS}},
+    POSITION_FIELDS: {"frame": (int, "an integer"), "agent": (int, "an integer")},
     EVENT_FIELDS: {"time_s": (float, "a number"), "wall_time": (float, "a number")},
 }
-"""What a whole row of each record file holds, column by column (`not_whole`)."""
+"""What the key columns of a whole row of each record file hold (`not_whole`).
+A glued line has more fields than a row; what else a torn line may look like
+-- one field glued to a row -- is caught by these: positions.csv's five values
+are not read (a voter's check reads a hundred agents' rows per frame)."""
+
+Rules = tuple[int, tuple[tuple[int, str, Callable[[str], object], str], ...]]
+
+
+def _rules(columns: tuple[str, ...]) -> Rules:
+    """`_WHOLE` for a file with these columns: its field count, and (position, name, read, what) of each key."""
+    return len(columns), tuple((columns.index(name), name, read, what)
+                               for name, (read, what) in _WHOLE.get(tuple(columns), {}).items())
+
+
+def _why_not(rules: Rules, fields: list[str]) -> str | None:
+    count, keys = rules
+    if len(fields) != count:
+        return f"{len(fields)} field{'' if len(fields) == 1 else 's'} where a row has {count}"
+    for at, name, read, what in keys:
+        try:
+            read(fields[at])
+        except ValueError:
+            return f"its {name} {fields[at]!r} is not {what}"
+    return None
 
 
 TAIL_BYTES = 65536
@@ -187,15 +204,7 @@ class TornLine:
 
 def not_whole(columns: tuple[str, ...], fields: list[str]) -> str | None:
     """Why `fields` is no whole row of a file with these `columns` (None: it is one)."""
-    if len(fields) != len(columns):
-        return f"{len(fields)} field{'' if len(fields) == 1 else 's'} where a row has {len(columns)}"
-    for name, (read, what) in _WHOLE.get(tuple(columns), {}).items():
-        value = fields[columns.index(name)]
-        try:
-            read(value)
-        except ValueError:
-            return f"its {name} {value!r} is not {what}"
-    return None
+    return _why_not(_rules(columns), fields)
 
 
 class CsvLog:
@@ -375,10 +384,11 @@ def read_rows(path: Path, torn: list[TornLine] | None = None) -> Iterator[dict[s
     whole = 0
     if header is not None:
         columns = tuple(header)
+        rules = _rules(columns)
         for fields in reader:
             if not fields:
                 continue  # a blank line, as csv.DictReader skips it
-            why = not_whole(columns, fields)
+            why = _why_not(rules, fields)
             if why is not None:
                 if torn is not None:
                     torn.append(TornLine(path, reader.line_num, _shortened(",".join(fields)), why, whole))
