@@ -77,7 +77,9 @@ class Report:
                 if v.kind == kind:
                     per[v.workload] += 1
                     first.setdefault(v.workload, v)
-            lines.append(f"  {n} x {kind}: " + ", ".join(f"{w} {c}" for w, c in per.items()))
+            listed = ", ".join(f"{w} {c}" for w, c in list(per.items())[:8])
+            more = f" and {len(per) - 8} more workloads" if len(per) > 8 else ""
+            lines.append(f"  {n} x {kind}: {listed}{more}")
             lines += [f"    {v}" for v in list(first.values())[:show]]
         return "\n".join(lines)
 
@@ -130,8 +132,7 @@ def _explore_one(workload: Workload, model: Model, samples: int, rng: random.Ran
             report.violations.append(Violation(workload.name, kind, state.point, _after(ops, state),
                                                state.family, detail))
     report.recoveries += len(cache)
-    if driver._store is not None:  # a workload may end with the store open: the node was killed
-        driver._store.close()
+    driver.release()
     shutil.rmtree(run_dir, ignore_errors=True)
 
 

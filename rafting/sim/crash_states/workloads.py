@@ -91,6 +91,13 @@ class Driver:
         self._store = None
         self._verify()
 
+    def release(self) -> None:
+        """Close the store if the workload left it open (the node was killed
+        there); after the recording, so nothing of it is recorded."""
+        if self._store is not None:
+            self._store.close()
+            self._store = None
+
     def reopen(self) -> None:
         self.close()
         self.open()
@@ -247,22 +254,35 @@ def _damaged_store(d: Driver) -> None:
     cut_last_records(d.directory / "log", 2)
 
 
+def ended(hs: HardState) -> HardState:
+    """`hs` with its abstention over (and whatever the store keeps about the
+    loss, where it keeps more than lost_tail_term, cleared with it)."""
+    extra = {name: 0 for name in ("lost_tail_index", "lost_tail_last_term") if hasattr(hs, name)}
+    return replace(hs, lost_tail_term=0, **extra)
+
+
+def _a_leader_of_term_2_appears(d: Driver) -> HardState:
+    hs = replace(d.store.hard_state, term=2, voted_for=None)  # still abstaining
+    d.persist(Ready(hard_state=hs))
+    return hs
+
+
 def ending_an_abstention(d: Driver) -> None:
-    d.open()  # recovery cuts the damaged tail and abstains
-    d.persist(Ready(hard_state=HardState(2, None, lost_tail_term=1)))  # a leader of term 2 appears
+    d.open()  # recovery finds the damaged tail and abstains
+    hs = _a_leader_of_term_2_appears(d)
     # It re-sends the lost entries and one of its own: the abstention ends in
     # the same Ready (rafting/raft/lost_tail.py).
-    d.persist(Ready(entries=entries(8, 9, 1) + entries(10, 10, 2), hard_state=HardState(2, None, 0)))
+    d.persist(Ready(entries=entries(8, 9, 1) + entries(10, 10, 2), hard_state=ended(hs)))
     d.persist(Ready(entries=entries(11, 12, 2)))
     d.close()
 
 
 def ending_an_abstention_with_other_entries(d: Driver) -> None:
     d.open()
-    d.persist(Ready(hard_state=HardState(2, None, lost_tail_term=1)))
+    hs = _a_leader_of_term_2_appears(d)
     # The lost entries were never committed; the new leader's log has
     # shorter entries of its own term there.
-    d.persist(Ready(entries=entries(8, 9, 2, size=1), hard_state=HardState(2, None, 0)))
+    d.persist(Ready(entries=entries(8, 9, 2, size=1), hard_state=ended(hs)))
     d.persist(Ready(entries=entries(10, 10, 2)))
     d.close()
 
@@ -335,7 +355,7 @@ def _random_step(d: Driver, rng: random.Random) -> None:
         term_hs = hs if hs.term > hs.lost_tail_term else new_term()
         upto = max(last + 1, d.loss_high or 0)
         fresh = [Entry(i, term_hs.term, data=rng.randbytes(rng.randint(0, 40))) for i in range(last + 1, upto + 1)]
-        d.persist(Ready(entries=fresh, hard_state=replace(term_hs, lost_tail_term=0)))
+        d.persist(Ready(entries=fresh, hard_state=ended(term_hs)))
     elif roll < 0.45:
         d.persist(Ready(entries=batch(last + 1, max(hs.term, 1)), sync=rng.random() < 0.85))
     elif roll < 0.55:
