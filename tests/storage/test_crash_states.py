@@ -6,7 +6,8 @@ may leave under its model (states.py), recovers each with the real store and
 checks the oracle (oracle.py): no acknowledged entry lost without the node
 knowing, no abstention when nothing synced was lost, no hard state the log
 contradicts, no refusal to recover.  Reverting the fixes of issue 16 items 1
-and 3 -- today's bodies, copied below -- must be caught.
+(the marker written late) and 3 (the hard state saved before the log's sync)
+must be caught.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from rafting.sim.crash_states.recorder import Recorder
 from rafting.sim.crash_states.states import crash_states
 from rafting.raft.messages import HardState
 from rafting.storage.atomic import fsync_dir
-from rafting.storage.segment_log import SegmentLog, datasync
+from rafting.storage.segment_log import SegmentLog
 
 
 @pytest.fixture(autouse=True)
@@ -113,79 +114,42 @@ def test_no_crash_state_of_random_workloads_violates_the_oracle():
         pytest.fail(report.summary())
 
 
-# --- reverting item 1: the marker written late (today's bodies, 61e29f0) -----------
+# --- reverting item 1: the marker written late ----------------------------------
 
 
-def _late_compact(self, through):
-    assert self._floor <= through <= self.last_index
-    del self._entries[: through - self._floor]
-    self._floor = through
-    while self._segments and self._segments[0].last_index <= through:
-        segment = self._segments.pop(0)
-        if not self._segments:
-            self._close_fd()
-        segment.path.unlink()  # the last segment too, and no marker rewritten
-        self._dir_dirty = True
+def _marker_late(method):
+    """`method` with every marker write it makes held back until its unlinks
+    and cuts are done: the order item 1 forbids, and the one 61e29f0 had
+    (truncate_from and reset wrote the smaller marker after cutting, compact
+    removed the last segment and never rewrote it).  It wraps the method of
+    the day rather than a copy of 61e29f0's body: the copy stopped running
+    once the marker gained S (_write_marker lost its `durable` argument),
+    while this keeps its meaning whatever the internals become."""
 
+    def reverted(self, *args):
+        marker, held = self._marker, []
+        write = marker.write
+        marker.write = lambda *a, **k: held.append((a, k))
+        try:
+            return method(self, *args)
+        finally:
+            del marker.write
+            for a, k in held:
+                write(*a, **k)
 
-def _late_truncate_from(self, index):
-    if index <= self._floor:
-        raise ValueError(f"cannot truncate from {index}: entries through {self._floor} are in the snapshot")
-    if index > self.last_index:
-        return
-    removed = False
-    while self._segments and self._segments[-1].first_index >= index:
-        segment = self._segments.pop()
-        self._close_fd()
-        segment.path.unlink()
-        removed = True
-    if removed:
-        self._dir_dirty = True
-        if self._durable:
-            fsync_dir(self.directory)
-            self._dir_dirty = False
-    if self._segments and self._segments[-1].last_index >= index:
-        segment = self._segments[-1]
-        keep = index - segment.first_index
-        cut = segment.offsets[keep]
-        if self._fd is None:
-            self._fd = os.open(segment.path, os.O_WRONLY)
-        os.ftruncate(self._fd, cut)
-        if self._durable:
-            datasync(self._fd)
-            self._dirty = False
-        else:
-            self._dirty = True
-        del segment.offsets[keep:]
-        segment.size = cut
-    del self._entries[index - self._floor - 1 :]
-    self._write_marker(durable=True)  # the smaller marker, after the cut
-
-
-def _late_reset(self, floor):
-    removed = bool(self._segments)
-    while self._segments:
-        segment = self._segments.pop()
-        self._close_fd()
-        segment.path.unlink()
-    self._entries.clear()
-    self._floor = floor
-    if removed:
-        self._dir_dirty = True
-        if self._durable:
-            fsync_dir(self.directory)
-            self._dir_dirty = False
-    self._write_marker(durable=True)  # after the unlinks
+    return reverted
 
 
 def test_reverting_item_1_the_marker_written_late_is_caught(monkeypatch):
-    monkeypatch.setattr(SegmentLog, "compact", _late_compact)
-    monkeypatch.setattr(SegmentLog, "truncate_from", _late_truncate_from)
-    monkeypatch.setattr(SegmentLog, "reset", _late_reset)
+    for name in ("compact", "truncate_from", "reset"):
+        monkeypatch.setattr(SegmentLog, name, _marker_late(getattr(SegmentLog, name)))
     names = ("compaction", "truncation_after_conflict", "snapshot_install")
     report = explore([WORKLOADS[n] for n in names])
     print(report.summary())
-    if not report.kinds()[NEEDLESS]:
+    caught = {v.workload for v in report.violations if v.kind == NEEDLESS}
+    # A compaction's late marker is caught only where recovery does not
+    # itself take a missing segment within the snapshot for compacted.
+    if not caught >= {"truncation_after_conflict", "snapshot_install"}:
         pytest.fail(report.summary())
 
 
