@@ -160,6 +160,12 @@ class SegmentLog:
                         "acknowledged entries it no longer holds", directory, marked[0])
             lose()
         self._floor = self._segments[0].first_index - 1 if self._segments else floor
+        if self.lost_synced:
+            # The marker still claims what was lost.  What stays is durable
+            # (every cut above was synced), so say so, durably, before a new
+            # record is written where the lost ones were: a stale claim over
+            # unsynced new bytes would make a power cut look like a loss again.
+            self._mark_synced(durable=True)
         return self
 
     def _cut_file(self, path: Path, size: int) -> None:
@@ -333,14 +339,13 @@ class SegmentLog:
         self._dir_dirty = False
         self._mark_synced()
 
-    def _mark_synced(self) -> None:
+    def _mark_synced(self, durable: bool = False) -> None:
         """Record the last segment's synced length and the last entry
         synced (`synced`): only after the fsync it reports."""
         last = self._segments[-1] if self._segments else None
-        if last is None:
-            self._marker_write(NOTHING)
-        else:
-            self._marker_write((last.first_index, last.size, self.last_index, self.term_at(self.last_index) or 0))
+        value = NOTHING if last is None else (last.first_index, last.size, self.last_index,
+                                              self.term_at(self.last_index) or 0)
+        self._marker_write(value, durable=durable)
 
     def _marker_write(self, value: Mark, durable: bool = False) -> None:
         if self._marker is not None:

@@ -162,3 +162,30 @@ def test_an_ordinary_ready_still_saves_the_hard_state_then_syncs_once():
     store = _Recording(HardState(5, None))
     store.persist(Ready(hard_state=HardState(6, 2), entries=_entries(1, 3)))
     assert store.calls == ["append", "save_hard_state", "sync"]
+
+
+def test_recovery_that_cut_lost_synced_records_lowers_the_marker_durably_before_new_writes(tmp_path, monkeypatch):
+    """Found by the crash-state explorer (tests/storage/test_crash_states.py):
+    recovery cut the damaged synced tail but left the marker's smaller value
+    to a plain pwrite; after new appends a power cut could keep the stale
+    claim over unsynced bytes, and the node abstained again for nothing (or
+    refused to start)."""
+    from rafting.storage import synced
+
+    store = _store(tmp_path, count=6)  # the last segment holds entries 4..6
+    _kill(store)
+    seg = sorted((tmp_path / "raft" / "log").glob("*.seg"))[-1]
+    seg.write_bytes(seg.read_bytes()[:-20])  # decay of the last synced record
+    writes = []
+    real_write = synced.SyncedMarker.write
+
+    def write(self, value, *, durable=False):
+        writes.append((value, durable))
+        return real_write(self, value, durable=durable)
+
+    monkeypatch.setattr(synced.SyncedMarker, "write", write)
+    store = DiskStorage.open(tmp_path / "raft", segment_bytes=SMALL)
+    assert store.lost_synced
+    claimed = [value for value, durable in writes if durable]
+    assert claimed and claimed[0][1] <= seg.stat().st_size, writes
+    store.close()
