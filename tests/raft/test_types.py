@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 # As far as --strict goes cleanly today (issue 12): what passes is held to it.
 BEYOND_THE_CORE = [
-    "rafting/raft_wire.py", "rafting/aio.py", "rafting/abstention.py",
+    "rafting/raft_wire.py", "rafting/aio.py", "rafting/abstention.py", "rafting/sim/crash_states",
     "rafting/net/packing.py", "rafting/net/handshake.py", "rafting/net/connection.py", "rafting/net/framing.py",
     "rafting/net/errors.py",
     "rafting/storage/atomic.py", "rafting/storage/framing.py", "rafting/storage/hard_state.py",
