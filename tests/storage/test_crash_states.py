@@ -27,6 +27,7 @@ from rafting.sim.crash_states.states import crash_states
 from rafting.raft.messages import HardState
 from rafting.storage.atomic import fsync_dir
 from rafting.storage.segment_log import SegmentLog
+from tests.storage.conftest import EXPLORED
 
 
 @pytest.fixture(autouse=True)
@@ -96,19 +97,19 @@ def test_the_oracle_tells_a_loss_the_node_knows_of_from_one_it_does_not():
 # --- the real storage ---------------------------------------------------------------
 
 
-def test_no_crash_state_of_the_real_storage_violates_the_oracle():
+def test_no_crash_state_of_the_real_storage_violates_the_oracle(request):
     report = explore(WORKLOADS.values())
-    print(report.summary())
+    request.config.stash[EXPLORED].append(report.summary())
     assert report.states > 1000
     if report.violations:
         pytest.fail(report.summary())
 
 
 @pytest.mark.soak
-def test_no_crash_state_of_random_workloads_violates_the_oracle():
+def test_no_crash_state_of_random_workloads_violates_the_oracle(request):
     workloads = [random_workload(seed) for seed in range(200)]
     report = explore(workloads, samples=20, seed=1)
-    print(report.summary())
+    request.config.stash[EXPLORED].append(report.summary())
     if report.violations:
         pytest.fail(report.summary())
 
