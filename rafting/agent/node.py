@@ -98,6 +98,7 @@ class AgentNode:
             node_id, self.peers.address_of(node_id), self.peers.wanted(), s.cluster.cluster_id, token,
             on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
         )
+        self.net.set_shed_first(self.raft.config.learners)  # past the node-wide send budget (rafting/net/budget.py)
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
         self.driver = ReadyDriver(self.raft, storage, self.wire, self.machine, compact=True, events=self.telemetry)
         self.inputs = InputForwarder(node_id, s, token, self.raft, self.machine, self.peers)
@@ -225,6 +226,7 @@ class AgentNode:
             if self._counts_time():
                 self._tick_wake.set()  # promoted (say): a learner's ticker sleeps long, wake it
             self.net.set_peers(self.peers.wanted())
+            self.net.set_shed_first(self.raft.config.learners)
             self._set_priority()
 
     def _set_priority(self) -> None:

@@ -12,7 +12,8 @@ dropped and counted -- Raft tolerates lost messages (§5.3: "if followers
 crash or run slowly, or if network packets are lost, the leader retries"),
 and the newest ones are those worth delivering to a peer that comes back.  A
 paused (SIGSTOPped) peer therefore costs at most one queue plus the socket's
-write buffer, never unbounded memory.
+write buffer, never unbounded memory; and all queues together are bounded by
+the node-wide budget (budget.py), which trims the slowest learners first.
 
 Failure detection.  The outgoing connection is also watched for EOF: a
 crashed peer's kernel closes its sockets at once, and `on_peer_down(peer)`
@@ -49,6 +50,7 @@ _FLAPPING = 1.0  # s
 class PeerStats:
     sent: int = 0  # messages written to the socket
     dropped: int = 0  # discarded because the queue was full
+    shed: int = 0  # discarded for the node-wide bound (budget.py; counted in `dropped` too)
     blocked: int = 0  # discarded by block()
     connects: int = 0  # outgoing connections established
     queued: int = 0  # messages waiting now
@@ -67,6 +69,7 @@ class PeerLink:
         self.where = f"node {peer_id} at {format_address(addr)}"
         self.queue: deque[bytes] = deque()
         self.queued_bytes = 0
+        self.budget = transport.budget  # every link's queue counts towards it too
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
@@ -77,7 +80,8 @@ class PeerLink:
     def enqueue(self, payload: bytes) -> bool:
         cfg = self.t.config
         n = len(payload)
-        if n > cfg.queue_bytes:
+        budget = self.budget
+        if n > cfg.queue_bytes or n > budget.limit:
             self.stats.dropped += 1
             return False
         q = self.queue
@@ -91,17 +95,31 @@ class PeerLink:
                 self.stats.sent += 1
                 return True
         while q and (len(q) >= cfg.queue_messages or self.queued_bytes + n > cfg.queue_bytes):
-            self.queued_bytes -= len(q.popleft())
+            self._forget(len(q.popleft()))
             self.stats.dropped += 1
         q.append(payload)
         self.queued_bytes += n
+        budget.queued += n
+        if budget.queued > budget.limit:
+            budget.shed(self.t.links())
         self.wakeup.set()
         return True
+
+    def shed_oldest(self) -> None:
+        """Drop the oldest queued message for the node-wide bound (budget.py)."""
+        self._forget(len(self.queue.popleft()))
+        self.stats.dropped += 1
+        self.stats.shed += 1
+
+    def _forget(self, n: int) -> None:
+        """`n` bytes left the queue (written, dropped or discarded)."""
+        self.queued_bytes -= n
+        self.budget.queued -= n
 
     def discard_queue(self) -> None:
         self.stats.blocked += len(self.queue)
         self.queue.clear()
-        self.queued_bytes = 0
+        self._forget(self.queued_bytes)
 
     def poke(self) -> None:
         """The peer just dialled us, so it is up: stop waiting out a backoff."""
@@ -112,6 +130,8 @@ class PeerLink:
         await wait_set(self._poked, seconds)
 
     def stop(self) -> asyncio.Task:
+        self.queue.clear()  # what waits for a peer we no longer send to is no longer ours to hold
+        self._forget(self.queued_bytes)
         self.task.cancel()
         if self.conn is not None:
             self.conn.abort()
@@ -189,7 +209,7 @@ class PeerLink:
                     chunks.append(pack(len(p)))
                     chunks.append(p)
                     size += len(p)
-                self.queued_bytes -= size
+                self._forget(size)
                 conn.writer.write(b"".join(chunks))
                 self.stats.sent += len(chunks) // 2
                 await conn.drain()

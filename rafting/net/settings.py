@@ -34,6 +34,9 @@ class NetSettings:
     """Outgoing queue bound per peer, in messages (the oldest are dropped past it)."""
     queue_bytes: int = field(default=64 * 1024 * 1024, metadata=BYTES)
     """... and in payload bytes."""
+    queue_bytes_total: int = field(default=256 * 1024 * 1024, metadata=BYTES)
+    """Outgoing queues of all peers together, in payload bytes: past it the
+    slowest learners lose their oldest messages first (rafting/net/budget.py)."""
     batch_bytes: int = field(default=256 * 1024, metadata=BYTES)
     """Written per syscall batch, at most (plus one message)."""
     connect_timeout: float = field(default=1.0, metadata=S)
@@ -67,6 +70,8 @@ class NetSettings:
         if self.queue_messages < 1 or self.queue_bytes < 1:
             raise ValueError(f"queue_messages and queue_bytes must be >= 1, got {self.queue_messages}, "
                              f"{self.queue_bytes}")
+        if self.queue_bytes_total < 1:
+            raise ValueError(f"queue_bytes_total must be >= 1, got {self.queue_bytes_total}")
         if not 0 < self.backoff_min <= self.backoff_max:
             raise ValueError(f"need 0 < backoff_min <= backoff_max, got {self.backoff_min}, {self.backoff_max}")
         timeouts = ("connect_timeout", "handshake_timeout", "refused_backoff", "accept_backoff")

@@ -14,7 +14,10 @@ what to make of its messages is Raft's decision, not the transport's.
 Sending is the business of one link per peer (rafting/net/peer_link.py):
 it never blocks, drops the oldest message when its queue is full, and
 reports a peer whose process is gone (`on_peer_down`) as soon as its
-kernel closes the connection.
+kernel closes the connection.  All the queues together stay within one
+node-wide budget (rafting/net/budget.py): past it, the queues of the peers
+named by `set_shed_first` (a node's Raft learners) lose their oldest
+messages first, the fullest first.
 
 Chaos.  `block(peers)` silently drops all traffic to and from those peers
 while keeping the connections open, as a network partition does (a
@@ -39,6 +42,7 @@ from dataclasses import asdict
 from typing import Any, Awaitable, Callable, Iterable, Mapping
 
 from rafting.net.admin import AdminHandler, serve_admin
+from rafting.net.budget import SendBudget
 from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
@@ -81,6 +85,7 @@ class Transport:
         self._on_peer_down = on_peer_down
         self._peers: dict[int, Address] = {}
         self._links: dict[int, PeerLink] = {}
+        self.budget = SendBudget(config.queue_bytes_total)
         self._incoming: dict[int, Connection] = {}
         self._background: set[asyncio.Task] = set()
         self._blocked: set[int] = set()
@@ -154,6 +159,15 @@ class Transport:
             log.error("out of memory queueing a message for node %d; dropped it", peer_id)
             return False
 
+    def set_shed_first(self, peer_ids: Iterable[int]) -> None:
+        """The peers whose queues lose messages first when the node-wide
+        budget is exceeded (rafting/net/budget.py): a node's Raft learners,
+        which count towards no quorum and are caught up later."""
+        self.budget.shed_first = frozenset(peer_ids)
+
+    def links(self) -> Iterable[PeerLink]:
+        return self._links.values()
+
     # ------------------------------------------------------------ membership
 
     @property
@@ -225,7 +239,7 @@ class Transport:
             link.stats.queued = len(link.queue)
             peers[pid] = asdict(link.stats)
         return {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
-                "peers": peers, "blocked": sorted(self._blocked)}
+                "peers": peers, "blocked": sorted(self._blocked), "queued_bytes": self.budget.queued}
 
     # ------------------------------------------------------------ internals
 
