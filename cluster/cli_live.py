@@ -196,7 +196,6 @@ def cmd_chaos(args) -> int:
     rng = random.Random(args.seed)
     info = _control(run, {"verb": "info"})
     members = sorted(int(n) for n, v in info["nodes"].items() if not v.get("left"))  # a node that left is gone
-    agents = len(members)
     down: list[int] = []
     paused: list[int] = []
     netns_run, cut = run.settings().cluster.netns, False  # --netns: real partitions too
@@ -207,10 +206,11 @@ def cmd_chaos(args) -> int:
         if run.supervisor_pid() is None:
             raise Failed(f"the supervisor of {run.path} is gone; chaos stops after {injected} fault(s)")
         live = [n for n in members if n not in down and n not in paused]
+        voters = _control(run, {"verb": "info"}).get("voters") or members  # the keeper may have changed them
         choices = ["restart"] * bool(down) + ["resume"] * bool(paused)
         if cut:  # a partition ends before anything else can cost the majority
             choices = ["heal"]
-        elif len(live) - 1 > agents // 2:
+        elif may_lose_a_voter(voters, down + paused):
             choices += ["kill-leader", "kill-follower", "pause"]
             if netns_run and not down and not paused:
                 choices += ["isolate-leader", "isolate-follower", "partition"]
@@ -229,7 +229,7 @@ def cmd_chaos(args) -> int:
                 done = _control(run, {"verb": "isolate", "node": what.split("-")[1]})["done"]
                 cut = True
             elif what == "partition":
-                group = rng.sample(live, rng.randint(1, (len(live) - 1) // 2))
+                group = minority_of_voters(rng, voters, live)
                 done = _control(run, {"verb": "partition", "group": sorted(group)})["done"]
                 cut = True
             elif what == "restart":
@@ -261,3 +261,26 @@ def cmd_chaos(args) -> int:
                 print(f"chaos: cleanup {verb} {'' if node is None else node} FAILED: {exc}", flush=True)
     print(f"chaos: {injected} fault(s) injected, {failed} did not happen as asked", flush=True)
     return 1 if failed else 0
+
+
+def may_lose_a_voter(voters: list[int], out: list[int]) -> bool:
+    """Would a majority of the voters still be up with one more of them
+    down?  chaos keeps a majority of the voters, not of the members:
+    learners count towards no quorum (thesis §4.2.1), so with 5 voters
+    among 30 agents a count of members let it kill 4 of the 5.  The target
+    is taken for a voter (the leader is one, and "follower" names the
+    lowest-numbered live follower, which the founders' voters are)."""
+    up = [v for v in voters if v not in out]
+    return len(up) - 1 > len(voters) // 2
+
+
+def minority_of_voters(rng: random.Random, voters: list[int], live: list[int]) -> list[int]:
+    """A group to cut off that holds fewer than half the voters (at least
+    one), so the other side can still elect and commit -- and, if there are
+    learners, some of them."""
+    up = [v for v in voters if v in live]
+    group = rng.sample(up, rng.randint(1, (len(voters) - 1) // 2))
+    learners = [n for n in live if n not in voters]
+    if learners:
+        group += rng.sample(learners, rng.randint(0, len(learners) // 2))
+    return sorted(group)

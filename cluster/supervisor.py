@@ -277,6 +277,7 @@ class Supervisor(Watch, Faults, Membership):
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
+                    "voters": sorted(self._voters),  # the latest leader's voting set (cluster/watch.py)
                     "network": "netns " + self.network.prefix if self.network is not None else "loopback",
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
                                           "paused": n.paused, "left": n.left}
