@@ -5,7 +5,8 @@ formation at once (the leader moves the new agent from that frame on), adds
 it as a learner, and promotes it once it has caught up -- unless the voting
 set is full (cluster/voters.py, the VoterKeeper, decides), when it stays a
 learner.  A node that leaves is taken out of the formation, then out of the
-configuration, and only then stopped.  Every request goes to whoever leads,
+configuration, and stopped only once a configuration without it is
+committed (else it keeps running, and the leave fails).  Every request goes to whoever leads,
 retried through elections and refusals.  `Membership` is the part of
 cluster/supervisor.py's Supervisor that does this.
 """
@@ -31,6 +32,14 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+LEAVE_COMMIT_S = 8.0
+"""How long a leave waits for a configuration without the node to be
+committed: the leader may change on the way (an election, its no-op
+committed), and a removal appended by a leader cut off from the majority of
+the voters never commits."""
+STOP_S = 5.0
+"""... and then for the node to stop on SIGTERM."""
+
 
 class Membership:
     """Admin requests, joins and leaves (mixed into Supervisor)."""
@@ -44,6 +53,8 @@ class Membership:
     frame: int
     keeper: VoterKeeper
     errors: list[str]
+    term: int
+    leave_commit_s: float = LEAVE_COMMIT_S
     # from the other rooms
     _addr: Callable[[int], tuple[str, int]]
     _record: Callable[..., None]
@@ -105,27 +116,73 @@ class Membership:
         return None
 
     async def _leave(self, node_id: int) -> str | None:
-        """Returns None once node_id is out of the configuration and stopped, else why not."""
-        error = None
+        """Returns None once a configuration without node_id is committed and
+        the node is stopped; else why not -- and then the node keeps running
+        (a removal only appended may still be truncated by the next leader,
+        and a stopped member would leave the survivors a voter short)."""
         node = self.nodes[node_id]
+        deadline = time.monotonic() + self.leave_commit_s
         try:
-            await self._on_leader({"op": "leave_formation", "id": node_id})
-            await self._on_leader({"op": "remove", "id": node_id})
-            node.left = True  # out of the configuration: gone for good
-            (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
+            await self._on_leader({"op": "leave_formation", "id": node_id},
+                                  timeout=max(0.0, deadline - time.monotonic()))
         except ActionError as exc:
-            self.errors.append(f"leave {node_id}: {exc}")
-            error = str(exc)
-        await asyncio.sleep(0.5)  # let it learn that its removal is committed
+            return self._leave_failed(node_id, str(exc))
+        why = await self._remove(node_id, deadline)
+        if why is not None:
+            return self._leave_failed(node_id, why)
+        node.left = True  # out of a committed configuration: gone for good
+        (self.run_dir.node_dir(node_id) / "left").write_text(f"frame {self.frame}\n")
         if node.running:
             node.stopped = True
             send_signal(node.proc, signal.SIGCONT)
             send_signal(node.proc, signal.SIGTERM)
-        deadline = time.monotonic() + 5.0
-        while node.running and time.monotonic() < deadline:
+        stop_by = time.monotonic() + STOP_S
+        while node.running and time.monotonic() < stop_by:
             await asyncio.sleep(0.05)
-        return error or (f"node {node_id} did not stop on SIGTERM" if node.running else None)
+        return f"node {node_id} did not stop on SIGTERM" if node.running else None
 
+    async def _remove(self, node_id: int, deadline: float) -> str | None:
+        """Ask whoever leads to remove node_id -- again whenever the leader
+        or its term changes, since a new leader may have truncated the entry
+        -- until a configuration without it is committed; None then, else
+        why not by `deadline`."""
+        asked: tuple[int, int, int] | None = None  # (leader, term, index) of the removal appended
+        refused = "no leader"
+        while not self._removal_committed(node_id):
+            if time.monotonic() >= deadline:
+                if asked is None:
+                    return f"no leader appended its removal within {self.leave_commit_s:g} s ({refused})"
+                leader, term, index = asked
+                commit = (self.nodes[leader].status if leader in self.nodes else {}).get("commit", "unknown")
+                return (f"its removal, appended by leader {leader} in term {term} at index {index}, was not "
+                        f"committed within {self.leave_commit_s:g} s (that leader's commit index: {commit}); "
+                        f"it is committed later if a majority of the voters comes to hold it")
+            leader = self.leader
+            if leader is not None and (asked is None or asked[:2] != (leader, self.term)):
+                answer = await self._admin(leader, {"op": "remove", "id": node_id})
+                if "index" in answer:
+                    asked = (leader, self.term, answer["index"])
+                else:
+                    refused = answer.get("error", refused)
+            await asyncio.sleep(0.05)
+        return None
+
+    def _removal_committed(self, node_id: int) -> bool:
+        """Does any node say that its latest configuration, which lacks
+        node_id, is committed?  Its own commit index says so, whoever it
+        is: a committed entry is never lost, so a stale status is no lie."""
+        for other in self.nodes.values():
+            st = other.status
+            if "voters" in st and node_id not in st["voters"] and node_id not in st.get("learners", ()) \
+                    and st.get("config_index", 1 << 62) <= st.get("commit", -1):
+                return True
+        return False
+
+    def _leave_failed(self, node_id: int, why: str) -> str:
+        error = f"node {node_id} was not removed: {why}; it keeps running (`leave` may be asked again)"
+        self.errors.append(f"leave {node_id}: {error}")
+        log.error("leave %d: %s", node_id, error)
+        return error
 
 
 async def first_error(tasks: list) -> str | None:

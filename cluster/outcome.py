@@ -4,9 +4,10 @@ The supervisor carries out a verb from another shell at once (`perform`) and
 then, before it answers, waits -- within a bound -- for the outcome to be
 visible: a killed process gone, a paused one stopped, a restarted node
 answering, the leadership with the node it was handed to, a joined node a
-member, a node that left stopped.  The answer says which; a verb exits 0 only
-when it happened (`{"error": reason}` otherwise).  A scenario's schedule
-does not wait: it reads its outcome off the run afterwards.
+member, a node that left out of a committed configuration and stopped.  The
+answer says which; a verb exits 0 only when it happened (`{"error": reason}`
+otherwise).  A scenario's schedule does not wait: it reads its outcome off
+the run afterwards.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ import time
 
 from cluster import process
 from cluster.actions import Action, ActionError
+from cluster.membership import LEAVE_COMMIT_S, STOP_S
 from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
-            "leave": 15.0}
-"""How long each verb waits for its outcome before it reports failure."""
+            "leave": LEAVE_COMMIT_S + STOP_S + 2.0}
+"""How long each verb waits for its outcome before it reports failure (a
+leave's own bounds fit in its: it must not stop a node after saying it failed)."""
 
 
 async def outcome(sup, action: Action, reply: dict) -> dict:
@@ -91,7 +94,8 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
             voter = node_id in ((leader.status if leader else {}).get("voters") or ())
             member = "a voter" if voter else "a learner (the voting set is full)"
             return reply | {"done": f"node {node_id} joined the cluster as {member}, and the formation"}
-        return reply | {"done": f"node {node_id} left the formation and the cluster, and stopped"}
+        return reply | {"done": f"node {node_id} left the formation and the cluster (a configuration without it "
+                                f"is committed), and stopped"}
     return reply
 
 

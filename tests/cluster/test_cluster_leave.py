@@ -1,0 +1,81 @@
+"""`leave` tells the truth (cluster/membership.py): a node is stopped only
+once a configuration without it is committed.  A leader cut off from its
+majority appends the removal and answers at once; the supervisor used to
+stop the node on that answer and say it had left, while the survivors'
+configuration still listed it as a voter."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+
+import pytest
+
+from cluster.membership import Membership
+from cluster.watch import NodeProc
+
+pytestmark = pytest.mark.timeout(30)
+
+
+class StandInSupervisor(Membership):
+    """The supervisor as far as a leave goes: its nodes' latest statuses and
+    the leader's admin port, played by `answer`."""
+
+    leave_commit_s = 0.6
+
+    def __init__(self, tmp_path, proc) -> None:
+        self.nodes = {n: NodeProc(n) for n in range(3)}
+        self.nodes[0].proc = proc
+        self.leader, self.term, self.frame = 0, 3, 40
+        self.errors: list[str] = []
+        self.asked: list[dict] = []
+        self.run_dir = type("RunDir", (), {"node_dir": lambda _, n: tmp_path / str(n)})()
+        (tmp_path / "0").mkdir()
+        self.status_all(voters=[0, 1, 2], config_index=6, commit=5)  # the removal appended, not committed
+
+    def status_all(self, **status) -> None:
+        for node in self.nodes.values():
+            node.status = {"learners": []} | status
+
+    async def _admin(self, node_id: int, request: dict) -> dict:
+        self.asked.append({"to": node_id} | request)
+        return {"index": 6 if request["op"] == "remove" else 5}
+
+
+@pytest.fixture
+def node_process():
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_removal_appended_but_not_committed_fails_the_leave_and_leaves_the_node_running(tmp_path, node_process):
+    sup = StandInSupervisor(tmp_path, node_process)
+    error = asyncio.run(sup._leave(0))
+    assert error is not None and "not committed" in error and "keeps running" in error
+    assert "leader 0 in term 3 at index 6" in error
+    assert node_process.poll() is None and not sup.nodes[0].stopped and not sup.nodes[0].left
+    assert not (tmp_path / "0" / "left").exists()
+    assert [a["op"] for a in sup.asked] == ["leave_formation", "remove"]  # asked once per leader and term
+
+
+def test_a_new_leader_is_asked_again_and_its_committed_removal_stops_the_node(tmp_path, node_process):
+    sup = StandInSupervisor(tmp_path, node_process)
+    sup.leave_commit_s = 10.0
+
+    async def go():
+        leave = asyncio.ensure_future(sup._leave(0))
+        await asyncio.sleep(0.2)
+        assert node_process.poll() is None  # appended only: nothing is stopped
+        sup.leader, sup.term = 1, 4  # the old leader was cut off; 1 leads without the removal in its log
+        await asyncio.sleep(0.2)
+        sup.status_all(voters=[1, 2], config_index=8, commit=8)  # 1's removal of 0 is committed
+        return await leave
+
+    assert asyncio.run(go()) is None
+    assert [(a["op"], a["to"]) for a in sup.asked] == [("leave_formation", 0), ("remove", 0), ("remove", 1)]
+    assert node_process.wait(5) != 0 and sup.nodes[0].left and (tmp_path / "0" / "left").exists()
