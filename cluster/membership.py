@@ -96,7 +96,7 @@ class Membership:
             request = {"op": "add_learner", "id": node_id}
             if self.network is not None:  # a new host: its address travels in the configuration entry
                 request["address"] = "%s:%d" % self.network.address(node_id)
-            await self._on_leader(request)
+            self.nodes[node_id].member_since = (await self._on_leader(request))["index"]
             deadline = time.monotonic() + 20.0
             while time.monotonic() < deadline:  # promote once it has caught up
                 leader = self.nodes.get(self.leader) if self.leader is not None else None
@@ -148,8 +148,15 @@ class Membership:
         why not by `deadline`."""
         asked: tuple[int, int, int] | None = None  # (leader, term, index) of the removal appended
         refused = "no leader"
-        while not self._removal_committed(node_id):
+        member_at = self.nodes[node_id].member_since  # the latest configuration known with it
+        while True:
+            with_it, without_it = self._committed_configurations(node_id)
+            member_at = max(member_at, with_it)
+            if without_it > member_at > 0:
+                return None
             if time.monotonic() >= deadline:
+                if not member_at:
+                    return f"no configuration with it was seen committed within {self.leave_commit_s:g} s"
                 if asked is None:
                     return f"no leader appended its removal within {self.leave_commit_s:g} s ({refused})"
                 leader, term, index = asked
@@ -165,18 +172,25 @@ class Membership:
                 else:
                     refused = answer.get("error", refused)
             await asyncio.sleep(0.05)
-        return None
 
-    def _removal_committed(self, node_id: int) -> bool:
-        """Does any node say that its latest configuration, which lacks
-        node_id, is committed?  Its own commit index says so, whoever it
-        is: a committed entry is never lost, so a stale status is no lie."""
+    def _committed_configurations(self, node_id: int) -> tuple[int, int]:
+        """The latest configuration index that the nodes' statuses show
+        committed with node_id a member, and without it.  A node's own commit
+        index says so, whoever it is: a committed entry is never lost, so a
+        stale status is no lie about that.  Committed configurations are one
+        history in index order, so a removal is committed when one without
+        the node comes later than one with it (a status from before it
+        joined lacks it too)."""
+        member_at = removed_at = 0
         for other in self.nodes.values():
             st = other.status
-            if "voters" in st and node_id not in st["voters"] and node_id not in st.get("learners", ()) \
-                    and st.get("config_index", 1 << 62) <= st.get("commit", -1):
-                return True
-        return False
+            if "voters" not in st or st.get("config_index", 1 << 62) > st.get("commit", -1):
+                continue
+            if node_id in st["voters"] or node_id in st.get("learners", ()):
+                member_at = max(member_at, st["config_index"])
+            else:
+                removed_at = max(removed_at, st["config_index"])
+        return member_at, removed_at
 
     def _leave_failed(self, node_id: int, why: str) -> str:
         error = f"node {node_id} was not removed: {why}; it keeps running (`leave` may be asked again)"

@@ -197,7 +197,8 @@ class Supervisor(Watch, Faults, Membership):
     # --- processes ---------------------------------------------------------------------
 
     def _start(self, node_id: int, join: bool = False) -> NodeProc:
-        node = self.nodes.get(node_id) or NodeProc(node_id)
+        # The founders' configuration is the first log entry (rafting/agent/node.py).
+        node = self.nodes.get(node_id) or NodeProc(node_id, member_since=int(node_id < self.settings.cluster.agents))
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
         if self.network is not None:  # a "host" of its own; one not in the cluster file is given its address

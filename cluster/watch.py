@@ -72,6 +72,7 @@ class NodeProc:
     stopped: bool = False  # we stopped it on purpose (leave / down)
     paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
     left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
+    member_since: int = 0  # the log index of the configuration that made it a member (1: a founder), 0: unknown
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
     asked_at: float = 0.0  # when it was sent
 

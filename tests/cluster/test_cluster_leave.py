@@ -25,7 +25,7 @@ class StandInSupervisor(Membership):
     leave_commit_s = 0.6
 
     def __init__(self, tmp_path, proc) -> None:
-        self.nodes = {n: NodeProc(n) for n in range(3)}
+        self.nodes = {n: NodeProc(n, member_since=1) for n in range(3)}  # founders
         self.nodes[0].proc = proc
         self.leader, self.term, self.frame = 0, 3, 40
         self.errors: list[str] = []
@@ -79,3 +79,14 @@ def test_a_new_leader_is_asked_again_and_its_committed_removal_stops_the_node(tm
     assert asyncio.run(go()) is None
     assert [(a["op"], a["to"]) for a in sup.asked] == [("leave_formation", 0), ("remove", 0), ("remove", 1)]
     assert node_process.wait(5) != 0 and sup.nodes[0].left and (tmp_path / "0" / "left").exists()
+
+
+def test_a_status_from_before_a_node_joined_is_no_proof_of_its_removal(tmp_path, node_process):
+    sup = StandInSupervisor(tmp_path, node_process)
+    sup.nodes[3] = NodeProc(3, proc=node_process, member_since=7)  # joined: its add_learner entry is index 7
+    sup.nodes[0].proc = None
+    sup.nodes[1].status = {"voters": [0, 1, 2], "learners": [], "config_index": 1, "commit": 6}  # not polled since
+    sup.nodes[2].status = {"voters": [0, 1, 2], "learners": [3], "config_index": 7, "commit": 9}
+    error = asyncio.run(sup._leave(3))
+    assert error is not None and "not committed" in error
+    assert node_process.poll() is None and not sup.nodes[3].left
