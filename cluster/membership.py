@@ -4,7 +4,7 @@ A new process starts outside the cluster; the leader puts it into the
 formation at once (the leader moves the new agent from that frame on), adds
 it as a learner, and promotes it once it has caught up -- unless the voting
 set is full (cluster/voters.py, the VoterKeeper, decides), when it stays a
-learner.  A node that leaves is taken out of the formation, then out of the
+learner; one that does not catch up is not promoted, and the join fails.  A node that leaves is taken out of the formation, then out of the
 configuration, and stopped only once a configuration without it is
 committed (else it keeps running, and the leave fails).  Every request goes to whoever leads,
 retried through elections and refusals.  `Membership` is the part of
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Callable
 
 from cluster.actions import ActionError
 from cluster.process import send_signal
-from cluster.voters import VoterKeeper
+from cluster.voters import FULL, VoterKeeper, promotion_blocked
 from rafting.net import AdminClient
 
 if TYPE_CHECKING:
@@ -39,6 +39,8 @@ committed), and a removal appended by a leader cut off from the majority of
 the voters never commits."""
 STOP_S = 5.0
 """... and then for the node to stop on SIGTERM."""
+JOIN_CATCH_UP_S = 20.0
+"""How long a joined node may take to catch up before it would be promoted."""
 
 
 class Membership:
@@ -97,16 +99,12 @@ class Membership:
             if self.network is not None:  # a new host: its address travels in the configuration entry
                 request["address"] = "%s:%d" % self.network.address(node_id)
             self.nodes[node_id].member_since = (await self._on_leader(request))["index"]
-            deadline = time.monotonic() + 20.0
-            while time.monotonic() < deadline:  # promote once it has caught up
-                leader = self.nodes.get(self.leader) if self.leader is not None else None
-                st = leader.status if leader else {}
-                if st.get("progress", {}).get(str(node_id), -1) >= st.get("commit", 1 << 62):
-                    break
-                await asyncio.sleep(0.02)
-            if self.keeper.wants_voter(self):  # else it stays a learner: the voting set is full
+            why = await self._until_promotable(node_id, time.monotonic() + JOIN_CATCH_UP_S)
+            if why is None:
                 await self._on_leader({"op": "promote", "id": node_id})
                 self._record("config", node_id, "promoted from learner to voter")
+            elif not why.startswith(FULL):  # else it stays a learner: the voting set is full
+                raise ActionError(f"it joined as a learner but was not promoted within {JOIN_CATCH_UP_S:g} s: {why}")
         except ActionError as exc:
             self.errors.append(f"join {node_id}: {exc}")
             log.error("join %d: %s", node_id, exc)
@@ -114,6 +112,20 @@ class Membership:
         finally:
             self.keeper.joining.discard(node_id)
         return None
+
+    async def _until_promotable(self, node_id: int, deadline: float) -> str | None:
+        """None once node_id may be promoted (cluster/voters.py: caught up, and
+        not needed for a quorum); else, by `deadline` -- or once it has caught
+        up, if the voting set is full -- why not."""
+        why = "no leader"
+        while time.monotonic() < deadline:
+            view = self.keeper.view(self)
+            if view is not None:
+                why = promotion_blocked(view, self.keeper.size(view), node_id)
+                if why is None or why.startswith(FULL) and view.match.get(node_id, -1) >= view.caught_up:
+                    return why
+            await asyncio.sleep(0.05)
+        return why
 
     async def _leave(self, node_id: int) -> str | None:
         """Returns None once a configuration without node_id is committed and

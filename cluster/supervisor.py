@@ -85,7 +85,7 @@ class Supervisor(Watch, Faults, Membership):
         self._wake = asyncio.Event()  # a new status, an exit, a stop: the main loop looks at once
         self._fresh = False
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.keeper = VoterKeeper(settings.cluster.voters)
+        self.keeper = VoterKeeper.for_settings(settings)
         self.zygote: Zygote | None = None
         # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
         self.use_zygote = settings.cluster.agents >= ZYGOTE_MIN_AGENTS and not os.environ.get("RAFTING_NO_ZYGOTE")

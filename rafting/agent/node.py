@@ -88,7 +88,7 @@ class AgentNode:
         # A learner of a large swarm takes its low priority before it does
         # anything else: a hundred processes starting at once at the voters'
         # priority starved the voters into a second election.
-        self._base_nice = self._nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._base_nice = self._nice = self._session_nice = os.getpriority(os.PRIO_PROCESS, 0)
         self._set_priority()
         self.waiters = Waiters()  # proposals with `wait`, by (index, term)
         self.peers = Peers(node_id, s, founders, self.raft)
@@ -171,6 +171,8 @@ class AgentNode:
             done = due
             self.telemetry.watch_followers(self._leave_formation if self.settings.cluster.leave_on_failure else None)
             self.process()
+            if self._owns_process and self._session_nice != (want := self._wanted_nice()):
+                self._set_session_priority(want)  # the kernel asked for it again later (set_session_nice)
             if self._counts_time():
                 expected = 1
                 await asyncio.sleep(max(0.0, start + (done + 1) * tick - time.monotonic()))
@@ -233,19 +235,30 @@ class AgentNode:
         """Voters first: a learner runs LEARNER_NICE steps nicer, so when a
         hundred agents share two cores the few voters -- whose lateness can
         cost an election -- get the CPU first.  A promoted learner asks for
-        its priority back (which needs CAP_SYS_NICE or RLIMIT_NICE; if it is
-        refused, the node says so and runs on)."""
-        want = self._base_nice if self.raft.is_voter or not self.raft.config.voters else \
+        its priority back as soon as it appends its promotion.  Lowering a
+        process's nice needs CAP_SYS_NICE or RLIMIT_NICE, and is refused to
+        most users; its session's (autogroup) nice may go back to 0 without
+        either, and between sessions -- each node leads its own -- that is
+        the nice that counts.  So each is asked for on its own, and a
+        refusal is logged, not a reason to leave the other as it was."""
+        if not self._owns_process:
+            return
+        want = self._wanted_nice()
+        if want != self._nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, want)
+                self._nice = want
+            except OSError as exc:
+                log.warning("cannot change this node's CPU priority to nice %d: %s", want, exc)
+        self._set_session_priority(want)
+
+    def _wanted_nice(self) -> int:
+        return self._base_nice if self.raft.is_voter or not self.raft.config.voters else \
             min(19, self._base_nice + LEARNER_NICE)
-        if want == self._nice or not self._owns_process:
-            return
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, want)
-            self._nice = want
-        except OSError as exc:
-            log.warning("cannot change this node's CPU priority to nice %d: %s", want, exc)
-            return
-        set_session_nice(want)
+
+    def _set_session_priority(self, want: int) -> None:
+        if want != self._session_nice and set_session_nice(want):
+            self._session_nice = want  # else the kernel asked us to try again later: the ticker does
 
     def _leave_formation(self, peer: int) -> None:
         """leave_on_failure: a follower found silent leaves the formation."""
@@ -272,7 +285,7 @@ class AgentNode:
         self.telemetry.close()
 
 
-def set_session_nice(nice: int) -> None:
+def set_session_nice(nice: int) -> bool:
     """Give this node's session the CPU priority `nice`, as far as Linux's
     autogroup scheduling goes (/proc/sys/kernel/sched_autogroup_enabled, on
     by default in most distributions): the scheduler shares the CPU between
@@ -282,13 +295,19 @@ def set_session_nice(nice: int) -> None:
     learner's nice alone changed nothing: 95 learners each weighed as much
     as a voter.  Only a session leader does this -- a node started by hand
     from a shell would otherwise lower the whole shell's priority.  Without
-    autogroup (no file) there is nothing to do; a refusal (raising the
-    priority back needs CAP_SYS_NICE or RLIMIT_NICE) is logged."""
+    autogroup (no file) there is nothing to do.  Any value from 0 up needs
+    no privilege (a negative one needs CAP_SYS_NICE: refused, logged), but
+    without CAP_SYS_ADMIN the kernel takes one change a tenth of a second,
+    system-wide, and asks for the others again (EAGAIN).  Returns False only
+    then: the caller tries again later."""
     if os.getsid(0) != os.getpid():
-        return
+        return True
     try:
         AUTOGROUP.write_text(f"{nice}\n")
     except FileNotFoundError:
-        return
+        return True
+    except BlockingIOError:
+        return False
     except OSError as exc:
         log.warning("cannot change this node's session CPU priority to nice %d: %s", nice, exc)
+    return True

@@ -1,8 +1,10 @@
-"""`leave` tells the truth (cluster/membership.py): a node is stopped only
-once a configuration without it is committed.  A leader cut off from its
-majority appends the removal and answers at once; the supervisor used to
-stop the node on that answer and say it had left, while the survivors'
-configuration still listed it as a voter."""
+"""Joins and leaves tell the truth (cluster/membership.py).  A node that
+leaves is stopped only once a configuration without it is committed: a
+leader cut off from its majority appends the removal and answers at once,
+and the supervisor used to stop the node on that answer and say it had
+left, while the survivors' configuration still listed it as a voter.  A
+node that joins is promoted only once it has caught up: it used to be
+promoted after a 20 s wait whether or not it had."""
 
 from __future__ import annotations
 
@@ -12,7 +14,9 @@ import sys
 
 import pytest
 
+from cluster import membership
 from cluster.membership import Membership
+from cluster.voters import VoterKeeper
 from cluster.watch import NodeProc
 
 pytestmark = pytest.mark.timeout(30)
@@ -30,6 +34,8 @@ class StandInSupervisor(Membership):
         self.leader, self.term, self.frame = 0, 3, 40
         self.errors: list[str] = []
         self.asked: list[dict] = []
+        self.recorded: list[tuple] = []
+        self.keeper, self.network = VoterKeeper(3), None
         self.run_dir = type("RunDir", (), {"node_dir": lambda _, n: tmp_path / str(n)})()
         (tmp_path / "0").mkdir()
         self.status_all(voters=[0, 1, 2], config_index=6, commit=5)  # the removal appended, not committed
@@ -41,6 +47,9 @@ class StandInSupervisor(Membership):
     async def _admin(self, node_id: int, request: dict) -> dict:
         self.asked.append({"to": node_id} | request)
         return {"index": 6 if request["op"] == "remove" else 5}
+
+    def _record(self, kind, node, detail="") -> None:
+        self.recorded.append((kind, node, detail))
 
 
 @pytest.fixture
@@ -90,3 +99,27 @@ def test_a_status_from_before_a_node_joined_is_no_proof_of_its_removal(tmp_path,
     error = asyncio.run(sup._leave(3))
     assert error is not None and "not committed" in error
     assert node_process.poll() is None and not sup.nodes[3].left
+
+
+def test_a_joined_node_that_never_catches_up_is_not_promoted(tmp_path, node_process, monkeypatch):
+    monkeypatch.setattr(membership, "JOIN_CATCH_UP_S", 0.5, raising=False)  # (the old code waited 20 s)
+    sup = StandInSupervisor(tmp_path, node_process)
+    sup.nodes[3] = NodeProc(3)
+    sup.nodes[1].proc = sup.nodes[3].proc = node_process  # both up (one process plays them)
+    sup.nodes[0].status = {"id": 0, "role": "leader", "voters": [0, 1], "learners": [3], "config_index": 5,
+                           "commit": 100, "progress": {"1": 100, "3": 2}}  # 3 is far behind, and stays so
+    error = asyncio.run(sup._join(3))
+    assert error is not None and "not promoted" in error and "not caught up" in error
+    assert "promote" not in [a["op"] for a in sup.asked] and not sup.recorded
+    assert sup.nodes[3].member_since == 5  # its add_learner entry, from the leader's answer
+
+
+def test_a_joined_node_is_promoted_once_it_holds_what_was_committed_a_moment_ago(tmp_path, node_process):
+    sup = StandInSupervisor(tmp_path, node_process)
+    sup.nodes[3] = NodeProc(3)
+    sup.nodes[1].proc = sup.nodes[3].proc = node_process  # both up (one process plays them)
+    sup.nodes[0].status = {"id": 0, "role": "leader", "voters": [0, 1], "learners": [3], "config_index": 5,
+                           "commit": 100, "progress": {"1": 100, "3": 100}}
+    assert asyncio.run(sup._join(3)) is None
+    assert [a["op"] for a in sup.asked] == ["join_formation", "add_learner", "promote"]
+    assert sup.recorded == [("config", 3, "promoted from learner to voter")]
