@@ -4,10 +4,11 @@ A new process starts outside the cluster; the leader puts it into the
 formation at once (the leader moves the new agent from that frame on), adds
 it as a learner, and promotes it once it has caught up -- unless the voting
 set is full (cluster/voters.py, the VoterKeeper, decides), when it stays a
-learner; one that does not catch up is not promoted, and the join fails.  A node that leaves is taken out of the formation, then out of the
+learner; one that does not catch up is not promoted, and the join fails.
+A node that leaves is taken out of the formation, then out of the
 configuration, and stopped only once a configuration without it is
-committed (else it keeps running, and the leave fails).  Every request goes to whoever leads,
-retried through elections and refusals.  `Membership` is the part of
+committed (else it keeps running, and the leave fails).  Every request goes
+to whoever leads, retried through elections and refusals.  `Membership` is the part of
 cluster/supervisor.py's Supervisor that does this.
 """
 

@@ -56,9 +56,10 @@ CAUGHT_UP_S = 0.5
 """A learner is caught up, and may be promoted, when it holds everything
 the leader had committed this long ago.  A learner is sent what is
 committed at the leader's next tick; at 30 agents on two busy cores the
-slowest of 25 learners was within 0.22 s at the 90th percentile, the most
-caught up (the one promoted) within a frame.  A bound in time, not in
-entries: under agent control a frame is one entry per agent."""
+slowest of 25 learners was 2 entries (0.22 s) behind the commit index at
+the 90th percentile, 0.75 s at the 99th (the one promoted is the most
+caught up).  A bound in time, not in entries: under agent control a frame
+is one entry per agent."""
 
 RETRY_S = 2.0
 """How long a change we asked for may take to show in the leader's status
@@ -201,9 +202,9 @@ class VoterKeeper:
                     joining=frozenset(self.joining), commit=commit, caught_up=self._caught_up(now, commit))
 
     def _caught_up(self, now: float, commit: int) -> int:
-        """The commit index CAUGHT_UP_S ago (the cluster's commit index never
-        goes back, whoever leads).  Before there is a sample that old, the
-        oldest there is: a stricter bound, for a moment."""
+        """The leader's commit index CAUGHT_UP_S ago (what was committed
+        stays committed, whoever leads now).  Before there is a sample that
+        old, the oldest there is: a stricter bound, for a moment."""
         commits = self._commits
         commits.append((now, commit))
         while len(commits) > 1 and commits[1][0] <= now - self.caught_up_s:
