@@ -188,8 +188,8 @@ def cmd_down(args) -> int:
 
 
 def cmd_chaos(args) -> int:
-    """Seeded random faults over a running cluster, keeping a majority alive;
-    each fault reported as it turned out (cluster/outcome.py)."""
+    """Seeded random faults over a running cluster, keeping a majority of the
+    voters alive; each fault reported as it turned out (cluster/outcome.py)."""
     run = RunDir.open(args.run_dir)
     if run.supervisor_pid() is None:
         raise CliError(_no_supervisor(run) + "; chaos needs a running cluster (`rafting-cluster up --detach`)")
