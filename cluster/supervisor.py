@@ -85,7 +85,7 @@ class Supervisor(Watch, Faults, Membership):
         self._wake = asyncio.Event()  # a new status, an exit, a stop: the main loop looks at once
         self._fresh = False
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.keeper = VoterKeeper(settings.cluster.voters)
+        self.keeper = VoterKeeper.for_settings(settings)
         self.zygote: Zygote | None = None
         # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
         self.use_zygote = settings.cluster.agents >= ZYGOTE_MIN_AGENTS and not os.environ.get("RAFTING_NO_ZYGOTE")
@@ -198,7 +198,8 @@ class Supervisor(Watch, Faults, Membership):
     # --- processes ---------------------------------------------------------------------
 
     def _start(self, node_id: int, join: bool = False) -> NodeProc:
-        node = self.nodes.get(node_id) or NodeProc(node_id)
+        # The founders' configuration is the first log entry (rafting/agent/node.py).
+        node = self.nodes.get(node_id) or NodeProc(node_id, member_since=int(node_id < self.settings.cluster.agents))
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
         if self.network is not None:  # a "host" of its own; one not in the cluster file is given its address
@@ -301,6 +302,7 @@ class Supervisor(Watch, Faults, Membership):
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
+                    "voters": sorted(self._voters),  # the latest leader's voting set (cluster/watch.py)
                     "network": "netns " + self.network.prefix if self.network is not None else "loopback",
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
                                           "paused": n.paused, "left": n.left}

@@ -75,6 +75,7 @@ class NodeProc:
     signalled: bool = False  # we sent it a signal that ends it (a kill that is a fault we made)
     paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
     left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
+    member_since: int = 0  # the log index of the configuration that made it a member (1: a founder), 0: unknown
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
     asked_at: float = 0.0  # when it was sent
 
