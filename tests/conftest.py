@@ -4,7 +4,10 @@ each run, and a failure prints the example that replays it."""
 
 import os
 
+import pytest
 from hypothesis import settings
+
+_LEFT_OUT = pytest.StashKey[int]()
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.register_profile("dev", print_blob=True)
@@ -12,19 +15,41 @@ settings.load_profile("ci" if os.environ.get("CI") == "true" else "dev")
 
 
 def pytest_addoption(parser):
+    parser.addoption("--all", action="store_true", default=False,
+                     help="the full tier, as CI runs it: every real-process run, scenario, netns host, "
+                          "benchmark smoke run and type check (tests/tiers.py)")
     parser.addoption("--soak", action="store_true", default=False,
                      help="also run the long soaks (many more simulator seeds, minutes of real-process chaos)")
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--soak"):
-        return
     import pytest
 
-    skip = pytest.mark.skip(reason="a long soak: run with --soak")
-    for item in items:
-        if "soak" in item.keywords:
-            item.add_marker(skip)
+    from tests import tiers
+
+    if config.getoption("--all"):
+        if not config.args or config.args == ["tests"]:  # a whole collection: every entry must still name a test
+            stale = tiers.unmatched([item.nodeid for item in items])
+            if stale:
+                raise pytest.UsageError(f"tests/tiers.py names tests that no longer exist: {stale}")
+    else:
+        full = [item for item in items if tiers.in_full_tier(item.nodeid)]
+        if full:
+            config.hook.pytest_deselected(items=full)
+            items[:] = [item for item in items if not tiers.in_full_tier(item.nodeid)]
+            config.stash[_LEFT_OUT] = len(full)
+    if not config.getoption("--soak"):
+        skip = pytest.mark.skip(reason="a long soak: run with --soak")
+        for item in items:
+            if "soak" in item.keywords:
+                item.add_marker(skip)
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    left_out = config.stash.get(_LEFT_OUT, 0)
+    if left_out:
+        terminalreporter.write_line(f"{left_out} tests of the full tier were not run: python -m pytest --all "
+                                    "runs them (tests/tiers.py)")
 
 
 def pytest_configure(config):

@@ -1,0 +1,49 @@
+"""Which tests run by default, and which only in the full tier (issue 18).
+
+`python -m pytest` answers "does it work?" in a few minutes: the unit and
+paper-rule tests, the simulator's default seeds, the crash-state explorer,
+and a real-process smoke set (kill -9 of the leader from a shell, the
+supervisor's SIGKILL, one paper scenario, the README's quick start).
+`python -m pytest --all` adds the full tier below -- every other scenario,
+the README's long blocks, 30 agents, network namespaces, the benchmark
+scripts' smoke runs, the type checks, the long real-process runs -- and is
+what CI runs (.ci/run).  `--soak` adds the long soaks to either.
+
+The full tier is named here, in one place, by test id prefix: a test moves
+between tiers by one line, with no marker to hunt for, and an entry that
+names no test any more is an error (`unmatched`), not a silent no-op.
+"""
+
+from __future__ import annotations
+
+FULL: tuple[str, ...] = (
+    # The README's long blocks (its quick start stays in the smoke set).
+    "tests/e2e/test_e2e_readme.py::test_from_any_other_shell_while_it_runs",
+    "tests/e2e/test_e2e_readme.py::test_the_chaos_scripts",
+    "tests/e2e/test_e2e_readme.py::test_one_node_by_hand_and_its_inspection",
+    # Every paper scenario but F (the smoke set's), and the partition scenario.
+    *(f"tests/e2e/test_e2e_scenarios.py::test_scenario_passes_its_own_expectations[{name}]" for name in "ABCDEGH"),
+    "tests/e2e/test_e2e_scenarios.py::test_a_partition_and_its_heal_from_a_scenario_file",
+    # Long real-process runs: 60 kills and restarts, chaos, 30 agents, joins and leaves.
+    "tests/e2e/test_e2e_crash_liveness.py",
+    "tests/e2e/test_e2e_chaos.py",
+    "tests/e2e/test_e2e_voters.py",
+    "tests/e2e/test_e2e_leave.py",
+    "tests/e2e/test_e2e_cluster.py::test_a_join_grows_the_polygon",
+    "tests/e2e/test_e2e_cluster.py::test_up_converges_to_a_pentagon_and_writes_the_run_directory",
+    "tests/e2e/test_e2e_cluster.py::test_unknown_node_and_second_up_on_a_run_in_use",
+    "tests/e2e/test_e2e_forget_lost_tail.py",
+    # Hosts in network namespaces (root only), the benchmark scripts' smoke runs, mypy.
+    "tests/netns/",
+    "tests/scripts/",
+    "tests/raft/test_types.py",
+)
+
+
+def in_full_tier(nodeid: str) -> bool:
+    return any(nodeid.startswith(prefix) for prefix in FULL)
+
+
+def unmatched(nodeids: list[str]) -> list[str]:
+    """The entries of FULL that name none of `nodeids` (a whole collection)."""
+    return [prefix for prefix in FULL if not any(n.startswith(prefix) for n in nodeids)]
