@@ -1,6 +1,6 @@
 """The Ready driver: the one place that carries out the core's contract
 (rafting/raft/node.py's docstring), used by the agent and by both test
-harnesses (tests/raft/harness.py, tests/sim/world.py).
+harnesses (tests/raft/harness.py, rafting/sim/world.py).
 
 For each Ready the core hands out, in this order:
   0. send the `early_messages` (a leader replicates while it writes,
