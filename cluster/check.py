@@ -4,8 +4,12 @@ Raft's State Machine Safety (§5.4.3: no two servers apply different entries
 at one index) is what lets every node integrate the swarm by itself; if it
 held, every node's applied.csv agrees with every other's index by index
 (term, kind and the digest of the state after applying), and so their
-positions.csv files agree frame by frame.  Election Safety (§5.2: at most
-one leader per term) is read off the nodes' `leader` rows.  Frame time is
+positions.csv files agree frame by frame.  A node agrees with itself too:
+after a restart it writes a restart row (the state it starts again from)
+and every entry it applies again (rafting/agent/machine.py), which must be
+what it applied before -- and that state must be what any node had at that
+index.  Election Safety (§5.2: at most one leader per term) is read off the
+nodes' `leader` rows.  Frame time is
 replicated state, so the run's trajectory has no gaps and no frame twice.
 Last, a converged run must end in the regular polygon it was asked for:
 with every error below the tolerance, each agent lies within it of its
@@ -43,6 +47,7 @@ from cluster.run import NodeView, Run
 from cluster.rundir import RunDir
 from cluster.trajectory import TOLERANCE, in_formation, max_error
 from rafting.formation.polygon import vertices
+from rafting.records import AppliedRow
 
 log = logging.getLogger(__name__)
 
@@ -169,13 +174,22 @@ def _nodes_equal_run(out: Verdicts, run_view: NodeView, views: dict[int, NodeVie
 
 def _applied(out: Verdicts, run: Run) -> None:
     logs: dict[int, dict[int, tuple]] = {}
+    restarts: list[tuple[int, AppliedRow]] = []
     defects = []
     for node, rows in run.applied.items():
         entries = logs[node] = {}
+        again = False  # past a restart row: what it applies again is compared with what it applied before
         for row in rows:
+            if row.restart:
+                again = True
+                restarts.append((node, row))
+                continue
             value = (_text(row.term), row.kind, row.digest)
             if row.index in entries and entries[row.index] != value:
-                defects.append(f"node {node} applied index {row.index} twice differently")
+                was = entries[row.index]
+                defects.append(f"node {node} applied index {row.index} twice differently (term {was[0]} {was[1]} "
+                               f"{was[2]}, then term {value[0]} {value[1]} {value[2]}"
+                               + (" after a restart)" if again else ")"))
             entries.setdefault(row.index, value)
     if not logs:
         out.skipped("applied entries agree", "applied.csv agree between nodes: no applied.csv found")
@@ -190,12 +204,31 @@ def _applied(out: Verdicts, run: Run) -> None:
         if len(set(holders.values())) > 1:
             seen = "; ".join(f"node {n}: term {v[0]} {v[1]} {v[2]}" for n, v in sorted(holders.items()))
             defects.append(f"index {index} ({seen})")
-    what = (f"every node's applied.csv agrees with every other's (term, kind, digest) at the same index "
-            f"({compared} indexes held by two or more of {len(logs)} nodes)")
+    defects += _restarted_elsewhere(restarts, logs)
+    what = (f"every node's applied.csv agrees with every other's (term, kind, digest) at the same index, "
+            f"and with itself after a restart ({compared} indexes held by two or more of {len(logs)} nodes; "
+            f"{len(restarts)} restart(s))")
     if defects:
         out.failed("applied entries agree", f"{what}: {len(defects)} disagreement(s): " + " | ".join(defects[:SHOWN]))
     else:
         out.passed("applied entries agree", what)
+
+
+def _restarted_elsewhere(restarts: list[tuple[int, AppliedRow]], logs: dict[int, dict[int, tuple]]) -> list[str]:
+    """A restart row names the state the node started again from (its
+    snapshot's index, and that state's digest): it must be the state any
+    node's row at that index says it had after applying it."""
+    defects = []
+    for node, row in restarts:
+        if row.index == 0:
+            continue  # no snapshot: it starts from the empty swarm, which no row names
+        other = sorted((n, e[row.index][2]) for n, e in logs.items()
+                       if row.index in e and e[row.index][2] != row.digest)
+        if other:
+            n, digest = other[0]
+            defects.append(f"node {node} restarted from index {row.index} with state {row.digest}, "
+                           f"but node {n}'s state after index {row.index} is {digest}")
+    return defects
 
 
 def _torn(out: Verdicts, run: Run) -> None:

@@ -13,7 +13,11 @@ from the leader at index N", at the snapshot's frame), and exactly those
 jumps are allowed: a gap must end at N (next row N + 1), or at that frame --
 or stand where a torn line does (a write a crash or a full disk cut short,
 which a restart glued a row to before files were repaired on open): what it
-swallowed is a record lost, not an entry skipped, and check notes it.
+swallowed is a record lost, not an entry skipped, and check notes it.  A
+restart row of applied.csv (rafting/records.py) says the node starts again
+from the state at its index M, so the file may step back there (the node
+re-applies what it had applied), and runs on from M + 1; a restart from
+beyond the last row is a hole unless the node installed a snapshot of M.
 Comparing nodes only where both have a frame (as check.py's other lines do)
 cannot see a frame or an index a node silently skipped; this does.
 
@@ -63,6 +67,7 @@ class _Node:
     events: list[Event]
     torn_applied: set[int]  # where applied.csv's torn lines stand: how many of `applied` come before each
     torn_frames: set[int]  # ... and positions.csv's, in `frames`
+    restarts: set[int]  # where applied.csv's restart rows stand in `applied` (their index is there too)
 
     @property
     def installs(self) -> list[tuple[int, int | None]]:
@@ -78,17 +83,27 @@ class _Node:
 def read_nodes(run: Run) -> dict[int, _Node]:
     torn = run.torn
     return {n: _Node(n, [row.index for row in run.applied.get(n, [])], run.views[n].sequence, run.node_events[n],
-                     {t.after for t in torn.get(n, []) if t.path.name == "applied.csv"}, run.views[n].torn_at)
+                     {t.after for t in torn.get(n, []) if t.path.name == "applied.csv"}, run.views[n].torn_at,
+                     {i for i, row in enumerate(run.applied.get(n, [])) if row.restart})
             for n in run.node_ids()}
 
 
-def _holes(values: list[int], jumps: set[int], torn_at: set[int] | frozenset[int] = frozenset()) -> list[tuple[int, int]]:
+def _holes(values: list[int], jumps: set[int], torn_at: set[int] | frozenset[int] = frozenset(),
+           restarts: set[int] | frozenset[int] = frozenset()) -> list[tuple[int, int]]:
     """(after, before) for each place where `values` does not step by one,
     unless it lands right after one of `jumps` (a snapshot's last index or
     frame that lies beyond the value before), or a torn line stands there
-    (`torn_at`: how many values come before it)."""
+    (`torn_at`: how many values come before it).  At a restart (`restarts`:
+    the positions of restart rows, whose value is the index the node starts
+    again from) the values may step back, or stay; forward only to a
+    snapshot it installed (a hole names the indexes up to the restart's)."""
     holes = []
     for i, (a, b) in enumerate(zip(values, values[1:])):
+        if i + 1 in restarts:
+            if b <= a or b in jumps or i + 1 in torn_at:
+                continue
+            holes.append((a, b + 1))
+            continue
         if b == a + 1:
             continue
         if b > a + 1 and ((b - 1) in jumps or i + 1 in torn_at):
@@ -119,7 +134,10 @@ def completeness(out, run: Run) -> None:
                 continue
             checked += 1
             jumps = {i if attr == "applied" else f for i, f in node.installs if (f if attr == "frames" else i) is not None}
-            holes = _holes(values, jumps, node.torn_applied if attr == "applied" else node.torn_frames)
+            if attr == "applied":
+                holes = _holes(values, jumps, node.torn_applied, node.restarts)
+            else:
+                holes = _holes(values, jumps, node.torn_frames)
             if holes:
                 bad.append(f"node {node.id}: {len(holes)} hole(s), {_describe(holes, unit)}")
         what = (f"no {unit} missing in any node's {file}, first row to last, but inside snapshots installed "

@@ -13,7 +13,13 @@ when it opens it: a last line with no newline, or one that is not a whole
 row, is cut off (and logged) before anything is appended -- else the next
 row would be glued to the torn one (`150,1,s150,1,step,...`) and read back
 as a different entry.  `last_key()` then tells the node where it left off,
-so a re-applied entry or frame is not written twice.  A write that fails
+so a re-applied frame is not written twice.  A re-applied entry is: a
+restarted node writes a `restart` row (`restart_row`: the index its state
+machine starts from -- its snapshot's, 0 without one -- that entry's term
+and the digest of the state there), then every entry it applies again, so
+that `rafting-cluster check` can see a node that applies a different entry
+at an index after a restart.  A file without such a row (every file before
+there were any) reads as before.  A write that fails
 raises `RecordError` and the file refuses every later write, as the log's
 store does (rafting/storage/errors.py).  The files a run merges from its
 nodes' are written whole or not at all (`write_table`).
@@ -89,6 +95,12 @@ class AppliedRow:
     kind: str
     digest: str
 
+    @property
+    def restart(self) -> bool:
+        """A restart marker (`restart_row`), not an entry: the node started
+        again here, from the state at `index` whose digest is `digest`."""
+        return self.kind == RESTART
+
     @classmethod
     def parse(cls, row: dict[str, str]) -> "AppliedRow | None":
         """A row of read_rows; None if its index is unreadable."""
@@ -130,6 +142,17 @@ class Event:
             return None
         return cls(t, as_int(row.get("frame")), row.get("type") or "", as_int(row.get("node")),
                    row.get("address") or "", as_int(row.get("term")), row.get("detail") or "", source)
+
+
+RESTART = "restart"
+"""The kind of applied.csv's restart marker (no entry's kind: those are
+the swarm's command kinds and the Raft entry kinds, noop and config)."""
+
+
+def restart_row(index: int, term: int, digest: str) -> tuple[int, int, str, str]:
+    """applied.csv's marker row of a restart (module docstring): a whole row
+    to every reader, which tells it from an entry by its kind."""
+    return (index, term, RESTART, digest)
 
 
 POSITION_FIELDS = PositionRow._fields

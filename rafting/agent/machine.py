@@ -5,8 +5,15 @@ and the rows each application leaves behind.
 Every node writes what it applies to `applied.csv` (index, term, kind and
 the swarm's digest after it, one row per entry) and each frame it sees to
 `positions.csv`.  A node that restarts re-applies its log from its
-snapshot; rows it wrote before are not written twice (`CsvLog.last_key`),
-and a frame a full disk cut short is finished (`_finish_last_frame`).
+snapshot.  Its applied.csv then gets a restart row (rafting/records.py
+`restart_row`: the snapshot's index and term, 0 without one, and the digest
+of the state it starts from) and every entry it applies from there on, those
+it applied before the restart too: a node that applies a different entry at
+an index after a restart -- a lost log tail overwritten, say -- is then seen
+by `rafting-cluster check`, not hidden behind the row it wrote before.  Its
+positions.csv gets no frame twice (`CsvLog.last_key`; the digests in
+applied.csv cover the positions), and a frame a full disk cut short is
+finished (`_finish_last_frame`).
 Proposals waiting for their entry (rafting/waiters.py) learn here that it
 was applied -- or skipped by a snapshot.
 """
@@ -18,7 +25,7 @@ from pathlib import Path
 
 from rafting.formation import FormationSettings, Swarm
 from rafting.raft import Entry, EntryKind, RaftNode, Snapshot
-from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, NumberLog
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, NumberLog, restart_row
 from rafting.waiters import Waiters
 
 
@@ -31,7 +38,10 @@ class FormationMachine:
         self.swarm = Swarm.restore(snapshot.data) if snapshot and snapshot.data else Swarm(settings)
         self.applied_csv = CsvLog(data_dir / "applied.csv", APPLIED_FIELDS)
         self.positions_csv = NumberLog(data_dir / "positions.csv", POSITION_FIELDS)
-        self._applied_written = self.applied_csv.last_key() or 0
+        if self.applied_csv.last_key() is not None:  # a restart: mark where the re-applied rows begin
+            meta = snapshot.meta if snapshot is not None else None
+            self.applied_csv.write(restart_row(meta.last_included_index if meta else 0,
+                                               meta.last_included_term if meta else 0, self.swarm.digest()))
         self._frame_written = self.positions_csv.last_key()
         # The agents of the last frame in the file: all of them, unless a
         # full disk cut its write short -- then the re-applied frame finishes it.
@@ -47,10 +57,8 @@ class FormationMachine:
                 outcome = swarm.apply(entry.data)
                 if outcome.applied and (swarm.frame != before or outcome.kind == "init"):
                     self._write_frame()
-            if entry.index > self._applied_written:
-                kind = outcome.kind if outcome is not None else entry.kind.name.lower()
-                rows.append((entry.index, entry.term, kind, swarm.digest()))
-                self._applied_written = entry.index
+            kind = outcome.kind if outcome is not None else entry.kind.name.lower()
+            rows.append((entry.index, entry.term, kind, swarm.digest()))
             self._waiters.applied(entry.index, entry.term)
         if rows:
             self.applied_csv.write_many(rows)

@@ -68,7 +68,9 @@ def test_a_frame_a_full_disk_cut_short_is_finished_on_restart_not_left_partial(t
     assert path.read_text() == text
 
 
-def test_a_machine_that_finished_its_frames_writes_nothing_twice_on_restart(tmp_path):
+def test_a_machine_that_finished_its_frames_writes_no_frame_twice_on_restart(tmp_path):
+    """...while applied.csv gets its restart row and every entry applied
+    again after it (rafting/agent/machine.py), for check to compare."""
     entries = _entries(6)
     machine = _machine(tmp_path)
     machine.apply(entries)
@@ -79,7 +81,9 @@ def test_a_machine_that_finished_its_frames_writes_nothing_twice_on_restart(tmp_
     again.close()
     rows = list(read_positions(tmp_path / "positions.csv"))
     assert (tmp_path / "positions.csv").read_text().startswith(before[0]) and len(rows) == 3 * 7
-    assert [r["index"] for r in read_rows(tmp_path / "applied.csv")] == [str(i) for i in range(1, 8)]
+    applied = [(r["index"], r["kind"]) for r in read_rows(tmp_path / "applied.csv")]
+    assert (tmp_path / "applied.csv").read_text().startswith(before[1])
+    assert applied[6] == ("0", "restart") and [i for i, _ in applied[7:]] == [str(i) for i in range(1, 8)]
 
 
 def _run(agent: Agent, timeout: float = 15.0) -> int:

@@ -41,12 +41,22 @@ FAST = {"dt": 0.05}  # frames twice as often as the default; k·dt stays small
 
 
 def applied_entries(c: Cluster, node: int) -> dict[int, tuple[str, str, str]]:
-    """index -> (term, kind, digest), asserting no index appears twice and none is missing."""
-    rows = c.rows(node, "applied.csv")
-    indexes = [int(r["index"]) for r in rows]
-    assert len(indexes) == len(set(indexes)), f"node {node}: duplicate indexes in applied.csv"
-    assert indexes == list(range(1, len(indexes) + 1)), f"node {node}: applied.csv indexes are not 1, 2, ..."
-    return {int(r["index"]): (r["term"], r["kind"], r["digest"]) for r in rows}
+    """index -> (term, kind, digest), asserting none is missing and none
+    appears twice -- but after a restart row (rafting/records.py), where the
+    node writes what it applies again, which must be what it applied before."""
+    out: dict[int, tuple[str, str, str]] = {}
+    expected = 1
+    for r in c.rows(node, "applied.csv"):
+        index, row = int(r["index"]), (r["term"], r["kind"], r["digest"])
+        if r["kind"] == "restart":
+            expected = index + 1
+            continue
+        assert index == expected, f"node {node}: applied.csv has index {index} where {expected} was due"
+        assert out.setdefault(index, row) == row, \
+            f"node {node} applied {row} at {index} after a restart, {out[index]} before"
+        expected += 1
+    assert sorted(out) == list(range(1, len(out) + 1)), f"node {node}: applied.csv indexes are not 1, 2, ..."
+    return out
 
 
 def frames_of(c: Cluster, node: int) -> tuple[list[int], dict[int, list[tuple[float, float]]]]:

@@ -116,8 +116,12 @@ def test_kill_9_of_the_leader_from_outside_gives_a_new_leader_and_contiguous_fra
             return leads and (now[first["id"]].get("applied") or 0) >= leads[0]["commit"] - 2
 
         wait_for(caught_up, "the restarted node to catch up", timeout=20)
-        applied = [int(r["index"]) for r in read_rows(up.run / "nodes" / str(first["id"]) / "applied.csv")]
-        assert applied == sorted(set(applied))  # no index written twice across the restart
+        # Across the restart: a restart row, then what it applies again -- what it applied before.
+        rows = list(read_rows(up.run / "nodes" / str(first["id"]) / "applied.csv"))
+        (at,) = [i for i, r in enumerate(rows) if r["kind"] == "restart"]
+        before = {r["index"]: r for r in rows[:at]}
+        again = [r for r in rows[at + 1:] if r["index"] in before]
+        assert again and all(before[r["index"]] == r for r in again)
     # Issue 17 item 10: the kill from outside is a failover like one the
     # supervisor makes (summary.json had "failovers": [] and no median).
     summary = json.loads((up.run / "summary.json").read_text())

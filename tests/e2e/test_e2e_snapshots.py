@@ -29,7 +29,8 @@ def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
     assert c.status(follower)["frame"] > 0
     c.stop()
     # The entries inside the snapshot it never applied one by one; every one it did apply is everyone's.
-    applied = {n: {r["index"]: (r["term"], r["kind"], r["digest"]) for r in c.rows(n, "applied.csv")} for n in c.ids}
+    applied = {n: {r["index"]: (r["term"], r["kind"], r["digest"]) for r in c.rows(n, "applied.csv")
+                   if r["kind"] != "restart"} for n in c.ids}
     skipped = set(applied[leader]) - set(applied[follower])
     assert skipped, "the follower should have skipped the compacted entries"
     for n in c.ids:

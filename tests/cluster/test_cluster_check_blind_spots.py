@@ -1,0 +1,151 @@
+"""Issue 17 item 9: `check` claims what it cannot see.  Each blind spot has a
+test named after it that failed before the fix, and every property check
+reports is shown to fail on a run doctored (or faulted) to break it."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from cluster import events as timeline
+from cluster import report
+from cluster.check import check, passed
+from rafting.agent.machine import FormationMachine
+from rafting.formation import FormationSettings, Swarm, init_command
+from rafting.formation.commands import step_command
+from rafting.raft import Entry, Snapshot, SnapshotMeta
+from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, Event, read_applied, read_rows
+from rafting.waiters import Waiters
+from tests.cluster.synthetic import T0, build_run, write_applied, write_csv, write_events, write_positions
+
+FRAMES = 80  # indexes 1..81: the init, then a step per frame
+END = 9.0  # s: every node stops then, the supervisor's `down`
+CONFIG = "voters [0, 1, 2] learners []"
+
+
+def _lifecycle(node: int, *extra, stop: float | None = END, code: int = 0) -> list:
+    rows = [(0.0, 0, "start", node, 0, f"pid {100 + node}"), (0.36, 0, "config", node, 1, CONFIG), *extra]
+    if node == 0:
+        rows.insert(1, (0.35, 0, "leader", node, 1))
+    if stop is not None:
+        rows.append((stop, 80, "stop", node, 1, f"exit code {code}"))
+    return sorted(rows, key=lambda r: r[0])
+
+
+@pytest.fixture
+def run(tmp_path):
+    """Three nodes that saw frames 0..80, were running until the end and
+    stopped when `down` asked them to."""
+    run, _, _ = build_run(tmp_path / "run", agents=3, frames=FRAMES)
+    for node in run.node_ids():
+        write_events(run, node, _lifecycle(node))
+    return run
+
+
+def rows(run, node, name, fields):
+    return [[r[f] for f in fields] for r in read_rows(run.node_dir(node) / name)]
+
+
+def verdict(run, name):
+    (found,) = [v for v in check(run) if v.name == name]
+    return found
+
+
+def test_a_clean_run_passes_with_every_new_line(run):
+    verdicts = check(run)
+    assert passed(verdicts), "\n".join(v.line for v in verdicts)
+
+
+# --- 1. "applied index twice differently" could never fire ------------------------------------
+
+
+def _entries(frames: int = FRAMES) -> list[Entry]:
+    """The committed entries behind build_run's rows: an init, then a step per frame (term 1)."""
+    settings = FormationSettings()
+    swarm = Swarm(settings)
+    data = [init_command(range(3), settings=settings)]
+    assert swarm.apply(data[0])
+    for _ in range(frames):
+        data.append(swarm.next_step_command())
+        assert swarm.apply(data[-1])
+    return [Entry(i + 1, 1, data=d) for i, d in enumerate(data)]
+
+
+def _machine(run, node: int, snapshot: Snapshot | None = None) -> FormationMachine:
+    return FormationMachine(node, FormationSettings(), snapshot, run.node_dir(node), SimpleNamespace(is_voter=True),
+                            Waiters())
+
+
+def _other_step_at(entries: list[Entry], index: int) -> Entry:
+    """A different entry at `index`: the step to the same frame, with no input."""
+    swarm = Swarm(FormationSettings())
+    for e in entries[:index - 1]:
+        swarm.apply(e.data)
+    return Entry(index, 1, data=step_command(swarm.frame + 1, swarm.epoch, np.zeros((3, 2))))
+
+
+def _node_1_by_its_machine(run) -> list[Entry]:
+    """Node 1's files written by the node's own state machine, as build_run wrote them."""
+    expected = (run.node_dir(1) / "applied.csv").read_text()
+    for name in ("applied.csv", "positions.csv"):
+        (run.node_dir(1) / name).unlink()
+    entries = _entries()
+    machine = _machine(run, 1)
+    machine.apply(entries)
+    machine.close()
+    assert (run.node_dir(1) / "applied.csv").read_text() == expected
+    return entries
+
+
+def test_applied_index_twice_differently_fires_for_a_different_entry_applied_after_a_restart(run):
+    """A node that re-applies its log after a restart and applies another
+    entry at index 41 than it did before (a lost tail overwritten, say).
+    Its machine wrote no row at or below its last one again, so its
+    applied.csv still held the old row, and check passed the run."""
+    entries = _node_1_by_its_machine(run)
+    again = _machine(run, 1)  # a restart, without a snapshot: the log is applied again from index 1
+    again.apply(entries[:40] + [_other_step_at(entries, 41)])
+    again.close()
+    found = verdict(run, "applied entries agree")
+    assert not found.ok, found.line
+    assert "node 1 applied index 41 twice differently" in found.detail and "after a restart" in found.detail
+
+
+def test_a_restart_that_applies_the_same_entries_again_passes(run):
+    entries = _node_1_by_its_machine(run)
+    snap = Swarm(FormationSettings())
+    for e in entries[:30]:
+        snap.apply(e.data)
+    again = _machine(run, 1, Snapshot(SnapshotMeta(30, 1), snap.snapshot()))  # from its snapshot of index 30
+    again.apply(entries[30:])
+    again.close()
+    written = read_applied(run.node_dir(1) / "applied.csv")
+    marker = written[81]
+    assert marker.restart and (marker.index, marker.term, marker.digest) == (30, 1, written[29].digest)
+    assert [r.index for r in written[82:]] == list(range(31, 82))
+    verdicts = check(run)
+    assert passed(verdicts), "\n".join(v.line for v in verdicts)
+    assert "1 restart(s)" in verdict(run, "applied entries agree").detail
+
+
+def test_a_restart_from_a_state_no_node_had_fails(run):
+    entries = _node_1_by_its_machine(run)
+    wrong = Swarm(FormationSettings())
+    for e in entries[:29]:
+        wrong.apply(e.data)
+    again = _machine(run, 1, Snapshot(SnapshotMeta(30, 1), wrong.snapshot()))  # index 30's name, index 29's state
+    again.close()
+    found = verdict(run, "applied entries agree")
+    assert not found.ok and "node 1 restarted from index 30 with state" in found.detail, found.line
+
+
+def test_a_restart_row_beyond_the_last_row_is_a_hole_unless_a_snapshot_was_installed(run):
+    applied = rows(run, 2, "applied.csv", APPLIED_FIELDS)
+    write_applied(run, 2, applied[:40] + [["60", "1", "restart", applied[59][3]]] + applied[60:])
+    found = verdict(run, "no index missing")
+    assert not found.ok and "node 2: 1 hole(s), indexes 41-60" in found.detail, found.line
+    install = (5.0, 59, "snapshot", 2, 1, "installed from the leader at index 60")
+    write_events(run, 2, _lifecycle(2, install))
+    assert verdict(run, "no index missing").ok
