@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from typing import TYPE_CHECKING, Iterable
 
 from rafting.records import EVENT_FIELDS, Event, write_table
@@ -118,6 +119,47 @@ def leaders_by_term(events: Iterable[Event]) -> dict[int, list[int]]:
             if who is not None:
                 out.setdefault(e.term, set()).add(who)
     return {t: sorted(out[t]) for t in sorted(out)}
+
+
+NETWORK_TYPES = ("partition", "isolate", "heal")
+"""The supervisor's rows that change who hears whom (`network_cut`)."""
+
+_GROUP = re.compile(r"\[([\d,\s]*)\]")
+_ISOLATED = re.compile(r"node (\d+) (?:is )?isolated")
+
+
+def network_cut(e: Event) -> tuple[frozenset[int], ...] | None:
+    """What one of the supervisor's `partition`, `isolate` or `heal` rows
+    says holds from then on: the groups cut apart, each hearing only itself
+    (the nodes in no group hear each other), or () once healed.  A row
+    replaces the state before it whole, as the verbs do (issue 17 item 1):
+    `isolate 2` after `partition 0` is the cut {2}, and node 0 is back.
+    None: not such a row, or one whose words this does not know.
+
+    The one reader of these rows (cluster/faults.py writes them), for every
+    wording they have had: the cut comes first, how it was made follows a
+    `;` (`network: 0,1 on br0 | 2 on br1`, whose numbers are no groups):
+
+        [0, 1] cut off from [2, 3, 4]; in-process: ...    partition
+        [0, 1] | [2, 3, 4]                                 partition, as cluster/reach.py describes it
+        node 2 isolated; network: link ... down, ...       isolate (a `partition` row naming node 2)
+        [2] | [0, 1, 3, 4]                                 isolate, as a cut
+    A node's own `partition` row ("dropping traffic with [1, 2]") is not
+    one of these: pass the supervisor's rows only."""
+    if e.type == "heal":
+        return ()
+    if e.type not in NETWORK_TYPES:
+        return None
+    cut = e.detail.split(";", 1)[0]
+    groups = tuple(g for g in (frozenset(int(x) for x in re.findall(r"\d+", m)) for m in _GROUP.findall(cut)) if g)
+    if groups:
+        return groups
+    m = _ISOLATED.search(cut)
+    if m:
+        return (frozenset({int(m.group(1))}),)
+    if e.type == "isolate" and e.node is not None:
+        return (frozenset({e.node}),)
+    return None
 
 
 def events_table(run: "Run", latex: bool = False, everything: bool = False) -> str:

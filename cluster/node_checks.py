@@ -36,9 +36,10 @@ flight when the nodes were stopped.  Exempt, each named in the line: a node
 that was not running at the end (killed, or stopped more than END_WINDOW_S
 before the last node stopped), one that left the configuration, and one not
 settled for SETTLE_S before it stopped (started, resumed after SIGSTOP, or
-healed from a partition so recently that it may still be catching up), and
-one the run's own faults held back at the end (paused, or on the minority
-side of a partition never healed).
+moved by a partition, an isolation or a heal so recently that it may still
+be catching up), and one the run's own faults held back at the end
+(paused, or outside the side of the last partition or isolation, never
+healed, that holds a majority of the voters).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from cluster.events import NETWORK_TYPES, network_cut
 from cluster.run import Run
 from rafting.records import Event
 
@@ -150,16 +152,20 @@ def completeness(out, run: Run) -> None:
             out.passed(name, what)
 
 
-def _final_members(run: Run, nodes: dict[int, _Node]) -> set[int] | None:
+def _final_config(run: Run, nodes: dict[int, _Node]) -> tuple[set[int], set[int]] | None:
+    """(voters, members) of the last configuration any node reported, else
+    those the run started with."""
     configs = sorted((e.wall_time, e.detail) for n in nodes.values() for e in n.events if e.type == "config")
     for _, detail in reversed(configs):
         m = _CONFIG.search(detail)
         if m:
-            return {int(x) for part in m.groups() for x in part.replace(",", " ").split()}
+            voters, learners = ({int(x) for x in part.replace(",", " ").split()} for part in m.groups())
+            return voters, voters | learners
     try:
-        return set(range(run.settings().cluster.agents))
+        cluster = run.settings().cluster
     except Exception:
         return None
+    return set(range(cluster.voting_set())), set(range(cluster.agents))
 
 
 def liveness(out, run: Run) -> None:
@@ -175,9 +181,10 @@ def liveness(out, run: Run) -> None:
     end = max(stops.values())
     length = max(end - min(starts, default=end), 1.0)
     bound = int(LAG_S * commit / length) + LAG_ENTRIES
-    members = _final_members(run, nodes)
+    config = _final_config(run, nodes)
+    members = config[1] if config is not None else None
     settled = _settle_points(run, nodes)
-    hindered = _hindered_at_end(run, members)
+    hindered = _hindered_at_end(run, config, set(nodes))
     behind, judged, exempt = [], [], []
     for n in sorted(nodes.values(), key=lambda n: n.id):
         if members is not None and n.id not in members:
@@ -206,47 +213,60 @@ def liveness(out, run: Run) -> None:
         out.passed("members caught up", text)
 
 
-def _hindered_at_end(run: Run, members: set[int] | None) -> dict[int, str]:
+def _network_rows(run: Run) -> list[Event]:
+    """The supervisor's partition, isolate and heal rows, in time order."""
+    return sorted((e for e in run.supervisor_events if e.source is None and e.type in NETWORK_TYPES),
+                  key=lambda e: e.wall_time)
+
+
+def _hindered_at_end(run: Run, config: tuple[set[int], set[int]] | None, nodes: set[int]) -> dict[int, str]:
     """Nodes the run's own faults kept from catching up at its end: paused
     (SIGSTOP never followed by SIGCONT; the supervisor's final SIGCONT comes
-    with the SIGTERM that stops it), or on the minority side of a partition
-    never healed."""
+    with the SIGTERM that stops it), or cut off by the last partition or
+    isolation, never healed, from the side that holds a majority of the
+    voters (every node, if no side does: nothing commits)."""
     out: dict[int, str] = {}
     state: dict[int, str] = {}
-    partition: tuple[set[int], set[int]] | None = None
     for e in sorted((e for e in run.supervisor_events if e.source is None), key=lambda e: e.wall_time):
         if e.type == "simulate failure" and e.node is not None:
             state[e.node] = "paused" if "SIGSTOP" in e.detail else "down"
         elif e.type == "simulate recovery" and e.node is not None:
             state.pop(e.node, None)
-        elif e.type == "partition":
-            groups = [{int(x) for x in g.replace(",", " ").split()} for g in re.findall(r"\[([\d, ]*)\]", e.detail)]
-            partition = (groups[0], groups[1]) if len(groups) == 2 else None
-        elif e.type == "heal":
-            partition = None
     for node, what in state.items():
         if what == "paused":
             out[node] = "paused"
-    if partition is not None:
-        a, b = partition
-        weigh = (lambda g: len(g & members)) if members is not None else len
-        minority = a if weigh(a) < weigh(b) else b
-        for node in minority:
-            out.setdefault(node, "partitioned off")
+    cut: tuple[frozenset[int], ...] | None = ()
+    unread = ""
+    for e in _network_rows(run):
+        cut = network_cut(e)
+        unread = e.detail if cut is None else ""
+    if cut is None:  # a row this cannot read: nobody is judged on what it may have cut
+        for node in nodes:
+            out.setdefault(node, f"under a network fault check cannot read ({unread!r})")
+        return out
+    if not cut:
+        return out
+    voters, members = config if config is not None else (nodes, nodes)
+    everyone = nodes | members
+    sides = [set(g) for g in cut] + [everyone.difference(*cut)]
+    electing = [side for side in sides if len(side & voters) > len(voters) / 2]
+    for node in everyone - (electing[0] if electing else set()):
+        out.setdefault(node, "partitioned off")
     return out
 
 
 def _settle_points(run: Run, nodes: dict[int, _Node]) -> dict[int, list[float]]:
     """When each node last began to run unhindered: its starts, its resumes
-    after SIGSTOP, and every heal of a partition (which may have cut it off)."""
+    after SIGSTOP, and every partition, isolation or heal (each replaces the
+    cut before it, so it may give a node its peers back)."""
     points: dict[int, list[float]] = {n: [e.wall_time for e in node.events if e.type == "start"]
                                       for n, node in nodes.items()}
     for e in run.supervisor_events:
         if e.type == "simulate recovery" and e.node in points and "SIGCONT" in e.detail:
             points[e.node].append(e.wall_time)
-        elif e.type == "heal":
-            for times in points.values():
-                times.append(e.wall_time)
+    for e in _network_rows(run):
+        for times in points.values():
+            times.append(e.wall_time)
     for node in nodes.values():  # a node's own record of a heal or a partition ending
         for e in node.events:
             if e.type == "heal":

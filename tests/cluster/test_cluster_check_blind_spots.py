@@ -149,3 +149,75 @@ def test_a_restart_row_beyond_the_last_row_is_a_hole_unless_a_snapshot_was_insta
     install = (5.0, 59, "snapshot", 2, 1, "installed from the leader at index 60")
     write_events(run, 2, _lifecycle(2, install))
     assert verdict(run, "no index missing").ok
+
+
+# --- 3. isolations were no faults, and erased the partition before them ---------------------------
+
+
+def _row(kind: str, detail: str, node: int | None = None) -> Event:
+    return Event(T0, None, kind, node, "", None, detail)
+
+
+@pytest.mark.parametrize("kind, node, detail, cut", [
+    # cluster/faults.py today
+    ("partition", None, "[0, 1] cut off from [2, 3, 4]; in-process: the nodes drop messages across the cut",
+     [{0, 1}, {2, 3, 4}]),
+    ("partition", None, "[0] cut off from [1, 2]; network: 0 on rafting-br0 | 1,2 on rafting-br1", [{0}, {1, 2}]),
+    ("partition", 2, "node 2 isolated; in-process: node 2 and the others drop each other's messages", [{2}]),
+    ("partition", 2, "node 2 isolated; network: link rafting-p2 down, node 2 (10.77.0.3) cut off", [{2}]),
+    # the wording of one model of who hears whom (the partition issue's cluster/reach.py)
+    ("partition", None, "[0, 1] | [2, 3, 4]", [{0, 1}, {2, 3, 4}]),
+    ("partition", None, "[0] | [1] | [2, 3]; in-process", [{0}, {1}, {2, 3}]),
+    ("isolate", 2, "[2] | [0, 1, 3, 4]", [{2}, {0, 1, 3, 4}]),
+    ("isolate", 2, "node 2 isolated: [2] | [0, 1]", [{2}, {0, 1}]),
+    ("isolate", 2, "isolated", [{2}]),
+    ("heal", None, "in-process: the nodes stop dropping messages", []),
+    ("heal", None, "network: every port up on rafting-br0", []),
+    # not a cut, or words it does not know
+    ("simulate failure", 2, "SIGKILL", None),
+    ("partition", None, "something new", None),
+])
+def test_the_fault_regex_reads_partition_and_isolate_rows_alike(kind, node, detail, cut):
+    """`node 2 isolated; ...` gave no groups: an isolation was no fault, and
+    one after a partition erased it.  One reader now, tested on each text."""
+    got = timeline.network_cut(_row(kind, detail, node))
+    assert (None if got is None else [set(g) for g in got]) == cut
+
+
+def _behind(run, node: int = 2) -> None:
+    write_applied(run, node, rows(run, node, "applied.csv", APPLIED_FIELDS)[:40])
+
+
+def test_an_unhealed_isolation_is_a_fault_that_holds_its_node_back(run):
+    _behind(run)
+    write_events(run, None, [(2.0, 20, "partition", 2, None, "node 2 isolated; in-process: node 2 and the "
+                                                              "others drop each other's messages")])
+    found = verdict(run, "members caught up")
+    assert found.ok and "2 partitioned off at the end" in found.detail, found.line
+
+
+def test_an_isolate_after_a_partition_replaces_it_and_does_not_erase_it(run):
+    """Node 2 is cut off by a partition, then isolated: still cut off at
+    the end -- the isolation erased the partition, and node 2 was judged."""
+    _behind(run)
+    write_events(run, None, [(2.0, 20, "partition", None, None, "[2] cut off from [0, 1]; in-process: ..."),
+                             (2.5, 22, "partition", 2, None, "node 2 isolated; in-process: ...")])
+    found = verdict(run, "members caught up")
+    assert found.ok and "2 partitioned off at the end" in found.detail, found.line
+
+
+def test_a_partition_after_an_isolation_gives_the_isolated_node_its_peers_back(run):
+    """`isolate 2` then `partition 0`: node 2 is back with node 1 (the
+    majority) long before the end, so it is judged -- and it is behind."""
+    _behind(run)
+    write_events(run, None, [(1.0, 10, "partition", 2, None, "node 2 isolated; in-process: ..."),
+                             (1.5, 12, "partition", None, None, "[0] | [1, 2]")])
+    found = verdict(run, "members caught up")
+    assert not found.ok and "node 2 applied index 40" in found.detail, found.line
+
+
+def test_a_cut_with_no_majority_side_holds_everyone_back(run):
+    _behind(run)
+    write_events(run, None, [(2.0, 20, "partition", None, None, "[0] | [1] | [2]")])
+    found = verdict(run, "members caught up")
+    assert found.ok and "judged none" in found.detail, found.line
