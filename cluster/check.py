@@ -26,6 +26,9 @@ Comparing nodes where both have a row cannot see what a node skipped, nor a
 node that applied nothing at all; cluster/node_checks.py adds that each
 node's files have no hole (but inside snapshots it installed) and that every
 member running at the end applied what was committed, within a stated bound.
+Nor can it see a node that crashed or hung: cluster/exits.py names every
+node process that ended unasked (an exit code, a signal, no stop row) unless
+a fault of the run's own ended it.
 
 `check(run)` returns one `Verdict` per property, saying what was checked
 and what was found; the run passes if none failed (`passed`).  The CLI
@@ -41,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cluster import node_checks
+from cluster import exits, node_checks
 from cluster.events import leaders_by_term
 from cluster.run import NodeView, Run
 from cluster.rundir import RunDir
@@ -119,6 +122,7 @@ def check(run: RunDir, expected_order: int | None = None) -> list[Verdict]:
     _torn(out, run)
     node_checks.completeness(out, run)
     node_checks.liveness(out, run)
+    exits.verdict(out, run)
     _one_leader_per_term(out, run)
     _polygon(out, run, run_view, expected_order)
     return out

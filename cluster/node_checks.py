@@ -33,13 +33,14 @@ where commit is the highest index any node applied (a leader applies what
 it commits in the same Ready) and the rate is commit / the run's length --
 about LAG_S seconds of the run's progress, plus slack for the entries in
 flight when the nodes were stopped.  Exempt, each named in the line: a node
-that was not running at the end (killed, or stopped more than END_WINDOW_S
-before the last node stopped), one that left the configuration, and one not
-settled for SETTLE_S before it stopped (started, resumed after SIGSTOP, or
-moved by a partition, an isolation or a heal so recently that it may still
-be catching up), and one the run's own faults held back at the end
-(paused, or outside the side of the last partition or isolation, never
-healed, that holds a majority of the voters).
+that was not running at the end (killed by the run's faults, stopped more
+than END_WINDOW_S before the last node stopped, or ended unasked -- which
+cluster/exits.py's own line names as a failure), one that left the
+configuration, and one not settled for SETTLE_S before it stopped (started,
+resumed after SIGSTOP, or moved by a partition, an isolation or a heal so
+recently that it may still be catching up), and one the run's own faults
+held back at the end (paused, or outside the side of the last partition or
+isolation, never healed, that holds a majority of the voters).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from cluster import exits
 from cluster.events import NETWORK_TYPES, network_cut
 from cluster.run import Run
 from rafting.records import Event
@@ -185,13 +187,15 @@ def liveness(out, run: Run) -> None:
     members = config[1] if config is not None else None
     settled = _settle_points(run, nodes)
     hindered = _hindered_at_end(run, config, set(nodes))
+    stories = exits.processes(run)
     behind, judged, exempt = [], [], []
     for n in sorted(nodes.values(), key=lambda n: n.id):
         if members is not None and n.id not in members:
             exempt.append(f"{n.id} left")
             continue
         if n.id not in stops or stops[n.id] < end - END_WINDOW_S:
-            exempt.append(f"{n.id} not running at the end")
+            how = exits.last_end(stories.get(n.id, []))
+            exempt.append(f"{n.id} not running at the end" + (f": {how}" if how else ""))
             continue
         if n.id in hindered:
             exempt.append(f"{n.id} {hindered[n.id]} at the end")

@@ -5,7 +5,12 @@ free loopback ports, starts `rafting-node` processes through
 cluster/launch.py, talks to them with the admin RPC, and stops every process
 it started by its pid: SIGTERM first, SIGKILL after a deadline, then checks
 that none is left.  Waiting is always polling against a deadline, never a
-fixed sleep.
+fixed sleep.  What it does to the nodes it records in the run's events.csv
+as the supervisor records its own (cluster/faults.py, cluster/watch.py): a
+`kill` is a `simulate failure` (or, SIGCONT, a `simulate recovery`), a fault
+a test makes by other means is one it `record`s, and `stop` writes each
+process's `exit` row -- so that `rafting-cluster check` tells the test's
+faults from a node that crashed or hung (cluster/exits.py).
 
     with Cluster(tmp_path, agents=3) as c:
         c.start()
@@ -31,7 +36,7 @@ from cluster.launch import free_base_port, start_node
 from cluster.rundir import RunDir
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
-from rafting.records import read_rows
+from rafting.records import EventLog, read_rows
 from rafting.settings import ClusterSettings, FormationSettings, RaftTable, Settings
 
 CLI = [sys.executable, "-m", "cluster.cli"]
@@ -92,6 +97,7 @@ class Cluster:
         self.token = self.run.write_token()
         self.procs: dict[int, subprocess.Popen] = {}  # the latest process of each node id
         self._all: list[subprocess.Popen] = []  # every process ever started, for the final sweep
+        self._node_of: dict[int, int] = {}  # pid -> node id, of every process ever started
         self.popen_wall: dict[int, float] = {}  # time.time() just before the latest Popen of each id
 
     # --- processes ------------------------------------------------------------
@@ -112,6 +118,7 @@ class Cluster:
         proc = start_node(self.run, node_id, join, extra=tuple(extra))
         self.procs[node_id] = proc
         self._all.append(proc)
+        self._node_of[proc.pid] = node_id
         return proc
 
     def pid(self, node_id: int) -> int:
@@ -125,7 +132,20 @@ class Cluster:
         return [i for i in self.procs if self.running(i)]
 
     def kill(self, node_id: int, sig: int = signal.SIGKILL) -> None:
+        """Send `sig` to the node: a fault of the test's, recorded first."""
+        name = signal.Signals(sig).name
+        self.record("simulate recovery" if sig == signal.SIGCONT else "simulate failure", node_id, name)
         os.kill(self.pid(node_id), sig)
+
+    def record(self, kind: str, node_id: int, detail: str) -> None:
+        """A row of the run's events.csv, as the supervisor writes its own:
+        `record("simulate failure", 2, "disk filled by the test")` for a fault
+        the test makes without `kill`."""
+        rows = EventLog(self.run.events_file)
+        try:
+            rows.write(kind, None, node_id, "%s:%d" % self.address(node_id), None, detail)
+        finally:
+            rows.close()
 
     def wait_exit(self, node_id: int, timeout: float = STOP_DEADLINE) -> int:
         try:
@@ -139,6 +159,7 @@ class Cluster:
         if any process is still there afterwards."""
         running = [p for p in self._all if p.poll() is None]
         for p in running:
+            _signal(p.pid, signal.SIGCONT)  # a paused node cannot stop (the supervisor does the same)
             _signal(p.pid, signal.SIGTERM)
         end = time.monotonic() + deadline
         killed = []
@@ -149,6 +170,10 @@ class Cluster:
                 _signal(p.pid, signal.SIGKILL)
                 killed.append(p.pid)
                 p.wait(5.0)
+            if p.returncode is not None:  # as cluster/watch.py words it
+                code = p.returncode
+                how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
+                self.record("exit", self._node_of[p.pid], f"{how} (stopped by the test)")
         left = [p.pid for p in self._all if p.poll() is None]
         assert not left, f"processes left running: {left}"
         return killed

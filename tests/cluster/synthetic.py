@@ -72,7 +72,7 @@ def failover_events(run: RunDir) -> None:
     frame 0, is SIGKILLed at frame 35 (t = 4.5 s), node 1 leads term 2 from
     0.25 s later, finds node 0 silent at frame 37, hands over to node 2 (term
     3), which finds node 0 silent again; node 0 restarts at frame 50 and node
-    2 hears from it at frame 51."""
+    2 hears from it at frame 51; every node stops when `down` asks, at 9 s."""
     write_events(run, None, [
         (4.5, 35, "simulate failure", 0, 1, "SIGKILL"),
         (4.51, 35, "exit", 0, None, "killed by SIGKILL"),
@@ -84,6 +84,7 @@ def failover_events(run: RunDir) -> None:
         (0.35, 0, "leader", 0, 1),
         (0.36, 0, "config", 0, 1, "voters [0, 1, 2] learners []"),
         (6.05, 35, "start", 0, 3, "pid 200"),
+        (9.0, 80, "stop", 0, 3, "exit code 0"),
     ])
     write_events(run, 1, [
         (0.0, 0, "start", 1, 0, "pid 101"),
@@ -103,4 +104,5 @@ def failover_events(run: RunDir) -> None:
         (5.45, 41, "failure", 0, 3, "silent for an election timeout"),
         (6.15, 51, "recovery", 0, 3, "heard from again"),
         (6.2, 51, "recovery", 0, 3, "heard from again"),
+        (9.0, 80, "stop", 2, 3, "exit code 0"),
     ])

@@ -56,6 +56,7 @@ def verdict(run, name):
 def test_a_clean_run_passes_with_every_new_line(run):
     verdicts = check(run)
     assert passed(verdicts), "\n".join(v.line for v in verdicts)
+    assert verdict(run, "no unplanned exit").line.startswith("[ok]")
 
 
 # --- 1. "applied index twice differently" could never fire ------------------------------------
@@ -149,6 +150,68 @@ def test_a_restart_row_beyond_the_last_row_is_a_hole_unless_a_snapshot_was_insta
     install = (5.0, 59, "snapshot", 2, 1, "installed from the leader at index 60")
     write_events(run, 2, _lifecycle(2, install))
     assert verdict(run, "no index missing").ok
+
+
+# --- 2. liveness let a crashed or hung node pass as "not running at the end" ---------------------
+
+
+CRASHES = {
+    # A stop row with a failure's exit code, and the supervisor's exit row.
+    "exited 4 mid-run": (dict(stop=3.0, code=4),
+                         [(3.01, 25, "exit", 2, None, "exit status 4: disk full: No space left on device")],
+                         "node 2 exited with code 4 (disk full: No space left on device) at 3.0 s"),
+    "exited 5 mid-run": (dict(stop=3.0, code=5), [(3.01, 25, "exit", 2, None, "exit status 5")],
+                         "node 2 exited with code 5 at 3.0 s"),
+    # Hung: no stop row; the supervisor's SIGTERM at `down` did nothing, its SIGKILL did.
+    "hung": (dict(stop=None), [(END + 5, 80, "exit", 2, None, "killed by SIGKILL (stopped by the supervisor)")],
+             "node 2 killed by SIGKILL without a stop row: it did not stop when asked"),
+    # Died of a signal nobody recorded, and no supervisor saw it (a testbed run, say).
+    "gone without a word": (dict(stop=None), [], "node 2 never reached its stop row (started at 0.0 s)"),
+}
+
+
+@pytest.mark.parametrize("story", CRASHES)
+def test_liveness_names_a_node_that_exited_non_zero_or_never_reached_its_stop(run, story):
+    """Node 2 applied ten entries, then crashed or hung; no fault of the
+    run's touched it.  It passed as "not running at the end"."""
+    lifecycle, supervisor, named = CRASHES[story]
+    write_applied(run, 2, rows(run, 2, "applied.csv", APPLIED_FIELDS)[:10])
+    write_events(run, 2, _lifecycle(2, **lifecycle))
+    write_events(run, None, supervisor)
+    verdicts = check(run)
+    assert not passed(verdicts)
+    found = verdict(run, "no unplanned exit")
+    assert not found.ok and named in found.detail, found.line
+    assert "no fault of the run's" in verdict(run, "members caught up").detail
+
+
+def test_a_node_that_crashed_is_named_even_if_it_was_back_by_the_end(run):
+    events = _lifecycle(2, stop=3.0, code=4) + [(4.0, 30, "start", 2, 1, "pid 300"), (END, 80, "stop", 2, 1,
+                                                                                        "exit code 0")]
+    write_events(run, 2, events)
+    found = verdict(run, "no unplanned exit")
+    assert not found.ok and "node 2 exited with code 4 at 3.0 s" in found.detail, found.line
+
+
+@pytest.mark.parametrize("stop, supervisor", [
+    (None, [(3.0, 25, "simulate failure", 2, 1, "SIGKILL"), (3.01, 25, "exit", 2, None, "killed by SIGKILL")]),
+    # A kill -9 from a shell, as cluster/watch.py records it.
+    (None, [(3.01, 25, "simulate failure", 2, None, "killed by SIGKILL, not by the supervisor"),
+            (3.01, 25, "exit", 2, None, "killed by SIGKILL")]),
+    # Killed, restarted, and killed again before it wrote its start row.
+    (None, [(1.0, 9, "simulate failure", 2, 1, "SIGKILL"), (1.01, 9, "exit", 2, None, "killed by SIGKILL"),
+            (2.0, 15, "simulate recovery", 2, None, "restarted"), (2.01, 15, "simulate failure", 2, None, "SIGKILL"),
+            (2.02, 15, "exit", 2, None, "killed by SIGKILL")]),
+    # Stopped, then started again as `down` came: its SIGTERM came before its handler was set.
+    (1.0, [(8.9, 79, "simulate recovery", 2, None, "restarted"),
+           (END, 80, "exit", 2, None, "killed by SIGTERM (stopped by the supervisor)")]),
+])
+def test_a_node_the_runs_own_faults_ended_is_not_named(run, stop, supervisor):
+    write_applied(run, 2, rows(run, 2, "applied.csv", APPLIED_FIELDS)[:10])
+    write_events(run, 2, _lifecycle(2, stop=stop))
+    write_events(run, None, supervisor)
+    verdicts = check(run)
+    assert passed(verdicts), "\n".join(v.line for v in verdicts)
 
 
 # --- 3. isolations were no faults, and erased the partition before them ---------------------------

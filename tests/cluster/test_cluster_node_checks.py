@@ -109,7 +109,7 @@ def test_a_snapshot_installed_from_the_leader_may_skip_indexes_and_frames(run):
 
 
 @pytest.mark.parametrize("story, exempt", [
-    ("killed", "2 not running at the end"),
+    ("killed", "2 not running at the end: killed by the run's faults (SIGKILL)"),
     ("stopped early", "2 not running at the end"),
     ("left", "2 left"),
     ("restarted late", "2 (re)started or resumed"),
@@ -117,15 +117,18 @@ def test_a_snapshot_installed_from_the_leader_may_skip_indexes_and_frames(run):
 def test_nodes_that_cannot_have_caught_up_are_not_judged(run, story, exempt):
     write_applied(run, 2, rows(run, 2, "applied.csv", APPLIED_FIELDS)[:10])
     write_positions(run, 2, [r for r in rows(run, 2, "positions.csv", POSITION_FIELDS) if int(r[0]) < 9])
-    if story == "killed":
+    if story == "killed":  # by the run's schedule: its supervisor's rows say so
         write_events(run, 2, _lifecycle(2, stop=None))
+        write_events(run, None, [(1.2, 9, "simulate failure", 2, 1, "SIGKILL"),
+                                 (1.21, 9, "exit", 2, None, "killed by SIGKILL")])
     elif story == "stopped early":
         write_events(run, 2, _lifecycle(2, stop=3.0))
     elif story == "left":
         for node in (0, 1):
             write_events(run, node, _lifecycle(node, (3.0, 20, "config", node, 1, "voters [0, 1] learners []")))
     else:
-        write_events(run, 2, _lifecycle(2) + [(7.0, 70, "start", 2, 1, "pid 300"), (END, 80, "stop", 2, 1, "")])
+        write_events(run, 2, _lifecycle(2, stop=6.9) + [(7.0, 70, "start", 2, 1, "pid 300"),
+                                                         (END, 80, "stop", 2, 1, "")])
     ok, lines = printed(run)
     assert ok, "\n".join(lines)
     assert exempt in line(lines, "applied what was committed")

@@ -80,6 +80,9 @@ def test_a_follower_whose_disk_fills_stops_with_the_reason_and_catches_up_once_s
     c.start_node(victim)
     c.wait_until(lambda: c.status(victim)["applied"] > 20, "node 2 to apply entries", timeout=20)
 
+    # A fault of the test's, recorded as the supervisor records its own: check
+    # then reads node 2's exit 4 as what the run did to it, not as a crash.
+    c.record("simulate failure", victim, "its disk filled up (by the test)")
     filled = _fill(small_disk / "filler")
     code = c.wait_exit(victim, timeout=20)
     log = c.log_text(victim)
