@@ -8,8 +8,10 @@ positions.csv files agree frame by frame.  A node agrees with itself too:
 after a restart it writes a restart row (the state it starts again from)
 and every entry it applies again (rafting/agent/machine.py), which must be
 what it applied before -- and that state must be what any node had at that
-index.  Election Safety (§5.2: at most one leader per term) is read off the
-nodes' `leader` rows.  Frame time is
+index.  Election Safety (§5.2: at most one leader per term) is read off
+every `leader` row, in the nodes' events.csv and the run's merged one; a
+node writes its row before the first message it sends as leader, so a
+leader killed or deposed at once is on record too.  Frame time is
 replicated state, so the run's trajectory has no gaps and no frame twice.
 Last, a converged run must end in the regular polygon it was asked for:
 with every error below the tolerance, each agent lies within it of its
@@ -247,9 +249,14 @@ def _torn(out: Verdicts, run: Run) -> None:
 
 
 def _one_leader_per_term(out: Verdicts, run: Run) -> None:
-    leaders = leaders_by_term(e for events in run.node_events.values() for e in events)
+    """Every `leader` row any node wrote -- in its own events.csv, and in the
+    run's merged events.csv if there is one (rows a node's file no longer
+    holds count too) -- not only the leaders in office at the end."""
+    rows = [e for events in run.node_events.values() for e in events] + run.merged_events
+    leaders = leaders_by_term(rows)
     two = {t: n for t, n in leaders.items() if len(n) > 1}
-    what = f"at most one leader per term ({len(leaders)} term(s) with a leader)"
+    what = (f"at most one leader per term, by every node's `leader` rows "
+            f"({len(leaders)} term(s) with a leader)")
     if two:
         named = ", ".join(f"term {t} had leaders {n}" for t, n in sorted(two.items()))
         out.failed("one leader per term", f"{what}: {named}")

@@ -72,6 +72,7 @@ def merge_events(run: "Run") -> list[Event]:
     events = run.events
     origin = events[0].wall_time if events else 0.0
     write_table(run.events_file, EVENT_FIELDS, (e.row(origin) for e in events))
+    run.merged_events = events  # what the file now holds (check reads its leader rows)
     log.info("merged %d events into %s", len(events), run.events_file)
     return events
 

@@ -112,6 +112,14 @@ class Run(RunDir):
         return read_events(kept if kept.exists() else self.events_file)
 
     @cached_property
+    def merged_events(self) -> list[Event]:
+        """The rows of the run's merged events.csv, as last written (none
+        before the first merge: events.csv is then the supervisor's own)."""
+        if not self.supervisor_events_file.exists():
+            return []
+        return read_events(self.events_file)
+
+    @cached_property
     def node_events(self) -> dict[int, list[Event]]:
         """node -> the rows of its events.csv, in file order."""
         self._events_torn: dict[int, list[TornLine]] = {n: [] for n in self.node_ids()}

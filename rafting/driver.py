@@ -34,6 +34,8 @@ from rafting.raft import HardState, RaftNode, Ready
 class ReadyEvents(Protocol):
     """What a Ready may carry that is worth a line in a node's record."""
 
+    def leading(self, term: int) -> None: ...
+
     def hard_state_saved(self, hs: HardState) -> None: ...
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None: ...
@@ -75,6 +77,10 @@ class ReadyDriver:
             if self.apply_first:
                 self._apply(rd)
             send = self.transport.send
+            if rd.early_messages and self.events is not None:
+                # Only a leader sends these, each with its term: the node's
+                # record says it led before anyone can have heard it lead.
+                self.events.leading(rd.early_messages[0][1].term)
             for dst, message in rd.early_messages:
                 send(dst, message)
             self.storage.persist(rd)

@@ -73,6 +73,7 @@ class Telemetry:
         self._last_heard: dict[int, float] = {}
         self.silent: set[int] = set()
         self._role: tuple[Role | None, int | None] = (None, None)
+        self._led: int | None = None  # the term whose `leader` row is written, while this node may lead it
         self._config: ClusterConfig | None = None
         # The abstention (lost_tail_term, lost_tail_index) as last saved: a
         # Ready's hard state is compared with it, nothing else is.
@@ -80,11 +81,12 @@ class Telemetry:
         self._latencies: deque[float] = deque(maxlen=10000)
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
-    def event(self, kind: str, detail: str = "", node: int | None = None) -> None:
+    def event(self, kind: str, detail: str = "", node: int | None = None, term: int | None = None) -> None:
         node = self.id if node is None else node
         host, port = self._peers.address_of(node)
+        term = self._raft.term if term is None else term
         try:
-            self.events.write(kind, self._machine.swarm.frame, node, f"{host}:{port}", self._raft.term, detail)
+            self.events.write(kind, self._machine.swarm.frame, node, f"{host}:{port}", term, detail)
         except RecordError as exc:
             # Wherever the row was due (a tick, an admin op): the disk is
             # failing, which stops the node as a failed log write does.
@@ -117,6 +119,16 @@ class Telemetry:
                         " (its main fields only)" if how == "short" else "")
 
     # --- what a Ready carries (rafting/driver.py ReadyEvents) ---------------------
+
+    def leading(self, term: int) -> None:
+        """A Ready sends a leader's messages of `term` (rafting/driver.py):
+        its `leader` row, unless written already -- before they leave, so a
+        leader that is killed, or deposed, before `observe` looks again is on
+        record all the same (check judges one leader per term by these rows).
+        Called for a leader's every Ready: one comparison when nothing is new."""
+        if term != self._led:
+            self._led = term
+            self.event("leader", term=term)
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
@@ -179,17 +191,19 @@ class Telemetry:
         leader = config = False
         role = (raft.role, raft.term)
         if role != self._role:
-            old = self._role[0]
+            if raft.role is not Role.LEADER and self._led is not None:
+                self.event("stepdown")  # also from a term it led without being seen to
+                self._led = None
             if raft.role is Role.CANDIDATE:
                 self.event("candidate")
             elif raft.role is Role.LEADER:
-                self.event("leader")
+                if self._led != raft.term:  # else its Ready's messages told it already (`leading`)
+                    self.event("leader")
+                self._led = raft.term
                 leader = True
                 self.silent.clear()
                 now = time.monotonic()
                 self._last_heard.update({p: now for p in raft.config.members})
-            elif old is Role.LEADER:
-                self.event("stepdown")
             self._role = role
         if raft.config is not self._config:  # the same object most of the time: no need to compare its sets
             if raft.config != self._config:

@@ -284,3 +284,19 @@ def test_a_cut_with_no_majority_side_holds_everyone_back(run):
     write_events(run, None, [(2.0, 20, "partition", None, None, "[0] | [1] | [2]")])
     found = verdict(run, "members caught up")
     assert found.ok and "judged none" in found.detail, found.line
+
+
+# --- 4. one leader per term was judged from the leaders still in office when observed --------------
+
+
+def test_one_leader_per_term_is_judged_from_the_merged_events_too(run):
+    """A `leader` row the run's merged events.csv holds counts, though the
+    node's own file no longer does (the merge keeps every writer's rows)."""
+    write_events(run, 1, _lifecycle(1, (4.7, 35, "candidate", 1, 2), (4.75, 35, "leader", 1, 2)))
+    report.finish(run)
+    assert verdict(run, "one leader per term").ok
+    merged = list(read_rows(run.events_file))
+    merged.append({**merged[-1], "type": "leader", "node": "2", "term": "2", "detail": ""})
+    write_csv(run.events_file, tuple(merged[0]), [tuple(r.values()) for r in merged])
+    found = verdict(run, "one leader per term")
+    assert not found.ok and "term 2 had leaders [1, 2]" in found.detail, found.line
