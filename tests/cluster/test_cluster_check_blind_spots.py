@@ -300,3 +300,89 @@ def test_one_leader_per_term_is_judged_from_the_merged_events_too(run):
     write_csv(run.events_file, tuple(merged[0]), [tuple(r.values()) for r in merged])
     found = verdict(run, "one leader per term")
     assert not found.ok and "term 2 had leaders [1, 2]" in found.detail, found.line
+
+
+# --- one doctored or faulted run per property -----------------------------------------------------
+
+
+def _gap(run):
+    for node in run.node_ids():
+        write_positions(run, node, [r for r in rows(run, node, "positions.csv", POSITION_FIELDS)
+                                    if r[0] not in ("40", "41")])
+    report.committed_trajectory(run)
+
+
+def _agent_twice(run):
+    report.committed_trajectory(run)
+    lines = [[r[f] for f in POSITION_FIELDS] for r in read_rows(run.positions_file)]
+    lines.insert(10, lines[9])
+    write_csv(run.positions_file, POSITION_FIELDS, lines)
+
+
+def _position_differs(run):
+    lines = rows(run, 2, "positions.csv", POSITION_FIELDS)
+    lines[50 * 3][3] = "0.25"
+    write_positions(run, 2, lines)
+    report.committed_trajectory(run)
+
+
+def _reapplied_differently(run):
+    entries = _node_1_by_its_machine(run)
+    again = _machine(run, 1)
+    again.apply(entries[:40] + [_other_step_at(entries, 41)])
+    again.close()
+
+
+def _index_missing(run):
+    write_applied(run, 1, [r for r in rows(run, 1, "applied.csv", APPLIED_FIELDS) if r[0] != "30"])
+
+
+def _frame_missing(run):
+    write_positions(run, 2, [r for r in rows(run, 2, "positions.csv", POSITION_FIELDS) if r[0] != "44"])
+
+
+def _left_behind(run):
+    write_applied(run, 2, [])
+
+
+def _crashed(run):
+    write_events(run, 2, _lifecycle(2, stop=3.0, code=5))
+
+
+def _two_leaders(run):
+    write_events(run, 1, _lifecycle(1, (0.4, 0, "leader", 1, 1)))
+
+
+def _off_polygon(run):
+    for node in run.node_ids():
+        lines = rows(run, node, "positions.csv", POSITION_FIELDS)
+        lines[-3][2] = repr(float(lines[-3][2]) + 0.2)
+        write_positions(run, node, lines)
+
+
+DOCTORED = {
+    "frames contiguous": _gap,
+    "each agent once per frame": _agent_twice,
+    "node 2 positions equal the run's": _position_differs,
+    "applied entries agree": _reapplied_differently,
+    "no index missing": _index_missing,
+    "no frame missing": _frame_missing,
+    "members caught up": _left_behind,
+    "no unplanned exit": _crashed,
+    "one leader per term": _two_leaders,
+    "final polygon": _off_polygon,
+}
+
+
+def test_every_property_check_reports_has_a_doctored_run_here(run):
+    named = {v.name for v in check(run)} - {"node 0 positions equal the run's", "node 1 positions equal the run's"}
+    assert named == set(DOCTORED)
+
+
+@pytest.mark.parametrize("name", DOCTORED)
+def test_check_flags_a_run_doctored_to_break_each_property(run, name):
+    DOCTORED[name](run)
+    verdicts = check(run)
+    assert not passed(verdicts)
+    (found,) = [v for v in verdicts if v.name == name]
+    assert found.result == "fail", "\n".join(v.line for v in verdicts)
