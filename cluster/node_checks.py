@@ -37,10 +37,11 @@ that was not running at the end (killed by the run's faults, stopped more
 than END_WINDOW_S before the last node stopped, or ended unasked -- which
 cluster/exits.py's own line names as a failure), one that left the
 configuration, and one not settled for SETTLE_S before it stopped (started,
-resumed after SIGSTOP, or moved by a partition, an isolation or a heal so
-recently that it may still be catching up), and one the run's own faults
-held back at the end (paused, or outside the side of the last partition or
-isolation, never healed, that holds a majority of the voters).
+resumed after SIGSTOP, or given back the side that commits by a partition,
+an isolation or a heal so recently that it may still be catching up), and
+one the run's own faults held back at the end (paused, or outside the side
+of the last partition or isolation, never healed, that holds a majority of
+the voters).
 """
 
 from __future__ import annotations
@@ -185,8 +186,9 @@ def liveness(out, run: Run) -> None:
     bound = int(LAG_S * commit / length) + LAG_ENTRIES
     config = _final_config(run, nodes)
     members = config[1] if config is not None else None
-    settled = _settle_points(run, nodes)
-    hindered = _hindered_at_end(run, config, set(nodes))
+    cuts = _cut_off(run, config, set(nodes))
+    settled = _settle_points(run, nodes, cuts)
+    hindered = _hindered_at_end(run, cuts)
     stories = exits.processes(run)
     behind, judged, exempt = [], [], []
     for n in sorted(nodes.values(), key=lambda n: n.id):
@@ -217,18 +219,31 @@ def liveness(out, run: Run) -> None:
         out.passed("members caught up", text)
 
 
-def _network_rows(run: Run) -> list[Event]:
-    """The supervisor's partition, isolate and heal rows, in time order."""
-    return sorted((e for e in run.supervisor_events if e.source is None and e.type in NETWORK_TYPES),
-                  key=lambda e: e.wall_time)
+def _cut_off(run: Run, config: tuple[set[int], set[int]] | None, nodes: set[int]) -> list[tuple[float, set[int], str]]:
+    """After each of the supervisor's partition, isolate and heal rows (in
+    time order): when, the nodes cut off from the side that holds a majority
+    of the voters (every node, if no side does: nothing commits), and why
+    ("partitioned off"; every node if the row is one this cannot read)."""
+    voters, members = config if config is not None else (nodes, nodes)
+    everyone = nodes | members
+    out = []
+    rows = (e for e in run.supervisor_events if e.source is None and e.type in NETWORK_TYPES)
+    for e in sorted(rows, key=lambda e: e.wall_time):
+        cut = network_cut(e)
+        if cut is None:
+            out.append((e.wall_time, set(everyone), f"under a network fault check cannot read ({e.detail!r})"))
+            continue
+        sides = [set(g) for g in cut] + [everyone.difference(*cut)]
+        electing = [side for side in sides if len(side & voters) > len(voters) / 2]
+        out.append((e.wall_time, everyone - (electing[0] if electing else set()), "partitioned off"))
+    return out
 
 
-def _hindered_at_end(run: Run, config: tuple[set[int], set[int]] | None, nodes: set[int]) -> dict[int, str]:
+def _hindered_at_end(run: Run, cuts: list[tuple[float, set[int], str]]) -> dict[int, str]:
     """Nodes the run's own faults kept from catching up at its end: paused
     (SIGSTOP never followed by SIGCONT; the supervisor's final SIGCONT comes
     with the SIGTERM that stops it), or cut off by the last partition or
-    isolation, never healed, from the side that holds a majority of the
-    voters (every node, if no side does: nothing commits)."""
+    isolation, never healed (`_cut_off`)."""
     out: dict[int, str] = {}
     state: dict[int, str] = {}
     for e in sorted((e for e in run.supervisor_events if e.source is None), key=lambda e: e.wall_time):
@@ -239,38 +254,28 @@ def _hindered_at_end(run: Run, config: tuple[set[int], set[int]] | None, nodes: 
     for node, what in state.items():
         if what == "paused":
             out[node] = "paused"
-    cut: tuple[frozenset[int], ...] | None = ()
-    unread = ""
-    for e in _network_rows(run):
-        cut = network_cut(e)
-        unread = e.detail if cut is None else ""
-    if cut is None:  # a row this cannot read: nobody is judged on what it may have cut
-        for node in nodes:
-            out.setdefault(node, f"under a network fault check cannot read ({unread!r})")
-        return out
-    if not cut:
-        return out
-    voters, members = config if config is not None else (nodes, nodes)
-    everyone = nodes | members
-    sides = [set(g) for g in cut] + [everyone.difference(*cut)]
-    electing = [side for side in sides if len(side & voters) > len(voters) / 2]
-    for node in everyone - (electing[0] if electing else set()):
-        out.setdefault(node, "partitioned off")
+    if cuts:
+        _, off, why = cuts[-1]
+        for node in off:
+            out.setdefault(node, why)
     return out
 
 
-def _settle_points(run: Run, nodes: dict[int, _Node]) -> dict[int, list[float]]:
+def _settle_points(run: Run, nodes: dict[int, _Node],
+                   cuts: list[tuple[float, set[int], str]]) -> dict[int, list[float]]:
     """When each node last began to run unhindered: its starts, its resumes
-    after SIGSTOP, and every partition, isolation or heal (each replaces the
-    cut before it, so it may give a node its peers back)."""
+    after SIGSTOP, and each partition, isolation or heal that gave it back
+    the side that commits (each replaces the cut before it)."""
     points: dict[int, list[float]] = {n: [e.wall_time for e in node.events if e.type == "start"]
                                       for n, node in nodes.items()}
     for e in run.supervisor_events:
         if e.type == "simulate recovery" and e.node in points and "SIGCONT" in e.detail:
             points[e.node].append(e.wall_time)
-    for e in _network_rows(run):
-        for times in points.values():
-            times.append(e.wall_time)
+    off: set[int] = set()
+    for at, now_off, _ in cuts:
+        for node in off - now_off:
+            points.setdefault(node, []).append(at)
+        off = now_off
     for node in nodes.values():  # a node's own record of a heal or a partition ending
         for e in node.events:
             if e.type == "heal":

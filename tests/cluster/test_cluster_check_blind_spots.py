@@ -279,6 +279,15 @@ def test_a_partition_after_an_isolation_gives_the_isolated_node_its_peers_back(r
     assert not found.ok and "node 2 applied index 40" in found.detail, found.line
 
 
+def test_a_late_isolation_does_not_excuse_the_side_that_commits(run):
+    """Isolating node 2 three seconds before the end gives nodes 0 and 1
+    nothing back: node 1 is still judged, and it is behind."""
+    _behind(run, 1)
+    write_events(run, None, [(6.0, 60, "partition", 2, None, "node 2 isolated; in-process: ...")])
+    found = verdict(run, "members caught up")
+    assert not found.ok and "node 1 applied index 40" in found.detail, found.line
+
+
 def test_a_cut_with_no_majority_side_holds_everyone_back(run):
     _behind(run)
     write_events(run, None, [(2.0, 20, "partition", None, None, "[0] | [1] | [2]")])
