@@ -165,13 +165,16 @@ def verdict(out, run: Run) -> None:
     times += [e.wall_time for e in run.supervisor_events]
     origin = min(times)
     faulted = sum(1 for ps in stories.values() for p in ps if p.fault is not None and p.unasked is not None)
-    bad = unasked(stories)
+    # A node whose last process still runs (check of a run not yet down) has not ended at all.
+    running = {n for n, ps in stories.items() if ps and ps[-1].ended is None and run.node_pid(n) is not None}
+    bad = [(p, how) for p, how in unasked(stories) if not (p.node in running and p is stories[p.node][-1])]
+    still = f"; {len(running)} still running, not judged: {sorted(running)}" if running else ""
     if bad:
         named = "; ".join(f"node {p.node} {how}" + (f" at {p.ended - origin:.1f} s" if p.ended is not None
                                                      else f" (started at {p.began - origin:.1f} s)")
                           for p, how in bad[:SHOWN])
         out.failed("no unplanned exit", f"{what}: {len(bad)} ended unasked, no fault of the run's: {named}"
-                   + ("; ..." if len(bad) > SHOWN else ""))
+                   + ("; ..." if len(bad) > SHOWN else "") + still)
     else:
         out.passed("no unplanned exit", f"{what} ({count} process(es) of {len(stories)} node(s); "
-                   f"{faulted} ended by the run's faults)")
+                   f"{faulted} ended by the run's faults{still})")

@@ -12,6 +12,7 @@ import pytest
 from cluster import events as timeline
 from cluster import report
 from cluster.check import check, passed
+from cluster.rundir import RunDir
 from rafting.agent.machine import FormationMachine
 from rafting.formation import FormationSettings, Swarm, init_command
 from rafting.formation.commands import step_command
@@ -191,6 +192,14 @@ def test_a_node_that_crashed_is_named_even_if_it_was_back_by_the_end(run):
     write_events(run, 2, events)
     found = verdict(run, "no unplanned exit")
     assert not found.ok and "node 2 exited with code 4 at 3.0 s" in found.detail, found.line
+
+
+def test_a_node_still_running_when_check_is_asked_is_not_named(run, monkeypatch):
+    """`check` of a run not yet down: node 2's process runs, so it has no stop row yet."""
+    write_events(run, 2, _lifecycle(2, stop=None))
+    monkeypatch.setattr(RunDir, "node_pid", lambda self, node: 4242 if node == 2 else None)
+    found = verdict(run, "no unplanned exit")
+    assert found.ok and "1 still running, not judged: [2]" in found.detail, found.line
 
 
 @pytest.mark.parametrize("stop, supervisor", [
