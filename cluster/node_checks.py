@@ -273,8 +273,8 @@ def _settle_points(run: Run, nodes: dict[int, _Node],
             points[e.node].append(e.wall_time)
     off: set[int] = set()
     for at, now_off, _ in cuts:
-        for node in off - now_off:
-            points.setdefault(node, []).append(at)
+        for back in off - now_off:
+            points.setdefault(back, []).append(at)
         off = now_off
     for node in nodes.values():  # a node's own record of a heal or a partition ending
         for e in node.events:
