@@ -198,6 +198,9 @@ class Supervisor(Watch, Faults, Membership):
     # --- processes ---------------------------------------------------------------------
 
     def _start(self, node_id: int, join: bool = False) -> NodeProc:
+        # The previous process's end is recorded before the next one begins
+        # (check reads a process without an exit row as one that hung).
+        self._notice_exits()
         # The founders' configuration is the first log entry (rafting/agent/node.py).
         node = self.nodes.get(node_id) or NodeProc(node_id, member_since=int(node_id < self.settings.cluster.agents))
         if node.running:
