@@ -21,7 +21,7 @@ the radius and each side within 2·tol of 2R·sin(π/n).
 A line of a node's file that is no whole row -- a write a crash or a full
 disk cut short, perhaps with a row a restart glued to it (`150,1,s150,1,
 step,...`) -- is a torn record, not what the node applied: it is read as no
-row (rafting/records.py), so it can neither disagree with another node nor
+row (rafting/records), so it can neither disagree with another node nor
 hide a real disagreement, and it is named in a note, which fails nothing.
 
 Comparing nodes where both have a row cannot see what a node skipped, nor a

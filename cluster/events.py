@@ -1,7 +1,7 @@
 """A run's timeline: its events.csv, merged from every writer, and the table printed from it.
 
 Every process of a run writes what it saw to its own append-only events.csv
-(rafting/records.py), stamped with wall-clock unix time (wall_time), so the
+(rafting/records), stamped with wall-clock unix time (wall_time), so the
 files merge into one timeline by sorting on it; the merged file's time_s
 counts seconds from the run's first row.  Each node reports only what it saw
 itself -- its own roles (`candidate`, `leader`, `stepdown`), and, while

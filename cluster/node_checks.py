@@ -14,7 +14,7 @@ jumps are allowed: a gap must end at N (next row N + 1), or at that frame --
 or stand where a torn line does (a write a crash or a full disk cut short,
 which a restart glued a row to before files were repaired on open): what it
 swallowed is a record lost, not an entry skipped, and check notes it.  A
-restart row of applied.csv (rafting/records.py) says the node starts again
+restart row of applied.csv (rafting/records) says the node starts again
 from the state at its index M, so the file may step back there (the node
 re-applies what it had applied), and runs on from M + 1; a restart from
 beyond the last row is a hole unless the node installed a snapshot of M.

@@ -6,7 +6,7 @@ whoever makes something of it -- the merged timeline and the event table
 summary (cluster/summary.py), the verdict (cluster/check.py), a scenario's
 expectations (cluster/scenario.py) and the figures (cluster/plots.py).
 Each file is read at most once, when first asked for, and parsed into the
-rows of rafting/records.py; so `rafting-cluster run`, which merges,
+rows of rafting/records; so `rafting-cluster run`, which merges,
 summarizes, draws, prints the table and judges, reads each file once
 instead of once per step.
 
@@ -141,7 +141,7 @@ class Run(RunDir):
     def torn(self) -> dict[int, list[TornLine]]:
         """node -> the lines of its applied.csv, positions.csv and events.csv
         that are no whole rows (a write cut short: a crash, a full disk),
-        which were read as no row at all (rafting/records.py)."""
+        which were read as no row at all (rafting/records)."""
         self.applied, self.node_events  # noqa: B018 - read (once), keeping their torn lines aside
         out = {}
         for n in self.node_ids():

@@ -25,6 +25,8 @@ def pytest_addoption(parser):
 def pytest_collection_modifyitems(config, items):
     import pytest
 
+    from pathlib import Path
+
     from tests import tiers
 
     if config.getoption("--all"):
@@ -33,11 +35,14 @@ def pytest_collection_modifyitems(config, items):
             if stale:
                 raise pytest.UsageError(f"tests/tiers.py names tests that no longer exist: {stale}")
     else:
-        full = [item for item in items if tiers.in_full_tier(item.nodeid)]
-        if full:
-            config.hook.pytest_deselected(items=full)
-            items[:] = [item for item in items if not tiers.in_full_tier(item.nodeid)]
-            config.stash[_LEFT_OUT] = len(full)
+        # A test file named on the command line runs whatever its tier.
+        named = {Path(arg.split("::")[0]).resolve() for arg in config.args if ".py" in arg}
+        left_out = {item.nodeid for item in items
+                    if tiers.in_full_tier(item.nodeid) and Path(item.path).resolve() not in named}
+        if left_out:
+            config.hook.pytest_deselected(items=[item for item in items if item.nodeid in left_out])
+            items[:] = [item for item in items if item.nodeid not in left_out]
+            config.stash[_LEFT_OUT] = len(left_out)
     if not config.getoption("--soak"):
         skip = pytest.mark.skip(reason="a long soak: run with --soak")
         for item in items:

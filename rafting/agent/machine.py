@@ -5,7 +5,7 @@ and the rows each application leaves behind.
 Every node writes what it applies to `applied.csv` (index, term, kind and
 the swarm's digest after it, one row per entry) and each frame it sees to
 `positions.csv`.  A node that restarts re-applies its log from its
-snapshot.  Its applied.csv then gets a restart row (rafting/records.py
+snapshot.  Its applied.csv then gets a restart row (rafting/records
 `restart_row`: the snapshot's index and term, 0 without one, and the digest
 of the state it starts from) and every entry it applies from there on, those
 it applied before the restart too: a node that applies a different entry at

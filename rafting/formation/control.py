@@ -98,7 +98,7 @@ class Controller:
 
     def rows(self, only: int | None = None) -> list[tuple]:
         """positions.csv rows for the current frame (the columns of
-        rafting/records.py's PositionRow, in its order), one per
+        rafting/records's PositionRow, in its order), one per
         agent -- or only agent `only`'s, with the same bits as its row among
         all (the same array operations, on its slice), at the cost of one."""
         g = self._goals()

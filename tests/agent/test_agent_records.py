@@ -1,4 +1,4 @@
-"""A node's CSV files (rafting/records.py CsvLog) hold every row written as
+"""A node's CSV files (rafting/records CsvLog) hold every row written as
 soon as the call returns -- a SIGKILL right after loses none -- and a node
 that restarts appends after the last complete row, once it has cut off a
 torn last line (a write a full disk cut short: issue 16 item 6)."""
@@ -177,7 +177,7 @@ def test_a_status_file_is_written_over_in_place_when_the_disk_has_no_room_for_a_
     records.write_whole(path, "x" * 5000)  # two 4 KB blocks on most disks
     def full(*args):
         raise OSError(errno.ENOSPC, "No space left on device")
-    monkeypatch.setattr(records, "write_whole", full)
+    monkeypatch.setattr("rafting.records.files.write_whole", full)  # what write_whole_or_over calls
     room = max(5000, path.stat().st_blocks * 512)
     assert records.write_whole_or_over(path, '{"stopped": "disk full"}', "{}") == "over"
     assert path.read_text() == '{"stopped": "disk full"}'

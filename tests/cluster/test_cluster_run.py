@@ -1,4 +1,4 @@
-"""One run record: the rows of rafting/records.py defined once, a run read
+"""One run record: the rows of rafting/records defined once, a run read
 once (cluster/run.py), and check's verdicts read as they are (cluster/check.py)."""
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def count_reads(monkeypatch) -> collections.Counter:
         reads[str(path)] += 1
         return real(path, torn)
 
-    monkeypatch.setattr(records, "read_rows", counting)
+    monkeypatch.setattr("rafting.records.rows.read_rows", counting)  # what read_events and the rest call
     monkeypatch.setattr("cluster.run.read_rows", counting)
     return reads
 

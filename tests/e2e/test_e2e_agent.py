@@ -42,7 +42,7 @@ FAST = {"dt": 0.05}  # frames twice as often as the default; k·dt stays small
 
 def applied_entries(c: Cluster, node: int) -> dict[int, tuple[str, str, str]]:
     """index -> (term, kind, digest), asserting none is missing and none
-    appears twice -- but after a restart row (rafting/records.py), where the
+    appears twice -- but after a restart row (rafting/records), where the
     node writes what it applies again, which must be what it applied before."""
     out: dict[int, tuple[str, str, str]] = {}
     expected = 1
