@@ -48,7 +48,8 @@ import numpy as np
 
 from cluster import exits, node_checks
 from cluster.events import leaders_by_term
-from cluster.run import NodeView, Run
+from cluster.run import Run
+from cluster.trajectory import NodeView
 from cluster.rundir import RunDir
 from cluster.trajectory import TOLERANCE, in_formation, max_error
 from rafting.formation.polygon import vertices

@@ -31,14 +31,11 @@ picks those rows up.
 from __future__ import annotations
 
 import logging
-import os
 import re
-from typing import TYPE_CHECKING, Iterable
+from typing import Iterable
 
-from rafting.records import EVENT_FIELDS, Event, write_table
+from rafting.records import Event
 
-if TYPE_CHECKING:
-    from cluster.run import Run
 
 log = logging.getLogger(__name__)
 
@@ -57,24 +54,6 @@ def merged(supervisor: list[Event], nodes: dict[int, list[Event]]) -> list[Event
     # Stable sort: at equal times the supervisor's rows first, then by node id.
     events.sort(key=lambda e: e.wall_time)
     return _dedupe(events)
-
-
-def merge_events(run: "Run") -> list[Event]:
-    """Write the run's timeline to its events.csv (replacing the supervisor-only
-    file, which is first moved to supervisor-events.csv, so merging again gives
-    the same file)."""
-    kept = run.supervisor_events_file
-    if not kept.exists():
-        if run.events_file.exists():
-            os.replace(run.events_file, kept)
-        else:
-            write_table(kept, EVENT_FIELDS, [])
-    events = run.events
-    origin = events[0].wall_time if events else 0.0
-    write_table(run.events_file, EVENT_FIELDS, (e.row(origin) for e in events))
-    run.merged_events = events  # what the file now holds (check reads its leader rows)
-    log.info("merged %d events into %s", len(events), run.events_file)
-    return events
 
 
 def _dedupe(events: list[Event]) -> list[Event]:
@@ -163,11 +142,10 @@ def network_cut(e: Event) -> tuple[frozenset[int], ...] | None:
     return None
 
 
-def events_table(run: "Run", latex: bool = False, everything: bool = False) -> str:
+def events_table(events: list[Event], latex: bool = False, everything: bool = False) -> str:
     """The timeline printed like the paper's Table III: type, node, term, frame,
     and the time since the first row (s).  Fault rows add the node's address,
     as the paper names nodes by theirs."""
-    events = run.events
     t0 = events[0].wall_time if events else 0.0
     header = ("type", "node", "term", "frame", "time_s")
     rows = []

@@ -34,7 +34,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster.run import NodeView, Run
+from cluster.run import Run
+from cluster.trajectory import NodeView
 from cluster.rundir import RunDir
 from cluster.trajectory import final_state, in_formation
 from rafting.records import VALUE_FIELDS

@@ -1,7 +1,8 @@
 """A run's report: one timeline of events, one committed trajectory, one summary.
 
 What a finished run leaves (`finish`) is made in three rooms, from one
-reading of its files (cluster/run.py):
+reading of its files (cluster/run.py), and written here: the rooms merge
+rows and know no file.
 
     events.csv     cluster/events.py      the nodes' and the supervisor's rows merged, and the table
     positions.csv  cluster/trajectory.py  the nodes' views merged, disagreements kept
@@ -13,27 +14,54 @@ The functions below take a RunDir or a Run: given a RunDir they read it
 
 from __future__ import annotations
 
+import logging
+import os
+
 from cluster import events as _events
-from cluster import trajectory as _trajectory
 from cluster.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
-from cluster.run import NodeView, Run
+from cluster.run import Run
 from cluster.rundir import SUPERVISOR_EVENTS, RunDir
 from cluster.summary import commit_latency, failovers, finite, frame_rate, summary
-from cluster.trajectory import TOLERANCE, Trajectory, convergence_frame, final_state, max_error
-from rafting.records import EVENT_FIELDS, Event, read_events
+from cluster.trajectory import TOLERANCE, NodeView, Trajectory, convergence_frame, final_state, max_error
+from rafting.records import EVENT_FIELDS, POSITION_FIELDS, Event, read_events, write_table
+
+log = logging.getLogger(__name__)
 
 
 def finish(run: RunDir) -> dict:
     """Everything a finished run leaves: merged events.csv, positions.csv, summary.json."""
     run = Run.of(run)
-    _events.merge_events(run)
-    _trajectory.write_positions(run)
+    merge_events(run)
+    _write_positions(run)
     return summary(run)
 
 
 def merge_events(run: RunDir) -> list[Event]:
-    """The merged timeline, written to the run's events.csv (cluster/events.py)."""
-    return _events.merge_events(Run.of(run))
+    """Write the run's merged timeline (cluster/events.py) to its events.csv,
+    replacing the supervisor-only file, which is first moved to
+    supervisor-events.csv, so merging again gives the same file."""
+    run = Run.of(run)
+    kept = run.supervisor_events_file
+    if not kept.exists():
+        if run.events_file.exists():
+            os.replace(run.events_file, kept)
+        else:
+            write_table(kept, EVENT_FIELDS, [])
+    events = run.events
+    origin = events[0].wall_time if events else 0.0
+    write_table(run.events_file, EVENT_FIELDS, (e.row(origin) for e in events))
+    run.merged_events = events  # what the file now holds (check reads its leader rows)
+    log.info("merged %d events into %s", len(events), run.events_file)
+    return events
+
+
+def _write_positions(run: Run) -> Trajectory:
+    """The nodes' views merged (cluster/trajectory.py), written to the run's positions.csv."""
+    traj = run.trajectory
+    write_table(run.positions_file, POSITION_FIELDS, traj.rows())
+    run.wrote_positions(traj)
+    log.info("wrote %d frames to %s", len(traj.frames), run.positions_file)
+    return traj
 
 
 def collect_events(run: RunDir) -> list[Event]:
@@ -43,13 +71,13 @@ def collect_events(run: RunDir) -> list[Event]:
 
 def events_table(run: RunDir, latex: bool = False, everything: bool = False) -> str:
     """The timeline printed like the paper's Table III (cluster/events.py)."""
-    return _events.events_table(Run.of(run), latex=latex, everything=everything)
+    return _events.events_table(Run.of(run).events, latex=latex, everything=everything)
 
 
 def committed_trajectory(run: RunDir, write: bool = True) -> Trajectory:
     """The nodes' views merged; written to the run's positions.csv unless write is False."""
     run = Run.of(run)
-    return _trajectory.write_positions(run) if write else run.trajectory
+    return _write_positions(run) if write else run.trajectory
 
 
 def load_trajectory(run: RunDir) -> Trajectory:

@@ -18,69 +18,18 @@ step; for files changed by anyone else, load the run again.
 
 from __future__ import annotations
 
-import functools
 import logging
-from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 from cluster import events as timeline
 from cluster import trajectory as merging
+from cluster.trajectory import NodeView
 from cluster.rundir import RunDir
-from rafting.records import AppliedRow, Event, PositionRow, TornLine, as_int, read_applied, read_events, read_rows
+from rafting.records import AppliedRow, Event, TornLine, read_applied, read_events
 from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class NodeView:
-    """One positions.csv read back: frame -> agent -> row."""
-
-    frames: dict[int, dict[int, PositionRow]] = field(default_factory=dict)
-    duplicates: list[tuple[int, int, bool]] = field(default_factory=list)  # (frame, agent, same values) seen again
-    sequence: list[int] = field(default_factory=list)  # frames in file order, a frame's rows counted once
-    unreadable: int = 0
-    torn: list[TornLine] = field(default_factory=list)  # lines that are no whole rows, read as none
-    torn_at: set[int] = field(default_factory=set)  # where they stand: how many of `sequence` come before
-    torn_frames: set[int] = field(default_factory=set)  # the frames next to them, which may be short of rows
-
-    @functools.cached_property
-    def last_frame(self) -> int | None:
-        """(Read once: merging a hundred nodes' views asks it millions of times.)"""
-        return max(self.frames) if self.frames else None
-
-    @classmethod
-    def read(cls, path: Path) -> "NodeView":
-        view = cls()
-        if not Path(path).is_file():
-            return view
-        seen = 0
-        for r in read_rows(path, view.torn):
-            frame = as_int(r.get("frame"))
-            if len(view.torn) > seen:  # a torn line stood between the row before and this one
-                seen = len(view.torn)
-                view._torn_between(frame)
-            if frame is not None and (not view.sequence or view.sequence[-1] != frame):
-                view.sequence.append(frame)
-            row = PositionRow.parse(r)
-            if row is None:
-                view.unreadable += 1
-                continue
-            agents = view.frames.setdefault(row.frame, {})
-            if row.agent in agents:
-                view.duplicates.append((row.frame, row.agent, agents[row.agent] == row))
-                continue
-            agents[row.agent] = row
-        if len(view.torn) > seen:
-            view._torn_between(None)
-        return view
-
-    def _torn_between(self, frame: int | None) -> None:
-        """A torn line stands before a row of `frame` (None: at the end):
-        the frames on either side may each miss the rows it swallowed."""
-        self.torn_at.add(len(self.sequence))  # between the last frame so far and the next one
-        self.torn_frames.update(f for f in (self.sequence[-1] if self.sequence else None, frame) if f is not None)
 
 
 class Run(RunDir):

@@ -15,15 +15,13 @@ in no error.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from pathlib import Path
 
-from rafting.records import POSITION_FIELDS, VALUE_FIELDS, PositionRow, write_table
-
-if TYPE_CHECKING:
-    from cluster.run import NodeView, Run
+from rafting.records import VALUE_FIELDS, PositionRow, TornLine, as_int, read_rows
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +29,56 @@ TOLERANCE = 0.02
 """Converged: every error below this fraction of the polygon's radius."""
 
 Frame = dict[int, PositionRow]  # agent -> its row
+
+
+@dataclass
+class NodeView:
+    """One positions.csv read back: frame -> agent -> row."""
+
+    frames: dict[int, dict[int, PositionRow]] = field(default_factory=dict)
+    duplicates: list[tuple[int, int, bool]] = field(default_factory=list)  # (frame, agent, same values) seen again
+    sequence: list[int] = field(default_factory=list)  # frames in file order, a frame's rows counted once
+    unreadable: int = 0
+    torn: list[TornLine] = field(default_factory=list)  # lines that are no whole rows, read as none
+    torn_at: set[int] = field(default_factory=set)  # where they stand: how many of `sequence` come before
+    torn_frames: set[int] = field(default_factory=set)  # the frames next to them, which may be short of rows
+
+    @functools.cached_property
+    def last_frame(self) -> int | None:
+        """(Read once: merging a hundred nodes' views asks it millions of times.)"""
+        return max(self.frames) if self.frames else None
+
+    @classmethod
+    def read(cls, path: Path) -> "NodeView":
+        view = cls()
+        if not Path(path).is_file():
+            return view
+        seen = 0
+        for r in read_rows(path, view.torn):
+            frame = as_int(r.get("frame"))
+            if len(view.torn) > seen:  # a torn line stood between the row before and this one
+                seen = len(view.torn)
+                view._torn_between(frame)
+            if frame is not None and (not view.sequence or view.sequence[-1] != frame):
+                view.sequence.append(frame)
+            row = PositionRow.parse(r)
+            if row is None:
+                view.unreadable += 1
+                continue
+            agents = view.frames.setdefault(row.frame, {})
+            if row.agent in agents:
+                view.duplicates.append((row.frame, row.agent, agents[row.agent] == row))
+                continue
+            agents[row.agent] = row
+        if len(view.torn) > seen:
+            view._torn_between(None)
+        return view
+
+    def _torn_between(self, frame: int | None) -> None:
+        """A torn line stands before a row of `frame` (None: at the end):
+        the frames on either side may each miss the rows it swallowed."""
+        self.torn_at.add(len(self.sequence))  # between the last frame so far and the next one
+        self.torn_frames.update(f for f in (self.sequence[-1] if self.sequence else None, frame) if f is not None)
 
 
 @dataclass
@@ -46,7 +94,7 @@ class Trajectory:
         return [self.frames[f][a] for f in sorted(self.frames) for a in sorted(self.frames[f])]
 
 
-def merged(views: dict[int, "NodeView"]) -> Trajectory:
+def merged(views: dict[int, NodeView]) -> Trajectory:
     """Union of the nodes' own views, frame by frame (module docstring)."""
     frames: dict[int, Frame] = {}
     source: dict[int, int] = {}
@@ -70,7 +118,7 @@ def merged(views: dict[int, "NodeView"]) -> Trajectory:
     return Trajectory(frames, source, disagreements)
 
 
-def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -> list[dict]:
+def _compare(frame: int, node: int, rows: Frame, other: int, view: NodeView) -> list[dict]:
     theirs = view.frames[frame]
     at_end = frame == view.last_frame
     alone = set(theirs) == {other}
@@ -92,15 +140,6 @@ def _compare(frame: int, node: int, rows: Frame, other: int, view: "NodeView") -
                     "values": list(mine.values) if mine else None,
                     "other_values": list(yours.values) if yours else None})
     return out
-
-
-def write_positions(run: "Run") -> Trajectory:
-    """The nodes' views merged, written to the run's positions.csv."""
-    traj = run.trajectory
-    write_table(run.positions_file, POSITION_FIELDS, traj.rows())
-    run.wrote_positions(traj)
-    log.info("wrote %d frames to %s", len(traj.frames), run.positions_file)
-    return traj
 
 
 def final_state(traj: Trajectory) -> tuple[int | None, dict[int, tuple[float, ...]]]:

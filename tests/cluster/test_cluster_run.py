@@ -85,7 +85,7 @@ def count_reads(monkeypatch) -> collections.Counter:
         return real(path, torn)
 
     monkeypatch.setattr("rafting.records.rows.read_rows", counting)  # what read_events and the rest call
-    monkeypatch.setattr("cluster.run.read_rows", counting)
+    monkeypatch.setattr("cluster.trajectory.read_rows", counting)  # what a node view is read with
     return reads
 
 
