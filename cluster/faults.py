@@ -2,6 +2,17 @@
 and partitions through the nodes' admin port -- or, with `--netns`, through
 the network itself: links taken down or moved (cluster/netns.py).
 
+Partitions.  `partition`, `isolate` and `heal` each replace the one fault
+state the supervisor keeps, who hears whom (cluster/reach.py), and each mode
+carries it out by its own mechanism.  With `--netns` the links are put where
+it says and read back from the kernel at once.  On loopback every node that
+runs is sent the whole set of peers it must drop, and holds it once it has
+answered (`NodeProc.blocked`); `_keep_reach` sends it again to any node that
+does not hold it -- one that did not answer, one resumed after a pause, the
+nodes that must drop one started since -- and a node restarted inside a
+partition is handed its set on its command line, so it hears no one it
+should not from its first message.
+
 `perform(action)` carries out one action of a scenario's schedule or of
 another shell's verb at once and says what it did, and to whom; joins and
 leaves are handed to cluster/membership.py, and cluster/outcome.py waits for
@@ -15,6 +26,7 @@ import asyncio
 import logging
 import os
 import signal
+import time
 from typing import TYPE_CHECKING, Any, Callable, Coroutine
 
 from cluster import netns
@@ -22,6 +34,7 @@ from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError
 from cluster.membership import first_error
 from cluster.process import send_signal
+from cluster.reach import Reach, not_applied
 
 if TYPE_CHECKING:
     from cluster.rundir import RunDir
@@ -29,6 +42,9 @@ if TYPE_CHECKING:
     from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
+
+REACH_RETRY_S = 0.5
+"""How soon a node that did not take the fault state is asked again."""
 
 
 class Faults:
@@ -39,6 +55,8 @@ class Faults:
     nodes: dict[int, NodeProc]
     leader: int | None
     network: netns.Network | None
+    reach: Reach  # who hears whom (cluster/reach.py): what partition, isolate and heal last made it
+    _reach_epoch: int  # the number of the last block set sent to a node
     last_killed: int | None
     errors: list[str]
     _reaper: Any
@@ -47,7 +65,6 @@ class Faults:
     _record: Callable[..., None]
     _spawn: Callable[[Coroutine], asyncio.Task]
     _admin: Callable[[int, dict], Coroutine[Any, Any, dict]]
-    _admin_all: Callable[[dict], Coroutine[Any, Any, None]]
     _join: Callable[[int], Coroutine[Any, Any, str | None]]
     _leave: Callable[[int], Coroutine[Any, Any, str | None]]
 
@@ -76,39 +93,107 @@ class Faults:
         (self.run_dir.path / netns.REAPER_PID_FILE).unlink(missing_ok=True)
 
     def _network_fault(self, action: Action) -> dict:
-        """partition / isolate / heal: links moved or taken down (--netns),
-        else the nodes asked to drop each other's messages (in-process)."""
-        do, network = action.do, self.network
-        if do == "isolate":
+        """partition / isolate / heal: the fault state replaced whole, then
+        carried out -- links moved or taken down (--netns), else every node
+        told whose traffic to drop (cluster/outcome.py waits for their answers)."""
+        members = sorted(n for n, node in self.nodes.items() if not node.left)
+        if action.do == "isolate":
             node_id = self.resolve(action.node)
-            if network is not None:
-                detail = network.isolate(node_id)
-            else:
-                for other in self.nodes:
-                    peers = sorted(set(self.nodes) - {node_id}) if other == node_id else [node_id]
-                    self._spawn(self._admin(other, {"op": "partition", "peers": peers}))
-                detail = f"in-process: node {node_id} and the others drop each other's messages"
-            self._record("partition", node_id, f"node {node_id} isolated; {detail}")
-            return {"done": f"isolated {node_id} ({detail})", "node": node_id}
-        if do == "heal":
-            if network is not None:
-                detail = network.heal()
-            else:
-                self._spawn(self._admin_all({"op": "heal"}))
-                detail = "in-process: the nodes stop dropping messages"
-            self._record("heal", None, detail)
-            return {"done": f"healed ({detail})", "node": None}
-        group = set(action.group)
-        others = set(self.nodes) - group
-        if network is not None:
-            detail = network.partition([sorted(group), sorted(others)])
+            if node_id not in self.nodes:
+                raise ActionError(f"no node {node_id} in this cluster")
+            reach, node = Reach.cut({node_id}), node_id
+        elif action.do == "heal":
+            reach, node = Reach(), None
         else:
-            for node_id in self.nodes:
-                peers = sorted(others if node_id in group else group)
-                self._spawn(self._admin(node_id, {"op": "partition", "peers": peers}))
-            detail = "in-process: the nodes drop messages across the cut"
-        self._record("partition", None, f"{sorted(group)} cut off from {sorted(others)}; {detail}")
-        return {"done": f"partitioned {sorted(group)} | {sorted(others)} ({detail})", "node": None}
+            group = set(action.group)
+            if group - set(self.nodes):
+                raise ActionError(f"no node {', '.join(map(str, sorted(group - set(self.nodes))))} in this cluster")
+            if not set(members) - group:
+                raise ActionError("a partition needs nodes on both sides")
+            reach, node = Reach.cut(group), None
+        self.reach = reach
+        groups = reach.describe(members)
+        problems: dict[int, str] = {}
+        if self.network is not None:
+            detail, problems = self.network.apply(reach.groups(self.network.nodes))
+        else:
+            self._keep_reach()
+            detail = "in-process: each node drops the traffic of every node outside its group"
+        if action.do == "isolate":
+            self._record("partition", node, f"node {node} isolated: {groups}; {detail}")
+            done = f"isolated {node}: {groups} ({detail})"
+        elif action.do == "heal":
+            self._record("heal", None, f"{groups}; {detail}")
+            done = f"healed: {groups} ({detail})"
+        else:
+            cut, rest = reach.groups(members)
+            self._record("partition", None, f"{cut} cut off from {rest}; {detail}")
+            done = f"partitioned {groups} ({detail})"
+        if problems:
+            raise ActionError(f"{done}, but {not_applied(problems)}")
+        return {"done": done, "node": node}
+
+    def _place_in_network(self, node_id: int) -> None:
+        """--netns: a node's new "host" joins the group the fault state puts it in."""
+        network = self.network
+        assert network is not None
+        network.add_node(node_id)
+        if not self.reach.healed:
+            detail, problems = network.apply(self.reach.groups(network.nodes))
+            if problems:
+                raise ActionError(f"node {node_id}'s link cannot be placed ({detail}): {not_applied(problems)}")
+
+    # --- the fault state on loopback: every node holds its block set ---------------------
+
+    def _keep_reach(self) -> None:
+        """Send the peers it must drop to every running, unpaused node that
+        does not hold them (one request in flight per node: its answer is
+        what it holds)."""
+        if self.network is not None:
+            return
+        ids, now = set(self.nodes), time.monotonic()
+        for node in self.nodes.values():
+            if not node.running or node.paused or node.left or (self.reach.healed and node.blocked == frozenset()):
+                continue
+            if node.reaching is not None and not node.reaching.done() or now < node.reach_retry_at:
+                continue
+            want = self.reach.blocked(node.id, ids)
+            if node.blocked != want:
+                node.reaching = self._spawn(self._tell_reach(node, want))
+
+    async def _tell_reach(self, node: NodeProc, want: frozenset[int]) -> None:
+        proc = node.proc
+        self._reach_epoch += 1  # numbered: a node applies none older than one it applied
+        request = {"op": "partition", "peers": sorted(want)} if want else {"op": "heal"}
+        request["epoch"] = self._reach_epoch
+        answer = await self._admin(node.id, request)
+        if node.proc is not proc:
+            return  # restarted meanwhile: it started with the state on its command line
+        if "blocked" in answer:
+            node.blocked, node.reach_error = frozenset(answer["blocked"]), ""
+        else:
+            node.blocked, node.reach_error = None, f"did not answer ({answer.get('error')})"
+            node.reach_retry_at = time.monotonic() + REACH_RETRY_S
+        self._keep_reach()  # the state may have changed while it was asked
+
+    def reach_owed(self) -> dict[int, str]:
+        """The running nodes that do not hold the fault state, and why
+        (loopback; with --netns the network holds it for every node)."""
+        if self.network is not None:
+            return {}
+        ids, owed = set(self.nodes), {}
+        for node in self.nodes.values():
+            if node.running and not node.left and node.blocked != self.reach.blocked(node.id, ids):
+                owed[node.id] = ("paused (SIGSTOP): the supervisor gives it the state in force when it resumes"
+                                 if node.paused else node.reach_error or "no answer yet")
+        return owed
+
+    def reach_held(self, node_id: int) -> str:
+        """What a node holds of the fault state, in words."""
+        if self.reach.healed:
+            return "healed: it hears every node"
+        members = [n for n, node in self.nodes.items() if not node.left]
+        return f"in the partition in force, {self.reach.describe(members)}"
 
 
     # --- actions ---------------------------------------------------------------------------
@@ -181,10 +266,12 @@ class Faults:
                 node.signalled = True
             node.paused = sig == signal.SIGSTOP or (node.paused and sig != signal.SIGCONT)
             send_signal(node.proc, sig)
+            self._keep_reach()  # resumed: what changed while it was stopped
             return {"done": f"sent {signal.Signals(sig).name} to {node_id} (pid {node.proc.pid})", "node": node_id}
         if do == "resume":
             node.paused = False
             send_signal(node.proc, signal.SIGCONT)
+            self._keep_reach()  # what changed while it was stopped
             self._record("simulate recovery", node_id, "SIGCONT")
             return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":

@@ -14,7 +14,7 @@ import os
 import socket
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 from cluster.rundir import RunDir
 
@@ -70,6 +70,13 @@ def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | No
            "--data-dir", str(run.node_dir(node_id)), "--token-file", str(run.token_file),
            "--config", str(run.config_file), "--exit-with-parent", str(parent or os.getpid())]
     return cmd + (["--join"] if join else []) + (["--address", address] if address else []) + list(extra)
+
+
+def block_option(peers: Iterable[int]) -> list[str]:
+    """rafting-node's `--block` for a node started inside a partition: the
+    peers whose traffic it drops from its first message (cluster/reach.py)."""
+    peers = sorted(peers)
+    return ["--block", ",".join(map(str, peers))] if peers else []
 
 
 def start_node(run: RunDir, node_id: int, join: bool = False, *, address: tuple[str, int] | None = None,

@@ -25,10 +25,14 @@ Nothing leaves the run: the agents' namespaces have no default route (only
 the connected /24) and forward nothing, the hub has no address at all, and
 forwarding is switched off on the supervisor's interface.
 
-Faults are facts of the network, not promises of the nodes:
-- `isolate N`: node N's bridge port is taken down (its interface loses
-  carrier; its TCP connections hang, as a pulled cable makes them);
-- `partition A,B C,D,E`: the groups' ports are moved onto separate bridges
+Faults are facts of the network, not promises of the nodes.  The
+supervisor keeps who hears whom (cluster/reach.py) and `Network.apply` puts
+every port where that says, whatever it held before (a partition replaces
+the one before it), then reads the ports back from the kernel:
+- a group of one (`isolate N`, `partition N`): node N's bridge port is taken
+  down (its interface loses carrier; its TCP connections hang, as a pulled
+  cable makes them);
+- larger groups (`partition A,B C,D,E`): their ports on separate bridges
   (<p>b0 keeps the largest group and the supervisor's port; the others get
   <p>b1, <p>b2, ...), so each group hears itself only -- and the supervisor
   sees only the group on <p>b0;
@@ -157,8 +161,7 @@ class Network:
     subnet: ipaddress.IPv4Network
     port: int
     nodes: list[int] = field(default_factory=list)  # ids whose namespace and link exist
-    isolated: set[int] = field(default_factory=set)
-    groups: list[list[int]] = field(default_factory=list)  # the partition in force, if any
+    groups: list[list[int]] = field(default_factory=list)  # who hears whom, as the links were last put
     bridges: int = 1
     created: bool = False
 
@@ -208,8 +211,7 @@ class Network:
 
     def save(self, run_path: Path) -> None:
         state = {"prefix": self.prefix, "subnet": str(self.subnet), "port": self.port, "nodes": self.nodes,
-                 "isolated": sorted(self.isolated), "groups": self.groups, "bridges": self.bridges,
-                 "created": self.created}
+                 "groups": self.groups, "bridges": self.bridges, "created": self.created}
         tmp = Path(run_path) / f".{STATE_FILE}.tmp"
         tmp.write_text(json.dumps(state, indent=1))
         os.replace(tmp, Path(run_path) / STATE_FILE)
@@ -225,8 +227,8 @@ class Network:
         if not PREFIX_RE.match(str(state.get("prefix"))):
             raise NetnsError(f"{run_path / STATE_FILE}: not a rafting network (prefix {state.get('prefix')!r})")
         return cls(prefix=state["prefix"], subnet=ipaddress.ip_network(state["subnet"]), port=state["port"],
-                   nodes=list(state.get("nodes", [])), isolated=set(state.get("isolated", [])),
-                   groups=state.get("groups", []), bridges=state.get("bridges", 1),
+                   nodes=list(state.get("nodes", [])), groups=state.get("groups", []),
+                   bridges=state.get("bridges", 1),
                    created=state.get("created", False))
 
     # --- making and unmaking ------------------------------------------------------------
@@ -283,34 +285,56 @@ class Network:
 
     # --- faults ---------------------------------------------------------------------------
 
-    def isolate(self, node: int) -> str:
-        self._known(node)
-        _ip("-n", self.hub, "link", "set", self.port_link(node), "down")
-        self.isolated.add(node)
-        return f"network: link {self.port_link(node)} down, node {node} ({self.host(node)}) cut off"
-
-    def partition(self, groups: list[list[int]]) -> str:
-        """Each group on a bridge of its own; the largest stays with the supervisor."""
-        for g in groups:
-            for node in g:
+    def apply(self, groups: list[list[int]]) -> tuple[str, dict[int, str]]:
+        """Put every link where `groups` says (each node of the run in exactly
+        one group; cluster/reach.py), whatever it held before: the largest
+        group with the supervisor on <p>b0, each other group of two or more
+        on a bridge of its own, a group of one cut off by its port taken down
+        (a pulled cable).  Returns what was done, and the nodes whose port the
+        kernel does not show where it should be afterwards, with why."""
+        for group in groups:
+            for node in group:
                 self._known(node)
-        order = sorted(groups, key=lambda g: (-len(g), sorted(g)))
-        while self.bridges < len(order):
+        order = sorted((sorted(g) for g in groups if g), key=lambda g: (-len(g), g))
+        want: dict[int, tuple[str, bool]] = {}
+        spare = 0
+        for k, group in enumerate(order):
+            if k > 0 and len(group) > 1:
+                spare += 1
+            for node in group:
+                want[node] = (self.bridge(spare if k > 0 and len(group) > 1 else 0), k == 0 or len(group) > 1)
+        while self.bridges <= spare:
             self._add_bridge(self.bridges)
             self.bridges += 1
-        for k, group in enumerate(order):
-            for node in group:
-                _ip("-n", self.hub, "link", "set", self.port_link(node), "master", self.bridge(k))
-        self.groups = [sorted(g) for g in order]
-        return "network: " + " | ".join(f"{','.join(map(str, g))} on {self.bridge(k)}"
-                                        for k, g in enumerate(self.groups))
+        problems: dict[int, str] = {}
+        for node, (bridge, up) in sorted(want.items()):
+            try:
+                _ip("-n", self.hub, "link", "set", self.port_link(node), "master", bridge, "up" if up else "down")
+            except NetnsError as exc:
+                problems[node] = str(exc)
+        held = self._ports()
+        for node, (bridge, up) in sorted(want.items()):
+            port = self.port_link(node)
+            if node not in problems and held.get(port) != (bridge, up):
+                master, is_up = held.get(port, (None, False))
+                problems[node] = (f"the kernel shows its port {port} {'up' if is_up else 'down'} on {master}, "
+                                  f"not {'up' if up else 'down'} on {bridge}")
+        self.groups = order
+        if len(order) <= 1:
+            return f"network: every port up on {self.bridge(0)}", problems
+        cut = [f"link {self.port_link(g[0])} down, node {g[0]} ({self.host(g[0])}) cut off"
+               for g in order[1:] if len(g) == 1]
+        apart = [f"{','.join(map(str, g))} on {want[g[0]][0]}" for g in order if len(g) > 1 or g is order[0]]
+        return "network: " + "; ".join(cut + apart), problems
 
-    def heal(self) -> str:
-        for node in self.nodes:
-            _ip("-n", self.hub, "link", "set", self.port_link(node), "master", self.bridge(0), "up")
-        self.isolated.clear()
-        self.groups = []
-        return f"network: every port up on {self.bridge(0)}"
+    def _ports(self) -> dict[str, tuple[str | None, bool]]:
+        """Each port of the hub as the kernel shows it: (its bridge, up)."""
+        proc = _ip("-j", "-n", self.hub, "link", "show", check=False)
+        try:
+            links = json.loads(proc.stdout or "[]")
+        except ValueError:
+            return {}
+        return {link["ifname"]: (link.get("master"), "UP" in link.get("flags", [])) for link in links}
 
     def _known(self, node: int) -> None:
         if node not in self.nodes:

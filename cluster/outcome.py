@@ -4,10 +4,11 @@ The supervisor carries out a verb from another shell at once (`perform`) and
 then, before it answers, waits -- within a bound -- for the outcome to be
 visible: a killed process gone, a paused one stopped, a restarted node
 answering, the leadership with the node it was handed to, a joined node a
-member, a node that left out of a committed configuration and stopped.  The
-answer says which; a verb exits 0 only when it happened (`{"error": reason}`
-otherwise).  A scenario's schedule does not wait: it reads its outcome off
-the run afterwards.
+member, a node that left out of a committed configuration and stopped, a
+partition, isolation or heal held by every node that runs (and a resumed
+node holding the one in force).  The answer says which; a verb exits 0 only
+when it happened (`{"error": reason}` otherwise).  A scenario's schedule
+does not wait: it reads its outcome off the run afterwards.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ import time
 from cluster import process
 from cluster.actions import Action, ActionError
 from cluster.membership import LEAVE_COMMIT_S, STOP_S
+from cluster.reach import not_applied
 from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
-            "leave": LEAVE_COMMIT_S + STOP_S + 2.0}
+            "leave": LEAVE_COMMIT_S + STOP_S + 2.0, "partition": 5.0, "isolate": 5.0, "heal": 5.0}
 """How long each verb waits for its outcome before it reports failure (a
 leave's own bounds fit in its: it must not stop a node after saying it failed)."""
 
@@ -54,7 +56,18 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
     if action.do == "kill" and action.signal == "CONT" or action.do == "resume":
         if not await until(lambda: process.state(pid) != process.STOPPED):
             raise ActionError(f"node {node_id} (pid {pid}) is still stopped {bound:g} s after SIGCONT")
-        return reply | {"done": f"resumed {node_id} (pid {pid}, SIGCONT): it runs"}
+        done = f"resumed {node_id} (pid {pid}, SIGCONT): it runs"
+        if not await until(lambda: node_id not in sup.reach_owed()):  # what changed while it was stopped
+            raise ActionError(f"{done}, but it does not hold the fault state in force ({sup.reach_held(node_id)}) "
+                              f"{bound:g} s later: {sup.reach_owed().get(node_id)}; the supervisor keeps trying")
+        return reply | {"done": f"{done}, {sup.reach_held(node_id)}"}
+    if action.do in ("partition", "isolate", "heal"):
+        # Every node that runs answers, but a paused one cannot: named at once, given the state when it resumes.
+        await until(lambda: all(sup.nodes[n].paused for n in sup.reach_owed()))
+        owed = sup.reach_owed()
+        if owed:
+            raise ActionError(f"{reply['done']}, but {not_applied(owed)}")
+        return reply
     if action.do == "kill":
         if not await until(lambda: not node.running):
             raise ActionError(f"node {node_id} (pid {pid}) still runs {bound:g} s after SIG{action.signal}")
@@ -66,7 +79,7 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
             st = await _ask(sup, node_id)  # its own connection: the poller has one too
             if st is not None:
                 return reply | {"done": f"restarted {node_id} (pid {pid}): it answers, "
-                                        f"{st.get('role')} in term {st.get('term')}"}
+                                        f"{st.get('role')} in term {st.get('term')}, {sup.reach_held(node_id)}"}
             await asyncio.sleep(0.1)
         why = "it exited" if not node.running else "it does not answer"
         raise ActionError(f"node {node_id} (pid {pid}) was started but {why} after {bound:g} s; "

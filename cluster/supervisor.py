@@ -38,9 +38,10 @@ import time
 from cluster import netns, outcome
 from cluster.actions import Action, ActionError
 from cluster.faults import Faults
-from cluster.launch import LaunchError, check_ports, start_node
+from cluster.launch import LaunchError, block_option, check_ports, start_node
 from cluster.membership import Membership
 from cluster.process import send_signal
+from cluster.reach import Reach
 from cluster.rundir import RunDir
 from cluster.voters import VoterKeeper
 from cluster.watch import TICK_S, NodeProc, Watch
@@ -92,6 +93,8 @@ class Supervisor(Watch, Faults, Membership):
         self._voters = set(range(settings.cluster.voting_set()))  # whom to ask while no leader is known
         self._blocked_by: tuple[int, ...] = ()  # voters whose abstention blocks elections (cluster/watch.py)
         self.network: netns.Network | None = None  # --netns: every node on a "host" of its own
+        self.reach = Reach()  # who hears whom: partition, isolate and heal replace it (cluster/reach.py)
+        self._reach_epoch = 0
         self._reaper = None
 
     # --- life ------------------------------------------------------------------------
@@ -151,6 +154,7 @@ class Supervisor(Watch, Faults, Membership):
                 poller.result()  # it failed: say why, and stop
                 raise RuntimeError("the poller stopped")
             self._notice_exits()
+            self._keep_reach()
             if self._fresh:  # the leader's status is new: the voting set may need a change
                 self._fresh = False
                 self.keeper.step(self)
@@ -206,15 +210,20 @@ class Supervisor(Watch, Faults, Membership):
         if node.running:
             raise ActionError(f"node {node_id} is already running (pid {node.proc.pid})")
         if self.network is not None:  # a "host" of its own; one not in the cluster file is given its address
-            self.network.add_node(node_id)
-            self.network.save(self.run_dir.path)
+            try:
+                self._place_in_network(node_id)  # (where the partition in force puts it)
+            finally:
+                self.network.save(self.run_dir.path)
             outsider = join or node_id >= self.settings.cluster.agents  # (--join decides an empty log only)
             node.proc = start_node(self.run_dir, node_id, join=outsider, address=self.network.address(node_id),
                                    prefix=self.network.exec_prefix(node_id), own_address=outsider)
         else:
             check_ports(self.settings.cluster.host, [self.settings.cluster.base_port + node_id])
+            # Inside a partition it drops the other side's traffic from its first message.
+            node.blocked = self.reach.blocked(node_id, set(self.nodes) | {node_id})
+            node.reaching = None  # a request still in flight was for the process before
             node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id),
-                                   zygote=self._zygote())
+                                   zygote=self._zygote(), extra=block_option(node.blocked))
         node.status, node.stopped, node.paused, node.signalled = {}, False, False, False
         self.nodes[node_id] = node
         self._wake_on_exit(node)

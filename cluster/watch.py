@@ -78,6 +78,12 @@ class NodeProc:
     member_since: int = 0  # the log index of the configuration that made it a member (1: a founder), 0: unknown
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
     asked_at: float = 0.0  # when it was sent
+    # The fault state on loopback (cluster/faults.py): the peers whose traffic this process
+    # drops, as its last answer said (None: unknown), and the request telling it, if in flight.
+    blocked: frozenset[int] | None = frozenset()
+    reaching: asyncio.Task | None = None
+    reach_error: str = ""  # why it did not take the last one
+    reach_retry_at: float = 0.0
 
     @property
     def running(self) -> bool:

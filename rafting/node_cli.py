@@ -123,6 +123,13 @@ def _address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _ids(text: str) -> list[int]:
+    try:
+        return sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"node ids separated by commas, got {text!r}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     summary, _, rest = __doc__.partition("\n\n")  # the summary once, the rest after the options
     parser = argparse.ArgumentParser(prog="rafting-node", description=summary.replace("`", ""),
@@ -143,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                              f"start, as `rafting-cluster forget-lost-tail` does for a running node; the risk: {RISK}")
     parser.add_argument("--config", type=Path, help="a cluster.toml to take settings from")
     parser.add_argument("--exit-with-parent", type=int, metavar="PID", help="stop when process PID is no longer the parent")
+    parser.add_argument("--block", type=_ids, default=[], metavar="ID,...",
+                        help="drop the traffic of these peers from the start (the partition in force, "
+                             "given by the supervisor to a node it starts inside one)")
     parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
     add_options(parser, "rafting-node")  # every setting, from rafting/settings.py
     return parser
@@ -169,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     token = read_token(args)
     describe(data_dir, args.id, settings, peers)
     agent = Agent(args.id, settings, data_dir, token, peers=peers, join=args.join,
-                  parent_pid=args.exit_with_parent, forget_lost_tail=args.forget_lost_tail)
+                  parent_pid=args.exit_with_parent, forget_lost_tail=args.forget_lost_tail,
+                  blocked=args.block)
     try:
         import uvloop
         runner = uvloop.run

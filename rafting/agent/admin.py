@@ -40,6 +40,7 @@ class AdminHandlers:
         self._schedule = schedule  # process the core's Ready at the end of this turn of the loop
         self._stop = stop
         self._flush = flush  # process the core's Ready now; False if that failed (the node then stops)
+        self._partition_epoch = 0  # the newest partition or heal applied, as its sender numbered it
 
     def handle(self, request: Request) -> Request | Awaitable[Request]:
         """The answer to `request`, or an awaitable of it for one that waits
@@ -59,7 +60,7 @@ class AdminHandlers:
         return result
 
     def op_status(self, request: Request) -> Request:
-        return self._telemetry.status()
+        return self._telemetry.status() | {"blocked": sorted(self._net.blocked)}
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")
@@ -100,15 +101,34 @@ class AdminHandlers:
         return {"index": self._raft.propose(formation_command([int(a) for a in request["agents"]]))}
 
     def op_partition(self, request: Request) -> Request:
-        peers = [int(p) for p in request.get("peers", [])]
-        self._net.block(peers)
-        self._telemetry.event("partition", f"dropping traffic with {sorted(peers)}")
-        return {"ok": True}
+        """Drop the traffic of exactly `peers`: a partition replaces the one
+        before it (the supervisor sends each node its whole set, cluster/reach.py)."""
+        peers = sorted({int(p) for p in request.get("peers", [])})
+        if self._newest(request):
+            self._net.set_blocked(peers)
+            self._telemetry.event("partition", f"dropping traffic with {peers}")
+        return self._blocked()
 
     def op_heal(self, request: Request) -> Request:
-        self._net.heal()
-        self._telemetry.event("heal")
-        return {"ok": True}
+        if self._newest(request):
+            self._net.heal()
+            self._telemetry.event("heal")
+        return self._blocked()
+
+    def _newest(self, request: Request) -> bool:
+        """A numbered partition or heal older than one applied is not applied:
+        a request that waited out a pause (SIGSTOP) in the socket must not
+        undo the one sent after it on another connection."""
+        epoch = request.get("epoch")
+        if epoch is None:
+            return True
+        if int(epoch) < self._partition_epoch:
+            return False
+        self._partition_epoch = int(epoch)
+        return True
+
+    def _blocked(self) -> Request:
+        return {"ok": True, "blocked": sorted(self._net.blocked), "epoch": self._partition_epoch}
 
     def op_forget_lost_tail(self, request: Request) -> Request:
         return self.forget_lost_tail("an admin request: rafting-cluster forget-lost-tail")

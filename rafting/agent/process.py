@@ -23,8 +23,9 @@ import asyncio
 import logging
 import os
 import signal
+import sys
 import time
-from collections.abc import Coroutine
+from collections.abc import Coroutine, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,8 @@ __all__ = ["EXIT_INTERNAL_ERROR", "EXIT_NET", "EXIT_STORAGE", "EXIT_STORAGE_FAIL
 class Agent:
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
                  peers: dict[int, Address] | None = None, join: bool = False,
-                 parent_pid: int | None = None, forget_lost_tail: bool = False) -> None:
+                 parent_pid: int | None = None, forget_lost_tail: bool = False,
+                 blocked: Iterable[int] = ()) -> None:
         self.id = node_id
         self.settings = settings
         self.dir = Path(data_dir)
@@ -55,6 +57,7 @@ class Agent:
         self._join = join
         self._parent_pid = parent_pid
         self._forget_lost_tail = forget_lost_tail  # rafting-node --forget-lost-tail: once, at this start
+        self._blocked = sorted(blocked)  # the partition in force when the supervisor started us
         self._stopping = asyncio.Event()
         self._started = time.monotonic()
         self.exit_code = 0
@@ -67,6 +70,7 @@ class Agent:
         except (StorageError, RecordError) as exc:
             log.error("cannot open storage (%s): %s", failure_reason(exc), exc)
             return EXIT_STORAGE
+        node.net.block(self._blocked)  # before the first message in or out
         try:
             await node.net.start()
         except NetError as exc:
@@ -81,6 +85,8 @@ class Agent:
                  raft.term, raft.log.last_index, sorted(raft.config.voters))
         node.telemetry.event("start", f"pid {os.getpid()}")
         node.telemetry.save_status()  # so that a full disk later leaves room to say why it stopped
+        if self._blocked:
+            node.telemetry.event("partition", f"dropping traffic with {self._blocked} (the partition in force)")
         if raft.lost_tail_term:
             node.telemetry.abstaining()
             if self._forget_lost_tail:

@@ -22,7 +22,8 @@ messages first, the fullest first.
 Chaos.  `block(peers)` silently drops all traffic to and from those peers
 while keeping the connections open, as a network partition does (a
 partition closes nothing, so it does not call `on_peer_down`); `heal()`
-ends it.
+ends it.  `set_blocked(peers)` makes the blocked set exactly `peers`: a new
+partition replaces the one before it (cluster/reach.py).
 
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one
@@ -214,6 +215,13 @@ class Transport:
             link = self._links.get(pid)
             if link is not None:
                 link.discard_queue()  # what was "in flight" is lost in the partition
+
+    def set_blocked(self, peer_ids: Iterable[int]) -> None:
+        """Drop all traffic to and from exactly `peer_ids`: those blocked
+        before and not named are heard again."""
+        wanted = set(peer_ids)
+        self.block(wanted - self._blocked)
+        self._blocked.intersection_update(wanted)  # in place: each receiver holds this set
 
     def heal(self, peer_ids: Iterable[int] | None = None) -> None:
         """End the block of `peer_ids`, or of every peer."""

@@ -277,6 +277,22 @@ def test_block_drops_both_directions_until_heal():
     run(go())
 
 
+def test_a_new_block_set_replaces_the_old_one():
+    async def go():
+        a, b, c = await transport(1), await transport(2), await transport(3)
+        link(a, b, c)
+        a.block([2])
+        a.set_blocked([3])  # a new partition, not one more peer cut off
+        assert a.blocked == {3}
+        await send_until(a, 2, b._on_message, b"a->b heard again")
+        await send_until(b, 1, a._on_message, b"b->a heard again")
+        assert not a.send(3, b"a->c blocked")
+        a.set_blocked([])
+        await send_until(a, 3, c._on_message, b"a->c healed")
+        await close_all(a, b, c)
+    run(go())
+
+
 def test_membership_changes():
     async def go():
         a, b, c = await transport(1), await transport(2), await transport(3)

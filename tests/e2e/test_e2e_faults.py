@@ -1,0 +1,58 @@
+"""Fault verbs that tell the truth (issue 17 items 1 and 2), in both modes:
+loopback always, `--netns` as root.
+
+- A partition replaces the whole fault state: what `partition`, `isolate`
+  and `heal` print is who hears whom, shown by who elects and who commits
+  (tests/e2e/hearing.py).
+- They wait for every node's answer and fail naming a node that did not
+  apply them; the supervisor keeps the state and gives it to a node that
+  restarts or resumes.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cluster.testbed.namespaces import UNAVAILABLE
+from cluster.testbed.processes import wait_for
+from tests.e2e.hearing import Running, hears_exactly, printed_groups
+
+needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
+MODES = ["loopback", pytest.param("netns", marks=needs_netns)]
+
+
+# --- item 1: a partition replaces, in both modes -------------------------------------------------
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("mode", MODES)
+def test_a_partition_replaces_the_fault_state_instead_of_adding_to_it(tmp_path, mode):
+    with Running(mode, tmp_path, 3) as c:
+        wait_for(c.leader, "a leader", timeout=30)
+        isolated = c.cli("isolate", 2).stdout
+        hears_exactly(c, [[2], [0, 1]])
+        cut = c.cli("partition", 0).stdout
+        # {1, 2} is the majority now: node 2's isolation ended with the new partition.
+        hears_exactly(c, [[0], [1, 2]])
+        assert printed_groups(isolated) == [[2], [0, 1]], isolated
+        assert printed_groups(cut) == [[0], [1, 2]], cut
+
+
+# --- item 2: every node's answer; the state kept and given again ---------------------------------
+
+
+@pytest.mark.timeout(240)
+def test_heal_while_a_node_is_paused_fails_naming_it_and_its_resume_heals_it(tmp_path):
+    with Running("loopback", tmp_path, 3) as c:
+        wait_for(c.leader, "a leader", timeout=30)
+        c.cli("isolate", 0)
+        c.cli("kill", 0)
+        c.cli("restart", 0)  # restarted inside the cut, it is cut off from its first moment
+        hears_exactly(c, [[0], [1, 2]])
+        c.cli("pause", 0)
+        healed = c.cli("heal", check=False)
+        assert healed.returncode == 1, healed
+        assert "node 0" in healed.stderr and "paused" in healed.stderr, healed.stderr
+        resumed = c.cli("resume", 0).stdout
+        assert "healed" in resumed, resumed
+        hears_exactly(c, [[0, 1, 2]])
