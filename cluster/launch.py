@@ -3,7 +3,9 @@
 A node is started as `python -m rafting.node_cli` with the run's
 cluster.toml and token, its own data directory, and `--exit-with-parent`
 naming the process that started it -- so if that process dies, even by
-SIGKILL, its nodes notice within a quarter second and stop: no orphans.
+SIGKILL, its nodes notice within a quarter second and stop, and on Linux
+the kernel kills them at once, a stopped one too (the parent-death signal,
+rafting/agent/process.py): no orphans.
 Each node runs in a session of its own, so a Ctrl-C in the supervisor's
 terminal reaches the supervisor alone, which then stops the nodes in order.
 """

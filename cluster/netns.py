@@ -41,9 +41,10 @@ the one before it), then reads the ports back from the kernel:
 Life.  `up` writes the plan (prefix, subnet, addresses) to `netns.json` in
 the run directory; the supervisor creates the namespaces and links before it
 starts the nodes and deletes them when it stops.  A reaper process
-(`python -m cluster.netns reap`) outlives a SIGKILLed supervisor: it waits
-for the nodes to exit (they follow their parent within a quarter second),
-then deletes what the run made.  `down` deletes whatever is still left.
+(`python -m cluster.netns reap`) outlives a SIGKILLed supervisor: it stops
+whatever is left of the nodes (they follow their parent on their own; a
+stopped one is resumed and stopped), then deletes what the run made.
+`down` deletes whatever is still left.
 Deleting a link removes both ends of the veth pair; deleting a namespace
 removes what remains in it.
 """
@@ -386,11 +387,16 @@ def cleanup(run_path: Path, node_pids=()) -> list[str]:
 
 
 def _reap(run_path: Path, supervisor_pid: int) -> int:
+    from cluster.pids import stop_strays
     from cluster.rundir import RunDir, alive
 
     while alive(supervisor_pid):
         time.sleep(0.25)
     run = RunDir(run_path)
+    # The nodes follow their supervisor on their own (the parent-death signal,
+    # the parent watch); one that did not -- stopped where no kernel help
+    # reached it, say -- is resumed and stopped here, before its namespace goes.
+    stop_strays(run)
     problems = cleanup(run_path, [run.pid(n) for n in run.node_ids()])
     for line in problems:
         print(line, file=sys.stderr)

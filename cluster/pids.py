@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import time
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -116,3 +118,21 @@ def signal_if_ours(pid: int | None, sig: int, run_path: Path, what: str) -> bool
     except ProcessLookupError:
         return False
     return True
+
+
+def stop_strays(run, grace: float = 5.0) -> list[tuple[int, int]]:
+    """Stop what is left of `run`'s nodes (a RunDir) by their pid files, ours
+    only: SIGCONT first (a stopped node acts on no other signal) and SIGTERM,
+    SIGKILL for any still there after `grace` s.  Returns the (node, pid) of
+    those that were running."""
+    left = [(n, pid) for n in run.node_ids() if (pid := run.node_pid(n)) is not None]
+    for node_id, pid in left:
+        signal_if_ours(pid, signal.SIGCONT, run.path, f"node {node_id}")
+        signal_if_ours(pid, signal.SIGTERM, run.path, f"node {node_id}")
+    deadline = time.monotonic() + grace
+    while any(run.node_pid(n) == pid for n, pid in left) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for node_id, pid in left:
+        if run.node_pid(node_id) == pid:
+            signal_if_ours(pid, signal.SIGKILL, run.path, f"node {node_id}")
+    return left

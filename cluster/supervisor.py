@@ -16,7 +16,9 @@ caught up, and only then puts it into the formation.
 
 The nodes die with the supervisor: each watches that the supervisor is still
 its parent (`--exit-with-parent`) and stops within a quarter second when it
-is not, so a SIGKILLed supervisor leaves no orphans behind.
+is not, and on Linux the kernel kills it when its parent goes (even a node
+paused by SIGSTOP, which watches nothing), so a SIGKILLed supervisor leaves
+no orphans behind.
 
 The Supervisor lives in four rooms: this one (its life, the processes it
 starts, the schedule, the control socket), cluster/watch.py (polling the

@@ -13,7 +13,10 @@ session, log file and data directory, killed and restarted by pid as before.
 Orphan protection is kept as a chain: the zygote stops as soon as the
 supervisor is no longer its parent (or closes the pipe), and each node is
 started with `--exit-with-parent <zygote pid>`, so it stops within a quarter
-second of the zygote.  The zygote reaps its children and reports each exit
+second of the zygote.  On Linux the kernel's parent-death signal backs both
+links (rafting/agent/process.py's `die_with_parent`): a SIGKILLed
+supervisor takes the zygote with it, and the zygote its nodes, even a
+stopped one.  The zygote reaps its children and reports each exit
 status (negative: killed by that signal), which `ForkedProc.poll()` returns
 like `subprocess.Popen.poll()`.
 
@@ -50,6 +53,9 @@ log = logging.getLogger(__name__)
 
 def serve(parent: int) -> int:
     import rafting.node_cli  # noqa: F401  -- the imports every node needs, done once
+    from rafting.agent.process import die_with_parent
+
+    die_with_parent()
 
     gc.collect()
     gc.freeze()  # keep the imported objects out of the children's collections (fewer copied pages)

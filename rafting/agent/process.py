@@ -15,11 +15,21 @@ device"; rafting/agent/telemetry.py).
 
 No background task may die silently while the process lives on: the end
 of any of them, unless we are stopping, stops the node.
+
+Dying with the parent.  A node started with a parent to follow (the
+supervisor, or the zygote that forked it) watches that it is still that
+process's child and stops cleanly when it is not.  A watch cannot run while
+the node is stopped (SIGSTOP), so on Linux the kernel is asked as well
+(`die_with_parent`): SIGKILL when the parent goes, the one signal a stopped
+process acts on (a SIGTERM would wait for a SIGCONT no one sends).  That is
+a crash, which Raft is built for: what was acknowledged is on disk, the CSV
+rows are written a line at a time.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import logging
 import os
 import signal
@@ -41,7 +51,28 @@ log = logging.getLogger(__name__)
 
 EXIT_STORAGE = 2
 EXIT_NET = 3
-__all__ = ["EXIT_INTERNAL_ERROR", "EXIT_NET", "EXIT_STORAGE", "EXIT_STORAGE_FAILED", "Agent"]
+__all__ = ["EXIT_INTERNAL_ERROR", "EXIT_NET", "EXIT_STORAGE", "EXIT_STORAGE_FAILED", "Agent", "die_with_parent"]
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(sig: int = signal.SIGKILL) -> bool:
+    """Have the kernel send `sig` to this process when its parent ends
+    (Linux; False elsewhere or if refused).  The kernel means the parent
+    *thread*: whoever starts us must do it from a thread that lives as long
+    as it does (the supervisor and the zygote start nodes from their main
+    thread).  A parent already gone is not signalled: the caller still
+    checks os.getppid()."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0:
+            return True
+        log.warning("prctl(PR_SET_PDEATHSIG) refused: %s", os.strerror(ctypes.get_errno()))
+    except (OSError, AttributeError) as exc:
+        log.warning("no prctl(PR_SET_PDEATHSIG) here: %s", exc)
+    return False
 
 
 class Agent:
@@ -64,6 +95,8 @@ class Agent:
         self.stop_reason = ""  # why a failure stops the node ("disk full: No space left on device")
 
     async def run(self) -> int:
+        if self._parent_pid:
+            die_with_parent()  # before anything else: a stopped node has no watch
         try:
             node = AgentNode.open(self.id, self.settings, self.dir, self.token, self._peers, self._join,
                                   self._started, self.stop, owns_process=True)

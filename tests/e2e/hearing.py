@@ -15,10 +15,13 @@ it hears).
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import time
 from pathlib import Path
 
-from cluster.rundir import RunDir
+from cluster.rundir import RunDir, alive
 from cluster.testbed.namespaces import NetnsCluster
 from cluster.testbed.processes import cli, wait_for
 from rafting.net import admin_request_sync
@@ -118,3 +121,13 @@ def hears_exactly(c: Running, groups: list[list[int]], away=(), timeout: float =
     assert now == frozen and all(v < mark for v in now.values()), \
         f"cut off from {big}, yet {others} committed: {frozen} -> {now} (majority past {mark + AHEAD})"
     return lead
+
+
+def kill_supervisor_and_wait(c: Running, timeout: float) -> list[int]:
+    """SIGKILL the supervisor; the node pids still alive after `timeout`."""
+    pids = c.pids()
+    os.kill(c.supervisor_pid(), signal.SIGKILL)
+    deadline = time.monotonic() + timeout
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [p for p in pids if alive(p)]

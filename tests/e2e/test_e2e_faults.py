@@ -1,4 +1,4 @@
-"""Fault verbs that tell the truth (issue 17 items 1 and 2), in both modes:
+"""Fault verbs that tell the truth (issue 17 items 1, 2 and 5), in both modes:
 loopback always, `--netns` as root.
 
 - A partition replaces the whole fault state: what `partition`, `isolate`
@@ -7,15 +7,22 @@ loopback always, `--netns` as root.
 - They wait for every node's answer and fail naming a node that did not
   apply them; the supervisor keeps the state and gives it to a node that
   restarts or resumes.
+- A paused node dies with a SIGKILLed supervisor (the kernel's parent-death
+  signal), and the netns reaper stops a paused node too.
 """
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+
 import pytest
 
+from cluster import netns
 from cluster.testbed.namespaces import UNAVAILABLE
 from cluster.testbed.processes import wait_for
-from tests.e2e.hearing import Running, hears_exactly, printed_groups
+from tests.e2e.hearing import Running, hears_exactly, kill_supervisor_and_wait, printed_groups
 
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 MODES = ["loopback", pytest.param("netns", marks=needs_netns)]
@@ -56,3 +63,35 @@ def test_heal_while_a_node_is_paused_fails_naming_it_and_its_resume_heals_it(tmp
         resumed = c.cli("resume", 0).stdout
         assert "healed" in resumed, resumed
         hears_exactly(c, [[0, 1, 2]])
+
+
+# --- item 5: a paused node outlives no supervisor ---------------------------------------------------
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("mode", MODES)
+def test_a_paused_node_dies_with_its_sigkilled_supervisor(tmp_path, mode):
+    with Running(mode, tmp_path, 3) as c:
+        wait_for(c.leader, "a leader", timeout=30)
+        c.cli("pause", 1)
+        left = kill_supervisor_and_wait(c, timeout=5.0)
+        assert not left, f"nodes outlived their SIGKILLed supervisor: pids {left}"
+        if mode == "netns":
+            prefix = netns.Network.load(c.path).prefix if (c.path / netns.STATE_FILE).exists() else None
+            wait_for(lambda: prefix is None or not netns.leftovers(prefix), "the reaper to remove the network",
+                     timeout=20)
+
+
+@pytest.mark.timeout(120)
+def test_the_netns_reaper_resumes_and_stops_a_paused_node_of_its_run(cluster):
+    c = cluster(1)
+    c.start()
+    c.wait_leader(timeout=30)
+    c.kill(0, signal.SIGSTOP)
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a supervisor pid that is no longer there
+    reaper = subprocess.run([sys.executable, "-m", "cluster.netns", "reap", str(c.run.path), str(gone.pid)],
+                            capture_output=True, text=True, timeout=60)
+    assert reaper.returncode == 0, reaper.stderr
+    code = c.wait_exit(0, timeout=5)
+    assert code is not None
