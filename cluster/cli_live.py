@@ -20,7 +20,7 @@ from cluster import cli_net
 from cluster.cli_control import CliError, Failed, _control, _no_supervisor, _node_id, _node_target
 from cluster.cli_start import _finish
 from cluster.launch import port_free
-from cluster.pids import signal_if_ours
+from cluster.pids import signal_if_ours, stop_strays
 from cluster.rundir import RunDir, alive
 from rafting.settings import Settings
 
@@ -139,33 +139,22 @@ def _simple(verb: str):
     return command
 
 
+SUPERVISOR_STOP_S = 30.0
+"""How long `down` waits for the supervisor to stop (it writes the run's report first)."""
+
+
 def cmd_down(args) -> int:
     run = RunDir.open(args.run_dir)
     sup = run.supervisor_pid()
     finished_by_supervisor = sup is not None
     if sup is not None:
-        try:
-            _control(run, {"verb": "down"}, timeout=5.0)
-        except CliError:
-            os.kill(sup, signal.SIGTERM)
-        deadline = time.monotonic() + 30  # it writes the report before it exits
-        while alive(sup) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _stop_supervisor(run, sup)
     # Whatever is left (a supervisor killed with SIGKILL, say): stop it by pid.
     # Only pids that are this run's nodes (cluster/pids.py): a stale pid file
     # may name a reused pid, and that process is not ours to stop.
-    left = [(n, pid) for n in run.node_ids() if (pid := run.node_pid(n)) is not None]
-    for node_id, pid in left:
-        signal_if_ours(pid, signal.SIGCONT, run.path, f"node {node_id}")
-        signal_if_ours(pid, signal.SIGTERM, run.path, f"node {node_id}")
-    deadline = time.monotonic() + 5
-    while any(run.node_pid(n) == pid for n, pid in left) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    for node_id, pid in left:
-        if run.node_pid(node_id) == pid:
-            signal_if_ours(pid, signal.SIGKILL, run.path, f"node {node_id}")
+    left = stop_strays(run)
     stale = [p for p in (run.control_socket, run.supervisor_pid_file) if p.exists()]
-    for path in stale:  # left by a supervisor that died without cleaning up
+    for path in stale:  # left by a supervisor that died without cleaning up (it is gone: see above)
         path.unlink(missing_ok=True)
     report_note = ""
     if not run.hand_started and (stale or not run.summary_file.exists()) and not finished_by_supervisor:
@@ -179,13 +168,28 @@ def cmd_down(args) -> int:
         return 1 if problems else 0
     busy = [p for p in (settings.cluster.base_port + n for n in run.node_ids())
             if not port_free(settings.cluster.host, p)]
-    finishing = sup is not None and alive(sup)  # past the deadline: not down yet, so not a success
     print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped" + report_note
           + (f"; removed {', '.join(p.name for p in stale)}" if stale else "")
-          + (f"; ports still busy: {busy}" if busy else "")
-          + (f"; the supervisor (pid {sup}) is still running, writing the report: "
-             f"it exits when done (`kill {sup}` to stop it)" if finishing else ""))
-    return 1 if busy or finishing else 0
+          + (f"; ports still busy: {busy}" if busy else ""))
+    return 1 if busy else 0
+
+
+def _stop_supervisor(run: RunDir, sup: int) -> None:
+    """Ask the supervisor to stop and wait for it to be gone; while it lives
+    the run is its own (its files, nodes and network): raise Failed, having
+    touched none of them -- the same in both modes."""
+    os.kill(sup, signal.SIGCONT)  # a stopped supervisor (SIGSTOP, Ctrl-Z) cannot stop, as a paused node cannot
+    try:
+        _control(run, {"verb": "down"}, timeout=5.0)
+    except CliError:
+        os.kill(sup, signal.SIGTERM)
+    deadline = time.monotonic() + SUPERVISOR_STOP_S
+    while alive(sup) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if run.supervisor_pid() == sup:
+        raise Failed(f"the supervisor of {run.path} (pid {sup}) is still running {SUPERVISOR_STOP_S:g} s after it "
+                     f"was asked to stop (writing the report?); its files, nodes and network are left to it: "
+                     f"run `down` again once it is done, or `kill {sup}` first")
 
 
 def cmd_chaos(args) -> int:

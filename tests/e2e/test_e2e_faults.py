@@ -1,4 +1,4 @@
-"""Fault verbs that tell the truth (issue 17 items 1, 2 and 5), in both modes:
+"""Fault verbs that tell the truth (issue 17 items 1, 2, 5 and 6), in both modes:
 loopback always, `--netns` as root.
 
 - A partition replaces the whole fault state: what `partition`, `isolate`
@@ -9,19 +9,25 @@ loopback always, `--netns` as root.
   restarts or resumes.
 - A paused node dies with a SIGKILLed supervisor (the kernel's parent-death
   signal), and the netns reaper stops a paused node too.
+- `down` succeeds only once the supervisor is gone, and never removes a live
+  supervisor's files.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 
 import pytest
 
-from cluster import netns
+from cluster import cli_live, netns
+from cluster.cli import main
+from cluster.rundir import RunDir, alive
 from cluster.testbed.namespaces import UNAVAILABLE
 from cluster.testbed.processes import wait_for
+from rafting.settings import ClusterSettings, Settings
 from tests.e2e.hearing import Running, hears_exactly, kill_supervisor_and_wait, printed_groups
 
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
@@ -95,3 +101,52 @@ def test_the_netns_reaper_resumes_and_stops_a_paused_node_of_its_run(cluster):
     assert reaper.returncode == 0, reaper.stderr
     code = c.wait_exit(0, timeout=5)
     assert code is not None
+
+
+# --- item 6: down tells the truth, and spares a live supervisor's files -------------------------------
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("mode", MODES)
+def test_down_of_a_sigstopped_supervisor_stops_it_and_exits_0_only_once_it_is_gone(tmp_path, mode):
+    with Running(mode, tmp_path, 3) as c:
+        wait_for(c.leader, "a leader", timeout=30)
+        sup, pids = c.supervisor_pid(), c.pids()
+        os.kill(sup, signal.SIGSTOP)
+        try:
+            done = c.cli("down", check=False)
+            assert done.returncode == 0 and not alive(sup), (done, alive(sup))
+            assert not [p for p in pids if alive(p)]
+            assert not c.run.control_socket.exists() and not c.run.supervisor_pid_file.exists()
+        finally:
+            if alive(sup):
+                os.kill(sup, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("netns_run", [False, True], ids=["loopback", "netns"])
+def test_down_never_removes_a_live_supervisors_files(tmp_path, monkeypatch, capsys, netns_run):
+    run = RunDir(tmp_path / "run")
+    run.path.mkdir()
+    run.config_file.write_text(Settings(cluster=ClusterSettings(agents=2, netns=netns_run)).to_toml())
+    run.write_token()
+    # A supervisor that will not stop (SIGTERM ignored), as cluster/pids.py knows one: it runs
+    # cluster.cli and names the run.
+    script = tmp_path / "cluster.cli.py"
+    script.write_text("import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+                      "print('ready', flush=True)\nwhile True:\n    time.sleep(1)\n")
+    sup = subprocess.Popen([sys.executable, str(script), str(run.path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert sup.stdout.readline() == "ready\n"
+        run.supervisor_pid_file.write_text(f"{sup.pid}\n")
+        run.control_socket.write_text("")  # it does not answer on it
+        assert run.supervisor_pid() == sup.pid
+        monkeypatch.setattr(cli_live, "SUPERVISOR_STOP_S", 1.0)
+        code = main(["down", "--run-dir", str(run.path)])
+        out = capsys.readouterr()
+        assert code == 1, out
+        assert f"pid {sup.pid}" in out.out + out.err and "still running" in out.out + out.err, out
+        assert run.control_socket.exists() and run.supervisor_pid_file.exists()
+        assert sup.poll() is None
+    finally:
+        sup.kill()
+        sup.wait(5)
