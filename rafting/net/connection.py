@@ -8,7 +8,9 @@ unauthenticated stranger can never make a node buffer more than ~1 KiB.
 
 `dial()` is the one way out of a node: TCP connect with a timeout,
 TCP_NODELAY (Raft's messages are small and latency-bound, Nagle would add
-up to 40 ms per round trip), and the client side of the handshake.  Both the
+up to 40 ms per round trip), TCP_USER_TIMEOUT (a connection stalled by a
+partition is closed rather than left to TCP's doubling retransmission delay:
+rafting/net/settings.py), and the client side of the handshake.  Both the
 transport's peer links and the admin client use it.
 """
 
@@ -43,6 +45,19 @@ def set_nodelay(writer: asyncio.StreamWriter) -> None:
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     except (OSError, AttributeError):  # not TCP, or a loop's socket stand-in without it
+        pass
+
+
+def set_stall_timeout(writer: asyncio.StreamWriter, seconds: float) -> None:
+    """Close the connection when sent data stays unacknowledged `seconds`
+    (Linux TCP_USER_TIMEOUT; nothing where the option does not exist)."""
+    sock = writer.get_extra_info("socket")
+    option = getattr(socket, "TCP_USER_TIMEOUT", None)
+    if sock is None or option is None or seconds <= 0:
+        return
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, option, int(seconds * 1000))
+    except (OSError, AttributeError):
         pass
 
 
@@ -134,6 +149,7 @@ async def dial(addr: Address, *, cluster_id: str, token: str | bytes, role: str,
     conn = Connection(reader, writer, config)
     try:
         set_nodelay(writer)
+        set_stall_timeout(writer, config.stall_timeout)
         async with asyncio.timeout(config.handshake_timeout):
             server = await client_handshake(conn, cluster_id=cluster_id, token=token, role=role,
                                             node_id=node_id, expect_node=expect_node)

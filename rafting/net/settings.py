@@ -5,6 +5,16 @@
 `unit` (metadata) its unit, so nothing repeats them (rafting/settings.py).
 Durations are in seconds, as asyncio takes them.
 
+A partition is the other way a peer goes away: its kernel closes nothing,
+and what we sent it is retransmitted with a delay that doubles each time (to
+two minutes), so a connection that outlived a long cut would stay silent
+for seconds after the heal.  `stall_timeout` closes such a connection
+instead; the link then dials anew, each attempt bounded by
+`connect_timeout`, and reaches the peer within about the larger of the two
+(plus `backoff_max`) once the network is back.  A peer that is merely slow
+is not closed: its kernel acknowledges for it, until its receive buffer is
+full.
+
 The reconnect backoff is what bounds how soon a restarted peer is reachable
 again: the first attempt after losing a long-lived connection is immediate,
 then the delay doubles from `backoff_min` up to `backoff_max`, so a peer that
@@ -41,6 +51,11 @@ class NetSettings:
     """Written per syscall batch, at most (plus one message)."""
     connect_timeout: float = field(default=1.0, metadata=S)
     """TCP connect timeout."""
+    stall_timeout: float = field(default=1.0, metadata=S)
+    """An outgoing connection whose data stays unacknowledged this long is
+    closed and dialled anew (TCP_USER_TIMEOUT; 0: the kernel's own), so a
+    peer is reached again within about this once a partition heals, not
+    after TCP's retransmission backoff."""
     handshake_timeout: float = field(default=2.0, metadata=S)
     """The whole handshake, either side."""
     backoff_min: float = field(default=0.010, metadata=S)
@@ -74,6 +89,8 @@ class NetSettings:
             raise ValueError(f"queue_bytes_total must be >= 1, got {self.queue_bytes_total}")
         if not 0 < self.backoff_min <= self.backoff_max:
             raise ValueError(f"need 0 < backoff_min <= backoff_max, got {self.backoff_min}, {self.backoff_max}")
+        if self.stall_timeout < 0:
+            raise ValueError(f"stall_timeout must be >= 0 (0: the kernel's own), got {self.stall_timeout}")
         timeouts = ("connect_timeout", "handshake_timeout", "refused_backoff", "accept_backoff")
         if not all(getattr(self, name) > 0 for name in timeouts):
             raise ValueError(f"{', '.join(timeouts)} must be > 0, got "

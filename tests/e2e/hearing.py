@@ -123,6 +123,21 @@ def hears_exactly(c: Running, groups: list[list[int]], away=(), timeout: float =
     return lead
 
 
+def heal_and_time_it(c: Running) -> tuple[str, float, float]:
+    """`heal`, then wait for every node to commit what the leader had
+    committed when heal answered.  Returns heal's output and the seconds
+    until then from heal's start (the CLI's own start-up included) and from
+    its answer."""
+    began = time.monotonic()
+    out = c.cli("heal").stdout
+    answered = time.monotonic()
+    mark = max(s["commit"] for s in c.statuses(c.ids).values())
+    wait_for(lambda: (st := c.statuses(c.ids)) and len(st) == len(c.ids)
+             and all(s["commit"] >= mark for s in st.values()), f"every node to commit {mark}", timeout=30)
+    done = time.monotonic()
+    return out, done - began, done - answered
+
+
 def kill_supervisor_and_wait(c: Running, timeout: float) -> list[int]:
     """SIGKILL the supervisor; the node pids still alive after `timeout`."""
     pids = c.pids()

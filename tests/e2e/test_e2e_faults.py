@@ -11,6 +11,9 @@ loopback always, `--netns` as root.
   signal), and the netns reaper stops a paused node too.
 - `down` succeeds only once the supervisor is gone, and never removes a live
   supervisor's files.
+- Done when: isolate, partition, partition, heal, with a pause and a restart
+  between, each cuts exactly what it prints, and after heal every node
+  commits within 2 s.
 """
 
 from __future__ import annotations
@@ -28,10 +31,19 @@ from cluster.rundir import RunDir, alive
 from cluster.testbed.namespaces import UNAVAILABLE
 from cluster.testbed.processes import wait_for
 from rafting.settings import ClusterSettings, Settings
-from tests.e2e.hearing import Running, hears_exactly, kill_supervisor_and_wait, printed_groups
+from tests.e2e.hearing import Running, heal_and_time_it, hears_exactly, kill_supervisor_and_wait, printed_groups
 
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 MODES = ["loopback", pytest.param("netns", marks=needs_netns)]
+
+HEAL_S = 2.0
+"""After heal every node commits within this (issue 17's bound), counted from
+heal's answer: the network (or every node) is healed when it answers; the
+time the CLI took to start is printed beside."""
+
+
+def csv(nodes) -> str:
+    return ",".join(map(str, sorted(nodes)))
 
 
 # --- item 1: a partition replaces, in both modes -------------------------------------------------
@@ -150,3 +162,49 @@ def test_down_never_removes_a_live_supervisors_files(tmp_path, monkeypatch, caps
     finally:
         sup.kill()
         sup.wait(5)
+
+
+# --- done when: isolate, partition, partition, heal, with a pause and a restart between -------------
+
+
+@pytest.mark.timeout(420)
+@pytest.mark.parametrize("mode", MODES)
+def test_isolate_partition_partition_heal_with_a_pause_and_a_restart_cut_exactly_what_they_print(tmp_path, mode):
+    with Running(mode, tmp_path, 5) as c:
+        everyone = set(c.ids)
+        l0 = wait_for(c.leader, "a leader", timeout=30)["id"]
+
+        out = c.cli("isolate", l0).stdout
+        assert printed_groups(out) == [[l0], sorted(everyone - {l0})], out
+        l1 = hears_exactly(c, printed_groups(out))["id"]
+        assert l1 != l0
+
+        paused = min(everyone - {l0, l1})
+        c.cli("pause", paused)
+        cut = {l1, paused}  # the old leader's side is the majority now
+        done = c.cli("partition", csv(cut), check=False)
+        groups = printed_groups(done.stdout + done.stderr)
+        assert groups == [sorted(cut), sorted(everyone - cut)], done
+        if mode == "loopback":  # the paused node holds the old block set until it resumes
+            assert done.returncode == 1 and f"node {paused}" in done.stderr and "paused" in done.stderr, done
+        else:  # the network does not need the node
+            assert done.returncode == 0, done
+        hears_exactly(c, groups, away={paused})
+
+        c.cli("resume", paused)
+        restarted = max(everyone - cut - {l0})
+        c.cli("kill", restarted)
+        c.cli("restart", restarted)
+        hears_exactly(c, groups)
+
+        cut = {l0, min(everyone - {l0, l1, paused, restarted})}
+        out = c.cli("partition", csv(cut)).stdout
+        assert printed_groups(out) == [sorted(cut), sorted(everyone - cut)], out
+        hears_exactly(c, printed_groups(out))
+
+        out, with_cli, after = heal_and_time_it(c)
+        print(f"\n{mode}: every node committed {after:.3f} s after heal answered ({with_cli:.3f} s after "
+              f"`rafting-cluster heal` was started)")
+        assert printed_groups(out) == [sorted(everyone)], out
+        assert after <= HEAL_S, f"{mode}: every node committed only {after:.2f} s after heal answered"
+        hears_exactly(c, [sorted(everyone)])

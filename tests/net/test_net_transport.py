@@ -293,6 +293,20 @@ def test_a_new_block_set_replaces_the_old_one():
     run(go())
 
 
+def test_a_peer_connection_stalled_by_a_partition_is_closed_not_left_to_tcp_backoff():
+    # TCP_USER_TIMEOUT: a connection whose data goes unacknowledged (a cut network) is closed and
+    # dialled anew, so after the heal the peer is reached within about that, not after TCP's
+    # doubling retransmission delay (seen at 2.5 s after a 10 s cut in a --netns run).
+    async def go():
+        a, b = await transport(1), await transport(2)
+        link(a, b)
+        await send_until(a, 2, b._on_message, b"a->b")
+        sock = a._links[2].conn.writer.get_extra_info("socket")
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_USER_TIMEOUT) == int(a.config.stall_timeout * 1000)
+        await close_all(a, b)
+    run(go())
+
+
 def test_membership_changes():
     async def go():
         a, b, c = await transport(1), await transport(2), await transport(3)
