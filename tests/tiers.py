@@ -33,6 +33,13 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_cluster.py::test_up_converges_to_a_pentagon_and_writes_the_run_directory",
     "tests/e2e/test_e2e_cluster.py::test_unknown_node_and_second_up_on_a_run_in_use",
     "tests/e2e/test_e2e_forget_lost_tail.py",
+    # The fault verbs over real clusters, in both modes (their quick ones -- the netns reaper, down
+    # and a supervisor that will not stop -- stay in the default run).
+    "tests/e2e/test_e2e_faults.py::test_a_partition_replaces_the_fault_state_instead_of_adding_to_it",
+    "tests/e2e/test_e2e_faults.py::test_heal_while_a_node_is_paused_fails_naming_it_and_its_resume_heals_it",
+    "tests/e2e/test_e2e_faults.py::test_a_paused_node_dies_with_its_sigkilled_supervisor",
+    "tests/e2e/test_e2e_faults.py::test_down_of_a_sigstopped_supervisor_stops_it_and_exits_0_only_once_it_is_gone",
+    "tests/e2e/test_e2e_faults.py::test_isolate_partition_partition_heal_with_a_pause_and_a_restart_cut_exactly_what_they_print",
     # Hosts in network namespaces (root only), the benchmark scripts' smoke runs, mypy.
     "tests/netns/",
     "tests/scripts/",
