@@ -277,6 +277,36 @@ def test_block_drops_both_directions_until_heal():
     run(go())
 
 
+def test_a_new_block_set_replaces_the_old_one():
+    async def go():
+        a, b, c = await transport(1), await transport(2), await transport(3)
+        link(a, b, c)
+        a.block([2])
+        a.set_blocked([3])  # a new partition, not one more peer cut off
+        assert a.blocked == {3}
+        await send_until(a, 2, b._on_message, b"a->b heard again")
+        await send_until(b, 1, a._on_message, b"b->a heard again")
+        assert not a.send(3, b"a->c blocked")
+        a.set_blocked([])
+        await send_until(a, 3, c._on_message, b"a->c healed")
+        await close_all(a, b, c)
+    run(go())
+
+
+def test_a_peer_connection_stalled_by_a_partition_is_closed_not_left_to_tcp_backoff():
+    # TCP_USER_TIMEOUT: a connection whose data goes unacknowledged (a cut network) is closed and
+    # dialled anew, so after the heal the peer is reached within about that, not after TCP's
+    # doubling retransmission delay (seen at 2.5 s after a 10 s cut in a --netns run).
+    async def go():
+        a, b = await transport(1), await transport(2)
+        link(a, b)
+        await send_until(a, 2, b._on_message, b"a->b")
+        sock = a._links[2].conn.writer.get_extra_info("socket")
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_USER_TIMEOUT) == int(a.config.stall_timeout * 1000)
+        await close_all(a, b)
+    run(go())
+
+
 def test_membership_changes():
     async def go():
         a, b, c = await transport(1), await transport(2), await transport(3)
