@@ -115,7 +115,12 @@ class Cluster:
         old = self.procs.get(node_id)
         assert old is None or old.poll() is not None, f"node {node_id} is still running (pid {old.pid})"
         self.popen_wall[node_id] = time.time()
-        proc = start_node(self.run, node_id, join, extra=tuple(extra))
+        return self.adopt(node_id, start_node(self.run, node_id, join, extra=tuple(extra)))
+
+    def adopt(self, node_id: int, proc: subprocess.Popen) -> subprocess.Popen:
+        """Take `proc`, node `node_id` started some other way (a test's own
+        limits, say), as one of this cluster's: stopped, reaped and
+        recorded like the rest."""
         self.procs[node_id] = proc
         self._all.append(proc)
         self._node_of[proc.pid] = node_id

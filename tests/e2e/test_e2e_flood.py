@@ -36,9 +36,7 @@ def _start_limited(c, soft: int, hard: int) -> subprocess.Popen:
         node = subprocess.Popen(node_command(c.run, 0), stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True,
                                 preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard)))
-    c.procs[0] = node
-    c._all.append(node)
-    return node
+    return c.adopt(0, node)
 
 
 def _flood(addr) -> list[socket.socket]:
