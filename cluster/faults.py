@@ -139,13 +139,15 @@ class Faults:
         """Carry out one action now; says what was done, and to whom."""
         do = action.do
         if do == "join":
-            joins = []
+            joins = {}
             for _ in range(action.count):
                 new_id = max(self.nodes) + 1
                 self._start(new_id, join=True)
                 self._record("join", new_id, "process started outside the cluster")
-                joins.append(self._spawn(self._join(new_id)))
-            return {"done": f"joining {action.count} node(s)", "node": new_id, "_task": self._spawn(first_error(joins))}
+                joins[new_id] = self._spawn(self._join(new_id))
+            # Each node's own outcome (cluster/outcome.py says one line per node): its error or None, in order.
+            return {"done": f"joining {action.count} node(s)", "node": new_id, "nodes": list(joins),
+                    "_task": self._spawn(asyncio.gather(*joins.values()))}
         if do in ("partition", "isolate", "heal"):
             try:
                 return self._network_fault(action)

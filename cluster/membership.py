@@ -99,10 +99,11 @@ class Membership:
             request = {"op": "add_learner", "id": node_id}
             if self.network is not None:  # a new host: its address travels in the configuration entry
                 request["address"] = "%s:%d" % self.network.address(node_id)
-            self.nodes[node_id].member_since = (await self._on_leader(request))["index"]
+            node = self.nodes[node_id]
+            node.member_since = node.join_config = (await self._on_leader(request))["index"]
             why = await self._until_promotable(node_id, time.monotonic() + JOIN_CATCH_UP_S)
             if why is None:
-                await self._on_leader({"op": "promote", "id": node_id})
+                node.join_config = (await self._on_leader({"op": "promote", "id": node_id}))["index"]
                 self._record("config", node_id, "promoted from learner to voter")
             elif not why.startswith(FULL):  # else it stays a learner: the voting set is full
                 raise ActionError(f"it joined as a learner but was not promoted within {JOIN_CATCH_UP_S:g} s: {why}")

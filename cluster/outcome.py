@@ -19,12 +19,16 @@ import time
 from cluster import process
 from cluster.actions import Action, ActionError
 from cluster.membership import LEAVE_COMMIT_S, STOP_S
+from cluster.voters import target_size
 from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
             "leave": LEAVE_COMMIT_S + STOP_S + 2.0}
 """How long each verb waits for its outcome before it reports failure (a
 leave's own bounds fit in its: it must not stop a node after saying it failed)."""
+ROLE_S = 3.0
+"""At least this long, after a join's bound if need be, for each new node to
+say its role itself (`_joined`)."""
 
 
 async def outcome(sup, action: Action, reply: dict) -> dict:
@@ -83,20 +87,58 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
                 state, f"the leader is {sup.leader if sup.leader is not None else 'unknown'}")
             raise ActionError(f"node {node_id} did not become leader within {bound:g} s: {why}")
         return reply | {"done": f"leadership moved to {node_id} (term {sup.term})"}
-    if action.do in ("join", "leave"):
+    if action.do == "join":
+        ids = reply.pop("nodes", [node_id])
+        errors = await _task_result(task, deadline, default=None)
+        if errors is None:
+            raise ActionError(f"join {', '.join(map(str, ids))}: not finished within {bound:g} s")
+        by = max(deadline, time.monotonic() + ROLE_S)
+        lines = await asyncio.gather(*(_joined(sup, n, error, by) for n, error in zip(ids, errors)))
+        text = "\n".join(line for _, line in lines)  # one line per node
+        if not all(ok for ok, _ in lines):
+            raise ActionError(text)
+        return reply | {"done": text}
+    if action.do == "leave":
         error = await _task_result(task, deadline, default="timed out")
         if error == "timed out":
             raise ActionError(f"{action.do} {node_id}: not finished within {bound:g} s")
         if error:
             raise ActionError(f"{action.do} {node_id}: {error}")
-        if action.do == "join":
-            leader = sup.nodes.get(sup.leader) if sup.leader is not None else None
-            voter = node_id in ((leader.status if leader else {}).get("voters") or ())
-            member = "a voter" if voter else "a learner (the voting set is full)"
-            return reply | {"done": f"node {node_id} joined the cluster as {member}, and the formation"}
         return reply | {"done": f"node {node_id} left the formation and the cluster (a configuration without it "
                                 f"is committed), and stopped"}
     return reply
+
+
+async def _joined(sup, node_id: int, error: str | None, by: float) -> tuple[bool, str]:
+    """(joined?, the line that says so) for one node of a join: the role
+    it has by its own status, once its log holds the join's last
+    configuration entry for it (the leader's status, polled now and then,
+    lags: it called both nodes of `join --count 2` learners after both were
+    promoted)."""
+    if error:
+        return False, f"join {node_id}: {error}"
+    entry = sup.nodes[node_id].join_config
+    st = None
+    while True:
+        st = await _ask(sup, node_id) or st
+        if st is not None and st.get("config_index", 0) >= entry or time.monotonic() >= by:
+            break
+        await asyncio.sleep(0.05)
+    if st is None:
+        return False, f"join {node_id}: it joined, but does not answer its own status: its role is unknown"
+    if st.get("config_index", 0) < entry:
+        return False, (f"join {node_id}: its log does not hold its configuration entry {entry} yet (its latest is "
+                       f"{st.get('config_index')}), so its role is not known; it says {st.get('membership')}")
+    membership = st.get("membership")
+    if membership == "voter":
+        member = "a voter"
+    elif membership == "learner":
+        members = len(set(st.get("voters", ())) | set(st.get("learners", ())))
+        full = len(st.get("voters", ())) >= target_size(sup.keeper.voters_setting, members)
+        member = "a learner" + (" (the voting set is full)" if full else "")
+    else:
+        return False, f"join {node_id}: its own configuration (entry {st.get('config_index')}) does not name it"
+    return True, f"node {node_id} joined the cluster as {member}, and the formation"
 
 
 async def _ask(sup, node_id: int) -> dict | None:

@@ -76,6 +76,7 @@ class NodeProc:
     paused: bool = False  # we sent it SIGSTOP (and no SIGCONT since)
     left: bool = False  # it left the cluster: gone for good (`join` brings a new node)
     member_since: int = 0  # the log index of the configuration that made it a member (1: a founder), 0: unknown
+    join_config: int = 0  # the index of a join's last configuration entry for it (add_learner, promote)
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
     asked_at: float = 0.0  # when it was sent
 

@@ -14,7 +14,9 @@ import sys
 
 import pytest
 
-from cluster import membership
+from cluster import membership, outcome
+from cluster.actions import Action
+from cluster.faults import Faults
 from cluster.membership import Membership
 from cluster.voters import VoterKeeper
 from cluster.watch import NodeProc
@@ -123,3 +125,71 @@ def test_a_joined_node_is_promoted_once_it_holds_what_was_committed_a_moment_ago
     assert asyncio.run(sup._join(3)) is None
     assert [a["op"] for a in sup.asked] == ["join_formation", "add_learner", "promote"]
     assert sup.recorded == [("config", 3, "promoted from learner to voter")]
+
+
+class JoiningSupervisor(Faults):
+    """The supervisor as far as `join --count 2` goes: perform's join branch
+    and the outcome, over nodes whose own statuses `own` plays.  The
+    leader's status is as polled before the joins: it lists neither."""
+
+    def __init__(self) -> None:
+        self.nodes = {n: NodeProc(n, member_since=1) for n in range(3)}
+        self.leader = 0
+        self.nodes[0].status = {"id": 0, "role": "leader", "voters": [0, 1, 2], "learners": [], "config_index": 1}
+        self.keeper = VoterKeeper(0)
+        self.own: dict[int, dict] = {}
+        self.recorded: list[tuple] = []
+
+    def _start(self, node_id: int, join: bool = False) -> NodeProc:
+        self.nodes[node_id] = NodeProc(node_id)
+        return self.nodes[node_id]
+
+    def _record(self, kind, node, detail="") -> None:
+        self.recorded.append((kind, node, detail))
+
+    def _spawn(self, coro):
+        return asyncio.ensure_future(coro)
+
+    async def _join(self, node_id: int) -> str | None:  # both promoted: 3 founders, 5 voters wanted
+        index = 4 + 2 * (node_id - 3)  # add_learner 3 at 3, its promotion at 4; 4's at 5 and 6
+        self.nodes[node_id].join_config = index
+        self.own[node_id] = {"id": node_id, "membership": "voter", "voters": [0, 1, 2, 3, 4][:node_id + 1],
+                             "learners": [], "config_index": index}
+        return None
+
+
+def test_join_count_2_says_one_line_per_node_with_the_role_it_really_has(monkeypatch):
+    # It printed one line, for the last node only, with its role from the
+    # leader's cached status: "node 4 joined the cluster as a learner (the
+    # voting set is full)" while both were voters already.
+    sup = JoiningSupervisor()
+
+    async def own_status(_, node_id):
+        return sup.own.get(node_id)
+
+    monkeypatch.setattr(outcome, "_ask", own_status)
+    action = Action("join", count=2)
+
+    async def join():
+        return await outcome.outcome(sup, action, sup.perform(action))
+
+    lines = asyncio.run(join())["done"].splitlines()
+    assert lines == ["node 3 joined the cluster as a voter, and the formation",
+                     "node 4 joined the cluster as a voter, and the formation"]
+
+
+def test_a_joined_node_is_called_a_learner_only_by_its_own_status(monkeypatch):
+    sup = JoiningSupervisor()
+    sup.nodes[0].status["voters"] = [0, 1, 2, 3, 4]  # a voter by the leader's (stale) word
+
+    async def own_status(_, node_id):
+        return {"membership": "learner", "voters": [0, 1, 2, 3, 4], "learners": [node_id], "config_index": 9}
+
+    monkeypatch.setattr(outcome, "_ask", own_status)
+    action = Action("join")
+
+    async def join():
+        return await outcome.outcome(sup, action, sup.perform(action))
+
+    assert asyncio.run(join())["done"] == "node 3 joined the cluster as a learner (the voting set is full), " \
+                                          "and the formation"

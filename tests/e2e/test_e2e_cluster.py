@@ -139,6 +139,19 @@ def test_a_join_grows_the_polygon(tmp_path):
         assert sorted(status["voters"]) == [0, 1, 2, 3]
 
 
+@pytest.mark.timeout(120)
+def test_join_count_2_prints_one_line_per_node_with_the_role_it_really_has(tmp_path):
+    # It printed one line, for the last node only, with the role the
+    # leader's cached status gave it: "a learner (the voting set is full)"
+    # while status showed both promoted before the command returned.
+    with Up(tmp_path, 3) as up:
+        wait_for(lambda: leader_of(up.run), "a leader")
+        done = cli("join", "--count", 2, "--run-dir", up.run)
+        assert done.stdout.splitlines() == ["node 3 joined the cluster as a voter, and the formation",
+                                            "node 4 joined the cluster as a voter, and the formation"]
+        assert {s["id"]: s["membership"] for s in statuses(up.run)} == dict.fromkeys(range(5), "voter")
+
+
 @pytest.mark.timeout(60)
 def test_sigkill_of_the_supervisor_leaves_no_node_behind(tmp_path):
     with Up(tmp_path, 3) as up:
