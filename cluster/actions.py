@@ -24,6 +24,13 @@ class ActionError(ValueError):
     """An action that cannot be understood or carried out."""
 
 
+class NotMade(ActionError):
+    """An action refused before anything was done: the cluster is as it was.
+    The supervisor's answer says so (`"made": false`), so that chaos can
+    tell a fault the cluster's state changed under (its target gone, the
+    leadership moved) from one that was made and did not turn out."""
+
+
 @dataclass(frozen=True)
 class Action:
     do: str

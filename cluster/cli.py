@@ -29,10 +29,10 @@ import sys
 if __name__ == "__main__" or sys.argv[0].endswith("rafting-cluster"):
     signal.signal(signal.SIGINT, lambda *_: sys.exit(130))
 
-# The verbs live by what they do: cli_start.py (up, run), cli_live.py (status, logs, kill, ..., down, chaos:
-# a running cluster, through cli_control.py), cli_read.py (plot, events, check, summary: a run's files),
-# cli_net.py (partition, isolate, heal), cli_abstain.py (forget-lost-tail); cli_parser.py holds their command
-# line.  Here: main and exit codes.
+# The verbs live by what they do: cli_start.py (up, run), cli_live.py (status, logs, kill, ..., down: a
+# running cluster, through cli_control.py), cli_read.py (plot, events, check, summary: a run's files),
+# cli_net.py (partition, isolate, heal), cli_chaos.py (chaos), cli_abstain.py (forget-lost-tail);
+# cli_parser.py holds their command line.  Here: main and exit codes.
 import logging  # noqa: E402
 
 from cluster import cli_net  # noqa: E402

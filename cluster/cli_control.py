@@ -18,7 +18,12 @@ class CliError(Exception):
 
 
 class Failed(CliError):
-    """What was asked for did not happen (exit 1)."""
+    """What was asked for did not happen (exit 1).  `made` is False when the
+    supervisor says nothing at all was done (cluster/actions.py NotMade)."""
+
+    def __init__(self, message: str, made: bool = True) -> None:
+        super().__init__(message)
+        self.made = made
 
 
 CONTROL_TIMEOUT_S = 60.0
@@ -45,7 +50,7 @@ def _control(run: RunDir, request: dict, timeout: float = CONTROL_TIMEOUT_S) -> 
         raise Failed(f"the supervisor of {run.path} closed the connection without answering (is it stopping?)")
     reply = json.loads(answer)
     if "error" in reply:
-        raise Failed(reply["error"])
+        raise Failed(reply["error"], made=reply.get("made", True))
     return reply
 
 

@@ -1,16 +1,15 @@
 """The verbs of `rafting-cluster` that act on a running cluster: `status`,
 `logs`, `kill`, `pause`, `resume`, `restart`, `join`, `leave`, `transfer`,
-`down` and `chaos`.  Most ask the supervisor (cluster/cli_control.py) and
-wait for the outcome; `status`, `logs`, `kill` and `down` also work on nodes
-started by hand, by their run directory's pid and address files.
-(`partition`, `isolate`, `heal`: cluster/cli_net.py.)
+and `down`.  Most ask the supervisor (cluster/cli_control.py) and wait for
+the outcome; `status`, `logs`, `kill` and `down` also work on nodes started
+by hand, by their run directory's pid and address files.  (`partition`,
+`isolate`, `heal`: cluster/cli_net.py; `chaos`: cluster/cli_chaos.py.)
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import random
 import signal
 import sys
 import time
@@ -186,102 +185,3 @@ def cmd_down(args) -> int:
           + (f"; the supervisor (pid {sup}) is still running, writing the report: "
              f"it exits when done (`kill {sup}` to stop it)" if finishing else ""))
     return 1 if busy or finishing else 0
-
-
-def cmd_chaos(args) -> int:
-    """Seeded random faults over a running cluster, keeping a majority of the
-    voters alive; each fault reported as it turned out (cluster/outcome.py)."""
-    run = RunDir.open(args.run_dir)
-    if run.supervisor_pid() is None:
-        raise CliError(_no_supervisor(run) + "; chaos needs a running cluster (`rafting-cluster up --detach`)")
-    rng = random.Random(args.seed)
-    info = _control(run, {"verb": "info"})
-    members = sorted(int(n) for n, v in info["nodes"].items() if not v.get("left"))  # a node that left is gone
-    down: list[int] = []
-    paused: list[int] = []
-    netns_run, cut = run.settings().cluster.netns, False  # --netns: real partitions too
-    injected = failed = 0
-    end = time.monotonic() + args.duration
-    while time.monotonic() < end:
-        time.sleep(rng.uniform(0.2, 1.0) / args.rate)
-        if run.supervisor_pid() is None:
-            raise Failed(f"the supervisor of {run.path} is gone; chaos stops after {injected} fault(s)")
-        live = [n for n in members if n not in down and n not in paused]
-        voters = _control(run, {"verb": "info"}).get("voters") or members  # the keeper may have changed them
-        choices = ["restart"] * bool(down) + ["resume"] * bool(paused)
-        if cut:  # a partition ends before anything else can cost the majority
-            choices = ["heal"]
-        elif may_lose_a_voter(voters, down + paused):
-            choices += ["kill-leader", "kill-follower", "pause"]
-            if netns_run and not down and not paused:
-                choices += ["isolate-leader", "isolate-follower", "partition"]
-        choices += ["transfer"]
-        what = rng.choice(choices)
-        if what in ("kill-leader", "kill-follower", "pause", "transfer") and \
-                _control(run, {"verb": "info"}).get("leader") is None:
-            print(f"chaos: {what} skipped: no leader right now", flush=True)
-            continue
-        injected += 1
-        try:
-            if what == "heal":
-                done = _control(run, {"verb": "heal"})["done"]
-                cut = False
-            elif what.startswith("isolate"):
-                done = _control(run, {"verb": "isolate", "node": what.split("-")[1]})["done"]
-                cut = True
-            elif what == "partition":
-                group = minority_of_voters(rng, voters, live)
-                done = _control(run, {"verb": "partition", "group": sorted(group)})["done"]
-                cut = True
-            elif what == "restart":
-                node = down.pop(rng.randrange(len(down)))
-                done = _control(run, {"verb": "restart", "node": node})["done"]
-            elif what == "resume":
-                node = paused.pop(rng.randrange(len(paused)))
-                done = _control(run, {"verb": "resume", "node": node})["done"]
-            elif what == "transfer":
-                done = _control(run, {"verb": "transfer", "node": "next"})["done"]
-            else:
-                target = {"kill-leader": "leader", "kill-follower": "follower", "pause": "follower"}[what]
-                verb = "pause" if what == "pause" else "kill"
-                reply = _control(run, {"verb": verb, "node": target})
-                done = reply["done"]
-                (paused if verb == "pause" else down).append(reply["node"])
-            print(f"chaos: {what}: {done}", flush=True)
-        except Failed as exc:
-            failed += 1
-            print(f"chaos: {what} FAILED: {exc}", flush=True)
-    cleanup = [("heal", [None])] if cut else []
-    for verb, nodes in cleanup + [("resume", paused), ("restart", down)]:
-        for node in nodes:
-            try:
-                request = {"verb": verb} if node is None else {"verb": verb, "node": node}
-                print(f"chaos: cleanup: {_control(run, request)['done']}", flush=True)
-            except Failed as exc:
-                failed += 1
-                print(f"chaos: cleanup {verb} {'' if node is None else node} FAILED: {exc}", flush=True)
-    print(f"chaos: {injected} fault(s) injected, {failed} did not happen as asked", flush=True)
-    return 1 if failed else 0
-
-
-def may_lose_a_voter(voters: list[int], out: list[int]) -> bool:
-    """Would a majority of the voters still be up with one more of them
-    down?  chaos keeps a majority of the voters, not of the members:
-    learners count towards no quorum (thesis §4.2.1), so with 5 voters
-    among 30 agents a count of members let it kill 4 of the 5.  The target
-    is taken for a voter (the leader is one, and "follower" names the
-    lowest-numbered live follower, which the founders' voters are)."""
-    up = [v for v in voters if v not in out]
-    return len(up) - 1 > len(voters) // 2
-
-
-def minority_of_voters(rng: random.Random, voters: list[int], live: list[int]) -> list[int]:
-    """A group to cut off that holds fewer than half the voters (at least
-    one), so the other side can still elect and commit -- and, if there are
-    learners, some of them."""
-    up = [v for v in voters if v in live]
-    group = rng.sample(up, rng.randint(1, (len(voters) - 1) // 2))
-    learners = [n for n in live if n not in voters]
-    if learners:
-        group += rng.sample(learners, rng.randint(0, len(learners) // 2))
-    return sorted(group)

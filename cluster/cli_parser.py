@@ -11,7 +11,8 @@ from pathlib import Path
 from cluster import cli_abstain, cli_net
 from cluster.actions import SIGNALS
 from cluster.cli_control import _control, _node_id
-from cluster.cli_live import cmd_chaos, cmd_down, cmd_kill, cmd_logs, cmd_status, _simple
+from cluster.cli_chaos import cmd_chaos
+from cluster.cli_live import cmd_down, cmd_kill, cmd_logs, cmd_status, _simple
 from cluster.cli_read import cmd_check, cmd_events, cmd_plot, cmd_summary
 from cluster.cli_start import cmd_run, cmd_supervise, cmd_up
 from rafting.options import add_options

@@ -17,7 +17,7 @@ import signal
 import time
 
 from cluster import process
-from cluster.actions import Action, ActionError
+from cluster.actions import Action, ActionError, NotMade
 from cluster.membership import LEAVE_COMMIT_S, STOP_S
 from cluster.voters import target_size
 from rafting.net import AdminClient
@@ -79,8 +79,8 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         answer = await _task_result(task, deadline)
         if answer is None:
             raise ActionError(f"transfer to {node_id}: the leader did not answer within {bound:g} s")
-        if "error" in answer:
-            raise ActionError(f"transfer to {node_id} refused by the leader: {answer['error']}")
+        if "error" in answer:  # refused, or not reached: no TimeoutNow went out
+            raise NotMade(f"transfer to {node_id} refused by the leader: {answer['error']}")
         if not await until(lambda: sup.leader == node_id):
             state = process.state(pid)
             why = {process.STOPPED: "it is paused (SIGSTOP)", process.GONE: "it is not running"}.get(

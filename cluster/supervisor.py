@@ -36,7 +36,7 @@ import sys
 import time
 
 from cluster import netns, outcome
-from cluster.actions import Action, ActionError
+from cluster.actions import Action, ActionError, NotMade
 from cluster.faults import Faults
 from cluster.launch import LaunchError, check_ports, start_node
 from cluster.membership import Membership
@@ -51,6 +51,10 @@ from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
 
+REFUSED_UNDONE = {"kill", "pause", "resume", "restart", "transfer", "leave"}
+"""The verbs whose `perform` refuses before it does anything (it resolves
+and checks the target first), so that its refusal is a NotMade; a join or
+a partition may fail half-way through."""
 ZYGOTE_MIN_AGENTS = 10  # from this many agents on, nodes are forked from a pre-imported parent
 
 __all__ = ["NodeProc", "Supervisor"]
@@ -286,6 +290,8 @@ class Supervisor(Watch, Faults, Membership):
                     answer = self._control(request)
                     if asyncio.iscoroutine(answer):
                         answer = await answer
+                except NotMade as exc:
+                    answer = {"error": str(exc), "made": False}
                 except (ValueError, ActionError, LaunchError) as exc:
                     answer = {"error": str(exc)}
                 writer.write(json.dumps(answer).encode() + b"\n")
@@ -309,7 +315,12 @@ class Supervisor(Watch, Faults, Membership):
                               for n in self.nodes.values()}}
         action = Action.from_dict({k: v for k, v in request.items() if k not in ("verb", "wait")} | {"do": verb},
                                   "request")
-        reply = {"ok": True} | self.perform(action)
+        try:
+            reply = {"ok": True} | self.perform(action)
+        except (ActionError, LaunchError) as exc:
+            if action.do not in REFUSED_UNDONE:
+                raise
+            raise NotMade(str(exc)) from None
         if not request.get("wait", True):
             reply.pop("_task", None)
             return reply
