@@ -15,6 +15,7 @@ def chaos_then_check(tmp_path, agents: int, seconds: float, seed: int) -> None:
         done = cli("chaos", "--seed", seed, "--duration", seconds, "--rate", 2, "--run-dir", up.run,
                    timeout=seconds + 60)
         assert done.stdout.count("chaos:") >= seconds  # it did inject faults
+        print(f"seed {seed}, {seconds:g} s: {done.stdout.splitlines()[-1]}")  # how many, and how many skipped
     verdict = cli("check", up.run, check=False)
     assert verdict.returncode == 0, verdict.stdout
     assert "PASS" in verdict.stdout
