@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING, Any, Callable, Coroutine
 from cluster import netns
 from cluster.actions import Action, ActionError
 from cluster.launch import LaunchError
-from cluster.membership import first_error
 from cluster.process import send_signal
 from cluster.reach import Reach, not_applied
 

@@ -211,8 +211,3 @@ class Membership:
         self.errors.append(f"leave {node_id}: {error}")
         log.error("leave %d: %s", node_id, error)
         return error
-
-
-async def first_error(tasks: list) -> str | None:
-    errors = [e for e in await asyncio.gather(*tasks) if e]
-    return "; ".join(errors) or None
