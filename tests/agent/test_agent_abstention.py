@@ -25,27 +25,17 @@ LOST_TERM = 3
 
 
 @pytest.fixture
-def open_node(tmp_path):
+def open_node(tmp_path, open_agent):
     """open_node(lost_term): node 0 of a 3-agent cluster, never listening,
     whose disk says it lost synced entries in term `lost_term` (0: none)."""
-    nodes = []
 
     def open_(lost_term: int = LOST_TERM) -> AgentNode:
-        data = tmp_path / "0"
-        store = DiskStorage.open(data / "raft")
+        store = DiskStorage.open(tmp_path / "0" / "raft")
         store.save_hard_state(HardState(term=lost_term or 1, lost_tail_term=lost_term))
         store.close()
-        args = node_cli.build_parser().parse_args(["--id", "0", "--agents", "3"])
-        node = AgentNode.open(0, node_cli.load_settings(args), data, "token", founders={}, join=False,
-                              started=0.0, stop=lambda code: None)
-        nodes.append(node)
-        return node
+        return open_agent(0, "--agents", "3")
 
-    yield open_
-    for node in nodes:
-        node.storage.close()
-        node.machine.close()
-        node.telemetry.close()
+    return open_
 
 
 def _events(node: AgentNode) -> list[tuple[str, str]]:

@@ -8,19 +8,11 @@ from __future__ import annotations
 
 import pytest
 
-from rafting import node_cli
-from rafting.agent.node import AgentNode
 
 
 @pytest.fixture
-def node(tmp_path):
-    args = node_cli.build_parser().parse_args(["--id", "0", "--agents", "3"])
-    node = AgentNode.open(0, node_cli.load_settings(args), tmp_path / "0", "token", founders={},
-                          join=False, started=0.0, stop=lambda code: None)
-    yield node
-    node.storage.close()
-    node.machine.close()
-    node.telemetry.close()
+def node(open_agent):
+    return open_agent(0, "--agents", "3")
 
 
 def test_a_partition_replaces_the_block_set_and_says_what_the_node_holds(node):

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import asyncio
 
-from rafting import node_cli
 from rafting.agent import node as node_module
-from rafting.agent.node import AgentNode
 from rafting.raft import RaftNode
 
 
-def test_a_promoted_learner_refused_its_process_priority_still_gets_its_sessions_back(tmp_path, monkeypatch):
+def test_a_promoted_learner_refused_its_process_priority_still_gets_its_sessions_back(open_agent, monkeypatch):
     nice = {"process": 0}
     session: list[int] = []
     answers = iter([True, False])  # the learner's 19 is taken; the voter's 0 is asked again later (EAGAIN)
@@ -34,23 +32,16 @@ def test_a_promoted_learner_refused_its_process_priority_still_gets_its_sessions
     monkeypatch.setattr(node_module.os, "getpriority", lambda which, who: nice["process"])
     monkeypatch.setattr(node_module.os, "setpriority", setpriority)
     monkeypatch.setattr(node_module, "set_session_nice", set_session_nice)
-    args = node_cli.build_parser().parse_args(["--id", "2", "--agents", "3", "--voters", "1"])
-    node = AgentNode.open(2, node_cli.load_settings(args), tmp_path / "2", "t", founders={}, join=False,
-                          started=0.0, stop=lambda code: None, owns_process=True)
-    try:
-        assert (nice["process"], session) == (19, [19])  # a learner
-        monkeypatch.setattr(RaftNode, "is_voter", property(lambda self: True))  # promoted
-        node._set_priority()
-        assert nice["process"] == 19 and session == [19, 0]  # its process stays at 19 ...
+    node = open_agent(2, "--agents", "3", "--voters", "1", owns_process=True)
+    assert (nice["process"], session) == (19, [19])  # a learner
+    monkeypatch.setattr(RaftNode, "is_voter", property(lambda self: True))  # promoted
+    node._set_priority()
+    assert nice["process"] == 19 and session == [19, 0]  # its process stays at 19 ...
 
-        async def tick_a_little():
-            ticker = asyncio.ensure_future(node.ticker())
-            await asyncio.sleep(0.1)
-            ticker.cancel()
+    async def tick_a_little():
+        ticker = asyncio.ensure_future(node.ticker())
+        await asyncio.sleep(0.1)
+        ticker.cancel()
 
-        asyncio.run(tick_a_little())
-        assert session == [19, 0, 0] and node._session_nice == 0  # ... its session is back at 0
-    finally:
-        node.storage.close()
-        node.machine.close()
-        node.telemetry.close()
+    asyncio.run(tick_a_little())
+    assert session == [19, 0, 0] and node._session_nice == 0  # ... its session is back at 0

@@ -17,30 +17,15 @@ import asyncio
 
 import pytest
 
-from rafting import node_cli
 from rafting.agent import node as node_module
-from rafting.agent.node import AgentNode
 from rafting.raft import AppendEntries, ClusterConfig, Entry, EntryKind, Role
 from rafting.raft.codec import encode_config_bytes
 
 
 @pytest.fixture
-def open_node(tmp_path):
+def open_node(open_agent):
     """open_node(id, *options): an AgentNode of a 3-agent cluster with one voter (node 0), never listening."""
-    nodes = []
-
-    def open_(node_id: int, *options: str) -> AgentNode:
-        args = node_cli.build_parser().parse_args(["--id", str(node_id), "--agents", "3", "--voters", "1", *options])
-        node = AgentNode.open(node_id, node_cli.load_settings(args), tmp_path / str(node_id), "token", founders={},
-                              join=False, started=0.0, stop=lambda code: None)
-        nodes.append(node)
-        return node
-
-    yield open_
-    for node in nodes:
-        node.storage.close()
-        node.machine.close()
-        node.telemetry.close()
+    return lambda node_id, *options: open_agent(node_id, "--agents", "3", "--voters", "1", *options)
 
 
 def _count_calls(obj, name: str) -> list[int]:
