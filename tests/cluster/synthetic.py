@@ -106,3 +106,25 @@ def failover_events(run: RunDir) -> None:
         (6.2, 51, "recovery", 0, 3, "heard from again"),
         (9.0, 80, "stop", 2, 3, "exit code 0"),
     ])
+
+
+class Process:
+    """A node's process as the supervisor sees it (`poll`, `pid`): running
+    until a test sets its `returncode`."""
+
+    pid = 1
+
+    def __init__(self, returncode: int | None = None) -> None:
+        self.returncode = returncode
+
+    def poll(self):
+        return self.returncode
+
+
+def supervisor_of(path: Path, live: bool = False):
+    """A Supervisor of a 3-agent synthetic run (build_run) that starts nothing."""
+    from cluster.supervisor import Supervisor
+
+    run, _, _ = build_run(path, agents=3, frames=5)
+    (run.path / "token").write_text("t\n")
+    return Supervisor(run, run.settings(), live=live)

@@ -15,7 +15,7 @@ from cluster import status
 from cluster.cli import main
 from cluster.launch import free_base_port
 from rafting.abstention import FORGET_FLAG, RISK
-from tests.cluster.synthetic import build_run
+from tests.cluster.synthetic import Process, build_run, supervisor_of
 
 
 def _st(node: int, role: str = "follower", lost: int = 0, index: int = 0, term: int = 4) -> dict:
@@ -89,19 +89,10 @@ def test_a_minority_abstaining_or_a_known_leader_is_no_warning():
 
 def test_the_supervisor_warns_once_and_marks_the_live_line_while_abstention_blocks_elections(
         tmp_path, capsys, caplog):
-    from cluster.supervisor import NodeProc, Supervisor
+    from cluster.supervisor import NodeProc
 
-    run, _, _ = build_run(tmp_path / "run", agents=3, frames=5)
-    (run.path / "token").write_text("t\n")
-
-    class Running:
-        pid = 1
-
-        def poll(self):
-            return None
-
-    sup = Supervisor(run, run.settings(), live=True)
-    sup.nodes = {n: NodeProc(n, Running(), status=_st(n, lost=3 if n < 2 else 0)) for n in range(3)}
+    sup = supervisor_of(tmp_path / "run", live=True)
+    sup.nodes = {n: NodeProc(n, Process(), status=_st(n, lost=3 if n < 2 else 0)) for n in range(3)}
     with caplog.at_level(logging.INFO, logger="cluster.watch"):
         sup._learn_leader()
         sup._learn_leader()  # the same state: no second warning

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from cluster import check, report
+from cluster import report
 from cluster.cli import main
 from cluster.launch import free_base_port
 from rafting.records import read_rows
-from tests.cluster.synthetic import T0, build_run, failover_events
+from tests.cluster.synthetic import T0, Process, build_run, failover_events, supervisor_of
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -280,24 +280,11 @@ def test_the_election_expectation_reads_in_plain_words(tmp_path):
 
 
 def test_the_live_line_does_not_count_a_node_that_left(capsys, tmp_path):
-    from cluster.supervisor import NodeProc, Supervisor
+    from cluster.supervisor import NodeProc
 
-    run, _, _ = build_run(tmp_path / "run", agents=3, frames=5)
-    (run.path / "token").write_text("t\n")
-
-    class Running:
-        pid = 1
-
-        def poll(self):
-            return None
-
-    class Exited(Running):
-        def poll(self):
-            return 0
-
-    sup = Supervisor(run, run.settings(), live=True)
-    sup.nodes = {0: NodeProc(0, Running()), 1: NodeProc(1, Running()), 2: NodeProc(2, Exited()),
-                 3: NodeProc(3, Exited(), left=True)}
+    sup = supervisor_of(tmp_path / "run", live=True)
+    sup.nodes = {0: NodeProc(0, Process()), 1: NodeProc(1, Process()), 2: NodeProc(2, Process(0)),
+                 3: NodeProc(3, Process(0), left=True)}
     sup._print_status()
     assert "nodes up 2/3" in capsys.readouterr().out  # node 2 is down and counted, node 3 left and is not
     sup.events.close()

@@ -13,26 +13,18 @@ import pytest
 
 from cluster import watch
 from cluster.actions import Action
-from cluster.supervisor import NodeProc, Supervisor
+from cluster.supervisor import NodeProc
 from cluster.voters import VoterKeeper
 from cluster.zygote import Zygote
 from cluster.testbed.processes import wait_for
-from tests.cluster.synthetic import build_run
+from tests.cluster.synthetic import Process, supervisor_of
 
 
-class Running:
-    pid = 1
-    returncode = None
-
-    def poll(self):
-        return self.returncode
 
 
 @pytest.fixture
 def sup(tmp_path):
-    run, _, _ = build_run(tmp_path / "run", agents=3, frames=5)
-    (run.path / "token").write_text("t\n")
-    s = Supervisor(run, run.settings(), live=False)
+    s = supervisor_of(tmp_path / "run")
     yield s
     s.events.close()
 
@@ -83,7 +75,7 @@ def test_a_slow_answer_is_waited_for_on_the_same_connection_not_redialled(sup, m
     monkeypatch.setattr(watch, "ANSWER_S", 0.05)
 
     async def scenario():
-        leader = NodeProc(0, Running(), status={"role": "leader", "id": 0, "term": 2, "frame": 7})
+        leader = NodeProc(0, Process(), status={"role": "leader", "id": 0, "term": 2, "frame": 7})
         leader.client = client = SlowClient({"role": "leader", "id": 0, "term": 2, "frame": 9})
         sup.nodes, sup.leader = {0: leader}, 0
         await sup._poll()
@@ -174,9 +166,9 @@ def test_every_running_node_gives_its_last_word_and_a_silent_one_keeps_its_statu
         return {"id": addr[1], "role": "follower"}
 
     monkeypatch.setattr(watch, "admin_request", fake)
-    gone = Running()
+    gone = Process()
     gone.returncode = 0
-    sup.nodes = {0: NodeProc(0, Running()), 1: NodeProc(1, Running(), status={"old": True}),
+    sup.nodes = {0: NodeProc(0, Process()), 1: NodeProc(1, Process(), status={"old": True}),
                  2: NodeProc(2, gone, status={"older": True})}
     asyncio.run(sup._last_words())
     assert sup.nodes[0].status["role"] == "follower"
@@ -189,7 +181,7 @@ def test_a_kill_from_outside_is_recorded_as_a_fault_and_one_the_supervisor_made_
     fault rows (`simulate failure`) were only the supervisor's own."""
     recorded = []
     monkeypatch.setattr(sup, "_record", lambda kind, node, detail="": recorded.append((kind, node, detail)))
-    killed, ours, crashed = Running(), Running(), Running()
+    killed, ours, crashed = Process(), Process(), Process()
     killed.returncode = ours.returncode = -9
     crashed.returncode = 4
     sup.nodes = {0: NodeProc(0, killed), 1: NodeProc(1, ours, signalled=True), 2: NodeProc(2, crashed)}
@@ -209,7 +201,7 @@ def test_the_exit_row_of_a_node_a_full_disk_stopped_says_why(sup, monkeypatch):
 
     recorded = []
     monkeypatch.setattr(sup, "_record", lambda kind, node, detail="": recorded.append((kind, node, detail)))
-    proc = Running()
+    proc = Process()
     proc.pid, proc.returncode = 4242, 4
     (sup.run_dir.node_dir(1) / "pid").write_text("4242\n")
     (sup.run_dir.node_dir(1) / "status.json").write_text(
