@@ -170,25 +170,6 @@ def _hard_state_first(store, ready: Ready) -> None:
         store.sync()
 
 
-def _log_first_when_abstention_ends(store, ready: Ready) -> None:
-    """Item 3's rule: a Ready that lowers lost_tail_term syncs the log
-    before its hard state is saved."""
-    if ready.snapshot is not None:
-        store.save_snapshot(ready.snapshot)
-    if ready.truncate_from is not None:
-        store.truncate_from(ready.truncate_from)
-    if ready.entries:
-        store.append(ready.entries)
-    syncs = bool(ready.entries or ready.truncate_from is not None) and ready.sync
-    lowers = ready.hard_state is not None and ready.hard_state.lost_tail_term < store.hard_state.lost_tail_term
-    if syncs and lowers:
-        store.sync()
-    if ready.hard_state is not None:
-        store.save_hard_state(ready.hard_state)
-    if syncs and not lowers:
-        store.sync()
-
-
 def test_reverting_item_3_the_hard_state_saved_first_is_caught(monkeypatch):
     monkeypatch.setattr(disk_module, "persist_ready", _hard_state_first)
     report = explore([WORKLOADS["ending_an_abstention"]])
@@ -197,8 +178,8 @@ def test_reverting_item_3_the_hard_state_saved_first_is_caught(monkeypatch):
         pytest.fail(report.summary())
 
 
-def test_syncing_the_log_before_a_hard_state_that_ends_an_abstention_passes(monkeypatch):
-    monkeypatch.setattr(disk_module, "persist_ready", _log_first_when_abstention_ends)
+def test_syncing_the_log_before_a_hard_state_that_ends_an_abstention_passes():
+    # The storage's own persist_ready (rafting/storage/persist.py) has item 3's order.
     report = explore([WORKLOADS["ending_an_abstention"]])
     print(report.summary())
     if report.violations:
