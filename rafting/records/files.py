@@ -42,7 +42,7 @@ class CsvLog:
         self._file = open(self.path, "a", encoding="utf-8", newline="")
         self._writer = csv.writer(self._file, lineterminator="\n")  # into the file's buffer, flushed per call
         if fresh:
-            self._write(columns)
+            self._put(self._writer.writerow, columns)
 
     def last_key(self) -> int | None:
         """The first column of the last complete row written before, as an int."""
@@ -63,34 +63,24 @@ class CsvLog:
         return group[::-1]
 
     def write(self, row: Iterable) -> None:
-        self._write(row)
+        self._put(self._writer.writerow, row)
 
     def write_many(self, rows: Iterable[Iterable]) -> None:
-        self._refuse_after_failure()
-        try:
-            self._writer.writerows(rows)
-            self._file.flush()
-        except OSError as exc:
-            raise self._write_failed(exc) from exc
+        self._put(self._writer.writerows, rows)
 
-    def _write(self, row: Iterable) -> None:
-        self._refuse_after_failure()
-        try:
-            self._writer.writerow(row)
-            self._file.flush()
-        except OSError as exc:
-            raise self._write_failed(exc) from exc
-
-    def _refuse_after_failure(self) -> None:
+    def _put(self, put, what) -> None:
+        """put(what) into the file's buffer and flush it -- refused after a
+        failed write: what did not fit stays in the buffer, after a torn
+        line on disk, so like the log's store it writes nothing more."""
         if self._failed is not None:
             raise RecordError(f"{self.path}: cannot write: refused after an earlier failure "
                               f"({self._failed.strerror or self._failed})")
-
-    def _write_failed(self, exc: OSError) -> RecordError:
-        # What did not fit stays in the file's buffer, after a torn line on
-        # disk: like the log's store, write nothing more.
-        self._failed = exc
-        return RecordError(f"{self.path}: cannot write: {exc}")
+        try:
+            put(what)
+            self._file.flush()
+        except OSError as exc:
+            self._failed = exc
+            raise RecordError(f"{self.path}: cannot write: {exc}") from exc
 
     def close(self) -> None:
         """Close the file.  Never raises: a flush that fails now (the disk
@@ -113,14 +103,8 @@ class NumberLog(CsvLog):
         self._format = ",".join(["%s"] * len(columns)) + "\n"
 
     def write_many(self, rows: Iterable[Iterable]) -> None:
-        self._refuse_after_failure()
         fmt = self._format
-        text = "".join([fmt % (r if type(r) is tuple else tuple(r)) for r in rows])
-        try:
-            self._file.write(text)
-            self._file.flush()
-        except OSError as exc:
-            raise self._write_failed(exc) from exc
+        self._put(self._file.write, "".join([fmt % (r if type(r) is tuple else tuple(r)) for r in rows]))
 
 
 def _repair(path: Path, columns: tuple[str, ...]) -> None:
