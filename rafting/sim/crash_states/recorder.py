@@ -229,16 +229,14 @@ class Recorder:
         return fd
 
     def _pwrite(self, fd: int, data: Any, offset: int) -> int:
-        written: int = self._saved["pwrite"](fd, data, offset)
-        if fd in self._fds:
-            inode = self._fds[fd]
-            chunk = bytes(memoryview(data)[:written])
-            self._record(Op(WRITE, inode, self._path_of(inode), offset=offset, data=chunk))
-        return written
+        return self._wrote(fd, data, offset, self._saved["pwrite"](fd, data, offset))
 
     def _write(self, fd: int, data: Any) -> int:
         offset = os.lseek(fd, 0, os.SEEK_CUR) if fd in self._fds else 0
-        written: int = self._saved["write"](fd, data)
+        return self._wrote(fd, data, offset, self._saved["write"](fd, data))
+
+    def _wrote(self, fd: int, data: Any, offset: int, written: int) -> int:
+        """Record the `written` bytes of `data` a write put at `offset`."""
         if fd in self._fds:
             inode = self._fds[fd]
             chunk = bytes(memoryview(data)[:written])
