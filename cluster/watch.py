@@ -140,6 +140,12 @@ class Watch:
                     self.last_killed = node.id
                 self._record("exit", node.id, how)
                 node.status = {}
+                if self.leader == node.id:
+                    # A dead node leads nothing: until a poll round finds the
+                    # next leader, "leader" names no one (a transfer or kill of
+                    # "leader" is refused as such, not sent to the dead node),
+                    # and every node is asked next round.
+                    self.leader = None
 
     # --- polling -------------------------------------------------------------------------------
 

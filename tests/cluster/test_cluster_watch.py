@@ -209,3 +209,19 @@ def test_the_exit_row_of_a_node_a_full_disk_stopped_says_why(sup, monkeypatch):
     sup.nodes = {1: NodeProc(1, proc)}
     sup._notice_exits()
     assert recorded == [("exit", 1, "exit status 4: disk full: No space left on device")]
+
+
+def test_a_leader_whose_process_ended_is_no_longer_the_leader_before_the_next_poll(sup, monkeypatch):
+    """The supervisor kept naming a dead leader until its next poll round, so
+    `transfer` (or chaos) right after `kill leader` went through the dead
+    node ('refused by the leader: ... Connection refused')."""
+    from cluster.actions import ActionError
+
+    monkeypatch.setattr(sup, "_record", lambda *args: None)
+    gone = Process(-9)
+    sup.nodes = {0: NodeProc(0, gone, status={"role": "leader", "id": 0, "term": 2}), 1: NodeProc(1, Process())}
+    sup.leader, sup.last_leader = 0, 0
+    sup._notice_exits()
+    assert sup.leader is None and sup.last_leader == 0
+    with pytest.raises(ActionError, match="no leader"):
+        sup.resolve("leader")
