@@ -7,7 +7,7 @@ number it holds may belong to somebody else's process (pids are reused), and
 a rafting process of *this* run:
 
 - a node: its command line runs `rafting.node_cli` (or `rafting-node`, or
-  `cluster.zygote`, whose command line a forked node keeps) and names a path
+  `cluster.supervisor.zygote`, whose command line a forked node keeps) and names a path
   inside this run's directory (its `--data-dir`, `--config`; the zygote's
   run directory);
   relative paths are resolved against the process's own working directory;
@@ -31,7 +31,7 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-NODE_MARKERS = ("rafting.node_cli", "rafting-node", "cluster.zygote")  # a forked node keeps the zygote's
+NODE_MARKERS = ("rafting.node_cli", "rafting-node", "cluster.supervisor.zygote")  # a forked node keeps the zygote's
 SUPERVISOR_MARKERS = ("cluster.cli", "rafting-cluster")
 _START_SLACK = 2.0  # s: /proc/stat's boot time is whole seconds
 

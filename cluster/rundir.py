@@ -6,15 +6,15 @@
       supervisor.pid             while the supervisor runs
       control.sock               the supervisor's control socket (UNIX, local only)
       events.csv                 the supervisor's rows; merged with the nodes' at the end
-      supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/events.py)
+      supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/record/events.py)
       positions.csv              the committed trajectory
       nodes/<id>/                node.log, pid, address, raft/, applied.csv, positions.csv, events.csv,
                                  status.json (its last status; `stopped`: why a failure stopped it)
-      netns.json                 --netns only: the run's namespaces and links (cluster/netns.py)
+      netns.json                 --netns only: the run's namespaces and links (cluster/supervisor/netns.py)
       figures/                   the four panels
       summary.json
 
-What the files hold, read back once, is a `Run` (cluster/run.py).
+What the files hold, read back once, is a `Run` (cluster/record/run.py).
 
 Every verb of `rafting-cluster` that acts on a running cluster opens the run
 directory first (`--run-dir`, default `runs/latest`) and fails with one

@@ -32,9 +32,11 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cluster import check, summary
+from cluster.record import check
+
+from cluster.record import summary
 from cluster.actions import Action, ActionError
-from cluster.run import Run
+from cluster.record.run import Run
 from cluster.rundir import RunDir
 from rafting.records import Event, PositionRow
 from rafting.settings import SETTINGS_TABLES, Settings, SettingsError, read_toml

@@ -66,7 +66,7 @@ class ClusterSettings:
     cluster_file: str = field(default="", metadata={"aliases": ("--cluster",)})  # etcd's spelling: --cluster FILE --id N
     """A static cluster file ([nodes] id = "host:port", see docs/deploy.md); its addresses replace host and base_port."""
     netns: bool = field(default=False, metadata={"only": "rafting-cluster"})
-    """Each agent in a network namespace of its own, joined by veth links (root only; see cluster/netns.py)."""
+    """Each agent in a network namespace of its own, joined by veth links (root only; see cluster/supervisor/netns.py)."""
 
     def validate(self) -> None:
         if self.agents < 1:

@@ -57,7 +57,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from benchlib import last_frame  # noqa: E402
-from cluster.launch import free_base_port  # noqa: E402
+from cluster.ports import free_base_port  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -128,7 +128,7 @@ def main() -> int:
                          "before/after on the same machine minutes apart)")
     ap.add_argument("--status-every", type=float, default=1.0, metavar="S",
                     help="ask every learner for its status every S seconds, as the supervisor does "
-                         "(cluster/watch.py POLL_OTHERS_S); 0: never")
+                         "(cluster/supervisor/watch.py POLL_OTHERS_S); 0: never")
     args = ap.parse_args()
     if not 0 < args.voters < args.agents or args.voters + args.learners > args.agents:
         ap.error("need 0 < voters < agents and voters + learners <= agents")

@@ -31,7 +31,7 @@ import threading
 import time
 from pathlib import Path
 
-from cluster.cli_control import _control
+from cluster.cli.control import ask_supervisor
 from rafting.net.admin import AdminClient
 from rafting.records import read_rows
 from cluster.testbed.processes import wait_for
@@ -96,7 +96,7 @@ def one_round(c: NetnsCluster, mode: str, period: float) -> dict:
     threads = [start(inner, c.namespace(lid)), start(outer, None)]
     time.sleep(0.5)
     t_fault = time.monotonic()
-    _control(c.run, {"verb": "isolate" if mode == "isolate" else "kill", "node": lid})
+    ask_supervisor(c.run, {"verb": "isolate" if mode == "isolate" else "kill", "node": lid})
     new = wait_for(lambda: (s := c.leader(exclude={lid})) and s["term"] > term and s, "a new leader", timeout=20)
     time.sleep(1.0)  # let the new leader commit a few frames
     inner.stop.set()
@@ -119,14 +119,14 @@ def one_round(c: NetnsCluster, mode: str, period: float) -> dict:
         out["old_commit"] = max(s["commit"] for s in after)
         out["old_last_index"] = max(s["last_index"] for s in after)
         out["old_term"] = term
-        _control(c.run, {"verb": "heal"})
+        ask_supervisor(c.run, {"verb": "heal"})
         wait_for(lambda: c.status(lid)["commit"] >= out["old_last_index"] + 5, "the old leader to catch up", timeout=30)
         rows = {int(r["index"]): int(r["term"]) for r in read_rows(c.run.node_dir(lid) / "applied.csv")}
         lost = range(out["old_commit"] + 1, out["old_last_index"] + 1)
         out["uncommitted"] = len(lost)
         out["overwritten_by_new_term"] = sum(rows.get(i, 0) > term for i in lost)
     else:
-        _control(c.run, {"verb": "restart", "node": lid})
+        ask_supervisor(c.run, {"verb": "restart", "node": lid})
     return out
 
 

@@ -40,7 +40,7 @@ import sys
 import time
 from pathlib import Path
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from benchlib import (
     command_line, interruptible, machine, package_versions, percentile, spread, spread_line, stop_pids, write_json,
 )

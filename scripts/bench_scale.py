@@ -6,7 +6,7 @@
                                   [--json FILE] [--table FILE] [--plot FILE] [--keep DIR]
 
 For each size N: `rafting-cluster up --agents N --frames F [--voters V]` in
-its own run directory, on free loopback ports (cluster.launch.free_base_port),
+its own run directory, on free loopback ports (cluster.ports.free_base_port),
 and while it runs this script samples, without talking to any node:
 
   frames      node 0's positions.csv, stat'ed every 5 ms: the time each new
@@ -21,7 +21,7 @@ and while it runs this script samples, without talking to any node:
               node's life, VmRSS per sample (mean) and VmHWM (peak).
 
 The rest comes from what the run directory records once `up` has finished
-(summary.json, written by cluster/summary.py): elections, candidate events,
+(summary.json, written by cluster/record/summary.py): elections, candidate events,
 commit latency p50/p99 (propose -> applied at the leader), frames reached.
 Once summary.json is there `up` is stopped before it draws the run's figures
 (they take longer than the run at 3 agents), unless --figures.
@@ -48,7 +48,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from benchlib import command_line, interruptible, machine, percentile, stop_pids, write_json
 
 HOST = "127.0.0.1"

@@ -9,9 +9,9 @@ nodes are stand-ins in one helper process: N loopback listeners that do the
 admin handshake and answer every status request as a node of that size would
 (node 0 leads, its frame advancing at 10 Hz, its answer carrying the
 progress of N-1 followers; the others answer as learners), counting what
-they are asked.  The supervisor (cluster/supervisor.py's main loop, the
+they are asked.  The supervisor (cluster/supervisor/supervisor.py's main loop, the
 VoterKeeper included) runs in this process for --seconds over those
-addresses; its processes are ForkedProcs of a real zygote (cluster/zygote.py)
+addresses; its processes are ForkedProcs of a real zygote (cluster/supervisor/zygote.py)
 whose pids are the helper's, so each `running` costs what it costs for real.
 Run it with PYTHONPATH at an older tree to compare (the interface used is
 the same since the zygote came).  Prints one JSON object.
@@ -93,8 +93,8 @@ async def serve(agents: int, voters: int, base_port: int, counts_file: Path) -> 
 
 async def watch(agents: int, voters: int, base_port: int, seconds: float, helper_pid: int, work: Path) -> dict:
     from cluster.rundir import RunDir
-    from cluster.supervisor import NodeProc, Supervisor
-    from cluster.zygote import ForkedProc, Zygote
+    from cluster.supervisor.supervisor import NodeProc, Supervisor
+    from cluster.supervisor.zygote import ForkedProc, Zygote
     from rafting.settings import ClusterSettings, Settings
 
     run = RunDir(work / "run")
@@ -136,7 +136,7 @@ def main() -> int:
     if args.serve:
         uvloop.run(serve(args.agents, args.voters, args.serve, args.counts))
         return 0
-    from cluster.launch import free_base_port
+    from cluster.ports import free_base_port
 
     work = Path(tempfile.mkdtemp(prefix="bench-supervisor-"))
     base = free_base_port("127.0.0.1", args.agents)

@@ -33,7 +33,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from benchlib import last_frame
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 
 TICKS = os.sysconf("SC_CLK_TCK")
 

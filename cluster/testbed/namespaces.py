@@ -10,7 +10,7 @@ import os
 import threading
 from pathlib import Path
 
-from cluster import netns
+from cluster.supervisor import netns
 from cluster.rundir import RunDir, alive
 from cluster.testbed.processes import cli
 from rafting.net import admin_request_sync

@@ -2,15 +2,15 @@
 
 `Cluster` lays out a run directory (cluster.toml, token, nodes/<id>/) on
 free loopback ports, starts `rafting-node` processes through
-cluster/launch.py, talks to them with the admin RPC, and stops every process
+cluster/supervisor/launch.py, talks to them with the admin RPC, and stops every process
 it started by its pid: SIGTERM first, SIGKILL after a deadline, then checks
 that none is left.  Waiting is always polling against a deadline, never a
 fixed sleep.  What it does to the nodes it records in the run's events.csv
-as the supervisor records its own (cluster/faults.py, cluster/watch.py): a
+as the supervisor records its own (cluster/supervisor/faults.py, cluster/supervisor/watch.py): a
 `kill` is a `simulate failure` (or, SIGCONT, a `simulate recovery`), a fault
 a test makes by other means is one it `record`s, and `stop` writes each
 process's `exit` row -- so that `rafting-cluster check` tells the test's
-faults from a node that crashed or hung (cluster/exits.py).
+faults from a node that crashed or hung (cluster/record/exits.py).
 
     with Cluster(tmp_path, agents=3) as c:
         c.start()
@@ -32,7 +32,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from cluster.launch import free_base_port, start_node
+from cluster.ports import free_base_port
+from cluster.supervisor.launch import start_node
 from cluster.rundir import RunDir
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
@@ -175,7 +176,7 @@ class Cluster:
                 _signal(p.pid, signal.SIGKILL)
                 killed.append(p.pid)
                 p.wait(5.0)
-            if p.returncode is not None:  # as cluster/watch.py words it
+            if p.returncode is not None:  # as cluster/supervisor/watch.py words it
                 code = p.returncode
                 how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
                 self.record("exit", self._node_of[p.pid], f"{how} (stopped by the test)")

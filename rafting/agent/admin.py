@@ -102,7 +102,7 @@ class AdminHandlers:
 
     def op_partition(self, request: Request) -> Request:
         """Drop the traffic of exactly `peers`: a partition replaces the one
-        before it (the supervisor sends each node its whole set, cluster/reach.py)."""
+        before it (the supervisor sends each node its whole set, cluster/supervisor/reach.py)."""
         peers = sorted({int(p) for p in request.get("peers", [])})
         if self._newest(request):
             self._net.set_blocked(peers)

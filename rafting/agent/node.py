@@ -317,7 +317,7 @@ def set_session_nice(nice: int) -> bool:
     by default in most distributions): the scheduler shares the CPU between
     sessions first, and a process's own nice weighs only against the other
     processes of its session.  Every node the supervisor starts leads a
-    session of its own (cluster/launch.py, cluster/zygote.py), so a
+    session of its own (cluster/supervisor/launch.py, cluster/supervisor/zygote.py), so a
     learner's nice alone changed nothing: 95 learners each weighed as much
     as a voter.  Only a session leader does this -- a node started by hand
     from a shell would otherwise lower the whole shell's priority.  Without

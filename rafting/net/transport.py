@@ -23,7 +23,7 @@ Chaos.  `block(peers)` silently drops all traffic to and from those peers
 while keeping the connections open, as a network partition does (a
 partition closes nothing, so it does not call `on_peer_down`); `heal()`
 ends it.  `set_blocked(peers)` makes the blocked set exactly `peers`: a new
-partition replaces the one before it (cluster/reach.py).
+partition replaces the one before it (cluster/supervisor/reach.py).
 
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.testbed.processes import make_settings
 from rafting.agent import EXIT_STORAGE, EXIT_STORAGE_FAILED, Agent
 from rafting.agent.machine import FormationMachine

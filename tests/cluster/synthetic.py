@@ -123,7 +123,7 @@ class Process:
 
 def supervisor_of(path: Path, live: bool = False):
     """A Supervisor of a 3-agent synthetic run (build_run) that starts nothing."""
-    from cluster.supervisor import Supervisor
+    from cluster.supervisor.supervisor import Supervisor
 
     run, _, _ = build_run(path, agents=3, frames=5)
     (run.path / "token").write_text("t\n")

@@ -13,7 +13,7 @@ import pytest
 
 from cluster import status
 from cluster.cli import main
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from rafting.abstention import FORGET_FLAG, RISK
 from tests.cluster.synthetic import Process, build_run, supervisor_of
 
@@ -89,11 +89,11 @@ def test_a_minority_abstaining_or_a_known_leader_is_no_warning():
 
 def test_the_supervisor_warns_once_and_marks_the_live_line_while_abstention_blocks_elections(
         tmp_path, capsys, caplog):
-    from cluster.supervisor import NodeProc
+    from cluster.supervisor.supervisor import NodeProc
 
     sup = supervisor_of(tmp_path / "run", live=True)
     sup.nodes = {n: NodeProc(n, Process(), status=_st(n, lost=3 if n < 2 else 0)) for n in range(3)}
-    with caplog.at_level(logging.INFO, logger="cluster.watch"):
+    with caplog.at_level(logging.INFO, logger="cluster.supervisor.watch"):
         sup._learn_leader()
         sup._learn_leader()  # the same state: no second warning
         sup._print_status()

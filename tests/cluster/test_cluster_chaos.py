@@ -1,6 +1,6 @@
-"""`rafting-cluster chaos` (cluster/cli_chaos.py), driven against a
-stand-in cluster: a supervisor that carries out verbs as cluster/faults.py
-and cluster/outcome.py do -- including the lag of its view of the leader
+"""`rafting-cluster chaos` (cluster/cli/chaos.py), driven against a
+stand-in cluster: a supervisor that carries out verbs as cluster/supervisor/faults.py
+and cluster/supervisor/outcome.py do -- including the lag of its view of the leader
 behind a kill -- and nodes that answer their own status.
 
 - It keeps a majority of the voters alive, not of the members: with 5
@@ -20,8 +20,8 @@ import time
 
 import pytest
 
-from cluster.cli_chaos import chaos, may_lose_a_voter, minority_of_voters
-from cluster.cli_control import Failed
+from cluster.cli.chaos import chaos, may_lose_a_voter, minority_of_voters
+from cluster.cli.control import Failed
 
 VOTERS = [0, 1, 2, 3, 4]
 
@@ -36,7 +36,7 @@ class StandIn:
     """The supervisor's side of the control socket, as far as chaos uses it,
     and every node's own status.  After a kill of the leader the
     supervisor goes on naming it for `lag_s` (its poll round), as
-    cluster/watch.py does."""
+    cluster/supervisor/watch.py does."""
 
     def __init__(self, agents: int, voters: list[int], lag_s: float = 0.0) -> None:
         self.nodes = list(range(agents))
@@ -107,7 +107,7 @@ class StandIn:
         self.leader = self.seen_leader = node
         return {"done": f"leadership moved to {node}", "node": node}
 
-    def resolve(self, target) -> int:  # cluster/faults.py resolve, against the supervisor's view
+    def resolve(self, target) -> int:  # cluster/supervisor/faults.py resolve, against the supervisor's view
         leader = self.supervisors_leader()
         live = [n for n in self.nodes if n not in self.down | self.paused]
         if target == "leader":
@@ -119,7 +119,7 @@ class StandIn:
             return voters[(voters.index(leader) + 1) % len(voters)]
         return target
 
-    # --- cluster/cli_chaos.py's Cluster -----------------------------------------------------
+    # --- cluster/cli/chaos.py's Cluster -----------------------------------------------------
 
     def gone(self) -> str | None:
         return None

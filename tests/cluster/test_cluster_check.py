@@ -1,11 +1,11 @@
-"""cluster/check.py: the verdict on a run, passing and with each kind of defect."""
+"""cluster/record/check.py: the verdict on a run, passing and with each kind of defect."""
 
 from __future__ import annotations
 
 import pytest
 
-from cluster import report
-from cluster.check import check, format_verdict, passed
+from cluster.record import report
+from cluster.record.check import check, format_verdict, passed
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import (
     build_run, failover_events, write_applied, write_csv, write_events, write_positions,

@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cluster import events as timeline
-from cluster import report
-from cluster.check import check, passed
+from cluster.record import events as timeline
+from cluster.record import report
+from cluster.record.check import check, passed
 from cluster.rundir import RunDir
 from rafting.agent.machine import FormationMachine
 from rafting.formation import FormationSettings, Swarm, init_command
@@ -204,7 +204,7 @@ def test_a_node_still_running_when_check_is_asked_is_not_named(run, monkeypatch)
 
 @pytest.mark.parametrize("stop, supervisor", [
     (None, [(3.0, 25, "simulate failure", 2, 1, "SIGKILL"), (3.01, 25, "exit", 2, None, "killed by SIGKILL")]),
-    # A kill -9 from a shell, as cluster/watch.py records it.
+    # A kill -9 from a shell, as cluster/supervisor/watch.py records it.
     (None, [(3.01, 25, "simulate failure", 2, None, "killed by SIGKILL, not by the supervisor"),
             (3.01, 25, "exit", 2, None, "killed by SIGKILL")]),
     # Killed, restarted, and killed again before it wrote its start row.
@@ -231,13 +231,13 @@ def _row(kind: str, detail: str, node: int | None = None) -> Event:
 
 
 @pytest.mark.parametrize("kind, node, detail, cut", [
-    # cluster/faults.py today
+    # cluster/supervisor/faults.py today
     ("partition", None, "[0, 1] cut off from [2, 3, 4]; in-process: the nodes drop messages across the cut",
      [{0, 1}, {2, 3, 4}]),
     ("partition", None, "[0] cut off from [1, 2]; network: 0 on rafting-br0 | 1,2 on rafting-br1", [{0}, {1, 2}]),
     ("partition", 2, "node 2 isolated; in-process: node 2 and the others drop each other's messages", [{2}]),
     ("partition", 2, "node 2 isolated; network: link rafting-p2 down, node 2 (10.77.0.3) cut off", [{2}]),
-    # the wording of one model of who hears whom (the partition issue's cluster/reach.py)
+    # the wording of one model of who hears whom (the partition issue's cluster/supervisor/reach.py)
     ("partition", None, "[0, 1] | [2, 3, 4]", [{0, 1}, {2, 3, 4}]),
     ("partition", None, "[0] | [1] | [2, 3]; in-process", [{0}, {1}, {2, 3}]),
     ("isolate", 2, "[2] | [0, 1, 3, 4]", [{2}, {0, 1, 3, 4}]),

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from cluster import report
+from cluster.record import report
 from cluster.cli import main
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from rafting.records import read_rows
 from tests.cluster.synthetic import T0, Process, build_run, failover_events, supervisor_of
 
@@ -280,7 +280,7 @@ def test_the_election_expectation_reads_in_plain_words(tmp_path):
 
 
 def test_the_live_line_does_not_count_a_node_that_left(capsys, tmp_path):
-    from cluster.supervisor import NodeProc
+    from cluster.supervisor.supervisor import NodeProc
 
     sup = supervisor_of(tmp_path / "run", live=True)
     sup.nodes = {0: NodeProc(0, Process()), 1: NodeProc(1, Process()), 2: NodeProc(2, Process(0)),
@@ -325,7 +325,7 @@ def test_status_waits_longer_by_default_the_more_nodes_it_asks():
     """All nodes are asked at once and share the machine with the client: a
     hundred of them on two cores answered in up to 0.8 s, so the default
     bound grows with their number (an explicit --bound is kept)."""
-    from cluster.cli_live import _bound
+    from cluster.cli.live import _bound
     from cluster.status import BOUND_S, bound_for
 
     assert bound_for(5) == BOUND_S
@@ -367,13 +367,13 @@ def test_status_json_rows_of_nodes_that_do_not_answer_have_role_and_term(capsys,
 
 @pytest.mark.parametrize("word", ["leader", "follower", "next", "last-killed"])
 def test_every_verb_that_takes_a_node_takes_the_same_names(word, tmp_path):
-    from cluster.cli_control import CliError, _node_target
+    from cluster.cli.control import CliError, parse_target
     from cluster.rundir import RunDir
 
     run = RunDir(tmp_path / "r")
-    assert _node_target(run, word) == word  # the supervisor resolves it, as for a scenario's action
+    assert parse_target(run, word) == word  # the supervisor resolves it, as for a scenario's action
     with pytest.raises(CliError, match="leader, follower, next, last-killed"):
-        _node_target(run, "chief")
+        parse_target(run, "chief")
 
 
 def test_status_of_a_node_a_full_disk_stopped_says_why(tmp_path):

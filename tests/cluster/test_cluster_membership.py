@@ -1,4 +1,4 @@
-"""Joins and leaves tell the truth (cluster/membership.py).  A node that
+"""Joins and leaves tell the truth (cluster/supervisor/membership.py).  A node that
 leaves is stopped only once a configuration without it is committed: a
 leader cut off from its majority appends the removal and answers at once,
 and the supervisor used to stop the node on that answer and say it had
@@ -14,12 +14,14 @@ import sys
 
 import pytest
 
-from cluster import membership, outcome
+from cluster.supervisor import membership
+
+from cluster.supervisor import outcome
 from cluster.actions import Action
-from cluster.faults import Faults
-from cluster.membership import Membership
-from cluster.voters import VoterKeeper
-from cluster.watch import NodeProc
+from cluster.supervisor.faults import Faults
+from cluster.supervisor.membership import Membership
+from cluster.supervisor.voters import VoterKeeper
+from cluster.supervisor.watch import NodeProc
 
 pytestmark = pytest.mark.timeout(30)
 

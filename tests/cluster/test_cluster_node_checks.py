@@ -1,4 +1,4 @@
-"""cluster/node_checks.py: what comparing nodes cannot see -- a hole in one
+"""cluster/record/node_checks.py: what comparing nodes cannot see -- a hole in one
 node's files, a live member left behind -- is flagged; what real runs do
 (snapshot installs, kills at the end, leaves, late restarts) is not."""
 
@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from cluster.check import check, passed
+from cluster.record.check import check, passed
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import build_run, write_applied, write_events, write_positions
 

@@ -1,10 +1,12 @@
-"""cluster/plots.py: the four panels and the overview are drawn to PNG files."""
+"""cluster/record/plots.py: the four panels and the overview are drawn to PNG files."""
 
 from __future__ import annotations
 
 import pytest
 
-from cluster import plots, report
+from cluster.record import plots
+
+from cluster.record import report
 from tests.cluster.synthetic import build_run, failover_events
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -112,7 +114,7 @@ def test_an_agent_that_left_is_not_counted_in_the_title(tmp_path):
 def test_animate_writes_a_gif_with_the_leader_the_events_and_the_frame(run, monkeypatch):
     from PIL import Image
 
-    from cluster import animate
+    from cluster.record import animate
 
     monkeypatch.setattr(animate, "MAX_FRAMES", 12)  # a short film is enough to see the code path
     marks = animate.happenings(report.collect_events(run))
@@ -132,7 +134,7 @@ def test_animate_writes_a_gif_with_the_leader_the_events_and_the_frame(run, monk
 
 
 def test_plot_animate_from_the_command_line(run, capsys, monkeypatch):
-    from cluster import animate
+    from cluster.record import animate
     from cluster.cli import main
 
     monkeypatch.setattr(animate, "MAX_FRAMES", 6)

@@ -1,7 +1,7 @@
-"""Who hears whom (cluster/reach.py): one fault state, replaced whole by each
+"""Who hears whom (cluster/supervisor/reach.py): one fault state, replaced whole by each
 verb, the same whatever mechanism carries it out."""
 
-from cluster.reach import Reach, not_applied
+from cluster.supervisor.reach import Reach, not_applied
 
 
 def test_a_cut_blocks_exactly_the_other_side_in_both_directions():

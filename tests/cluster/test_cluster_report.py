@@ -1,4 +1,4 @@
-"""The run's report (cluster/report.py, made by events.py, trajectory.py and summary.py): the merged timeline, the committed trajectory, the summary, the table."""
+"""The run's report (cluster/record/report.py, made by events.py, trajectory.py and summary.py): the merged timeline, the committed trajectory, the summary, the table."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from cluster import report
+from cluster.record import report
 from rafting.records import POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import T0, build_run, failover_events, write_events, write_positions
 

@@ -1,5 +1,5 @@
 """One run record: the rows of rafting/records defined once, a run read
-once (cluster/run.py), and check's verdicts read as they are (cluster/check.py)."""
+once (cluster/record/run.py), and check's verdicts read as they are (cluster/record/check.py)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,12 @@ import math
 
 import pytest
 
-from cluster import check, report, scenario
-from cluster.run import Run
+from cluster import scenario
+
+from cluster.record import check
+
+from cluster.record import report
+from cluster.record.run import Run
 from rafting import records
 from rafting.formation import FormationSettings, Swarm, init_command
 from rafting.records import (
@@ -85,7 +89,7 @@ def count_reads(monkeypatch) -> collections.Counter:
         return real(path, torn)
 
     monkeypatch.setattr("rafting.records.rows.read_rows", counting)  # what read_events and the rest call
-    monkeypatch.setattr("cluster.trajectory.read_rows", counting)  # what a node view is read with
+    monkeypatch.setattr("cluster.record.trajectory.read_rows", counting)  # what a node view is read with
     return reads
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from cluster import scenario
-from cluster.cli_parser import build_parser
+from cluster.cli.registry import build_parser
 from rafting import node_cli
 from rafting.net import NetSettings
 from rafting.options import field_help, from_options, option_name

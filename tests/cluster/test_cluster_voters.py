@@ -1,4 +1,4 @@
-"""The supervisor's voter-keeping policy (cluster/voters.py) and the `voters`
+"""The supervisor's voter-keeping policy (cluster/supervisor/voters.py) and the `voters`
 setting: a bounded voting set is kept at its size by demoting the dead voter
 first and only then promoting the most caught-up live learner -- one that
 is caught up -- one single-server change at a time (thesis §4.1), none of
@@ -8,7 +8,7 @@ import dataclasses
 
 import pytest
 
-from cluster.voters import GRACE_S, View, VoterKeeper, grace_s, plan, target_size
+from cluster.supervisor.voters import GRACE_S, View, VoterKeeper, grace_s, plan, target_size
 from rafting.settings import ClusterSettings, Settings, SettingsError
 
 V, L = frozenset({0, 1, 2, 3, 4}), frozenset(range(5, 10))

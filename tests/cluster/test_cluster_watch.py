@@ -1,4 +1,4 @@
-"""What the supervisor watches, and how often (cluster/watch.py): the leader
+"""What the supervisor watches, and how often (cluster/supervisor/watch.py): the leader
 about once a frame and faster just before a scheduled action, the others in
 turn, one request in flight per node (a slow answer is waited for, not
 re-dialled), an exit the zygote reports noticed without polling, and the
@@ -11,11 +11,11 @@ import threading
 
 import pytest
 
-from cluster import watch
+from cluster.supervisor import watch
 from cluster.actions import Action
-from cluster.supervisor import NodeProc
-from cluster.voters import VoterKeeper
-from cluster.zygote import Zygote
+from cluster.supervisor.supervisor import NodeProc
+from cluster.supervisor.voters import VoterKeeper
+from cluster.supervisor.zygote import Zygote
 from cluster.testbed.processes import wait_for
 from tests.cluster.synthetic import Process, supervisor_of
 
@@ -98,7 +98,7 @@ def test_a_slow_answer_is_waited_for_on_the_same_connection_not_redialled(sup, m
 def test_an_exit_the_zygote_reports_wakes_the_loop_without_polling(sup, monkeypatch, tmp_path):
     """With no poll rounds and a tick of ten minutes, the main loop still
     records a node's exit at once: the zygote's reader thread wakes it."""
-    monkeypatch.setattr("cluster.supervisor.TICK_S", 600.0)
+    monkeypatch.setattr("cluster.supervisor.supervisor.TICK_S", 600.0)
     recorded = []
     monkeypatch.setattr(sup, "_record", lambda kind, node, detail="": recorded.append((kind, node, detail)))
 
@@ -149,7 +149,7 @@ def test_the_keeper_looks_at_the_membership_at_most_every_step_s(monkeypatch):
     views = []
     monkeypatch.setattr(keeper, "view", lambda sup: views.append(1))
     clock = [100.0]
-    monkeypatch.setattr("cluster.voters.time.monotonic", lambda: clock[0])
+    monkeypatch.setattr("cluster.supervisor.voters.time.monotonic", lambda: clock[0])
     for _ in range(10):  # fifty rounds a second
         keeper.step(None)
         clock[0] += 0.02

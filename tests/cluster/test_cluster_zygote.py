@@ -1,4 +1,4 @@
-"""The zygote (cluster/zygote.py): nodes forked from one pre-imported parent
+"""The zygote (cluster/supervisor/zygote.py): nodes forked from one pre-imported parent
 are still separate processes with their own pid, log and exit status, and
 they stop when the zygote is gone (the supervisor's orphan protection)."""
 
@@ -6,10 +6,10 @@ import os
 import signal
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.pids import is_node
 from cluster.rundir import alive
-from cluster.zygote import Zygote
+from cluster.supervisor.zygote import Zygote
 from cluster.testbed.processes import wait_for
 
 

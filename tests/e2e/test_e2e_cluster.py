@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.rundir import alive
 from rafting.records import read_rows
 from cluster.testbed.processes import cli, wait_for

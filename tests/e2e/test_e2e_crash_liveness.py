@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from cluster.check import check, passed
+from cluster.record.check import check, passed
 
 ROUNDS = 20
 LEADER_WITHIN_S = 2.0  # the bound, from the restart to a known leader

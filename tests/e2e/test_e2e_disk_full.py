@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from cluster.check import check, passed
+from cluster.record.check import check, passed
 from cluster.testbed.processes import cli
 from rafting.agent import EXIT_STORAGE_FAILED
 

@@ -25,7 +25,9 @@ import sys
 
 import pytest
 
-from cluster import cli_live, netns
+from cluster.cli import live as cli_live
+
+from cluster.supervisor import netns
 from cluster.cli import main
 from cluster.rundir import RunDir, alive
 from cluster.testbed.namespaces import UNAVAILABLE
@@ -108,7 +110,7 @@ def test_the_netns_reaper_resumes_and_stops_a_paused_node_of_its_run(cluster):
     c.kill(0, signal.SIGSTOP)
     gone = subprocess.Popen(["true"])
     gone.wait()  # a supervisor pid that is no longer there
-    reaper = subprocess.run([sys.executable, "-m", "cluster.netns", "reap", str(c.run.path), str(gone.pid)],
+    reaper = subprocess.run([sys.executable, "-m", "cluster.supervisor.netns", "reap", str(c.run.path), str(gone.pid)],
                             capture_output=True, text=True, timeout=60)
     assert reaper.returncode == 0, reaper.stderr
     code = c.wait_exit(0, timeout=5)

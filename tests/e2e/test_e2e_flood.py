@@ -19,7 +19,7 @@ import socket
 import subprocess
 import time
 
-from cluster.launch import node_command
+from cluster.supervisor.launch import node_command
 from rafting.net import AdminClient
 
 LIMIT = 256  # soft and hard: raising the soft limit to the hard one cannot help

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from cluster.check import check, passed
+from cluster.record.check import check, passed
 
 FAST = {"dt": 0.05}
 CATCH_UP_S = 5.0

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.rundir import alive
 
 REPO = Path(__file__).resolve().parents[2]

@@ -9,8 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from cluster import netns, scenario
-from cluster.launch import free_base_port
+from cluster import scenario
+
+from cluster.supervisor import netns
+from cluster.ports import free_base_port
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = sorted((REPO / "scenarios").glob("*.toml"))

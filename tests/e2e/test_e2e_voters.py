@@ -1,7 +1,7 @@
 """A bounded voting set, for real: 30 agent processes of which 3 are Raft
 voters and 27 learners.  The leader (a voter) is killed and stays down, so
 the supervisor demotes the dead voter, then promotes the most caught-up
-learner (cluster/voters.py); a learner is killed too.  The run must pass
+learner (cluster/supervisor/voters.py); a learner is killed too.  The run must pass
 `rafting-cluster check` (every node's applied log and positions agree), keep
 3 voters, and record the promotion and the demotion in events.csv.  And 30
 agents of which 5 vote: two voters killed, the voting set back to 5
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from rafting.records import read_rows
 
 REPO = Path(__file__).resolve().parents[2]
@@ -96,10 +96,10 @@ def test_thirty_agents_five_voters_two_voters_killed_then_the_leader(tmp_path):
     within 10 s (demoted first, then promoted: no change needs a promotee);
     then the leader killed: a new leader within 1 s, frames go on, `check`
     passes.  The figures are printed (pytest -s)."""
-    from cluster.cli_control import _control
+    from cluster.cli.control import ask_supervisor
     from cluster.rundir import RunDir
     from cluster.testbed.processes import wait_for
-    from cluster.voters import CAUGHT_UP_S
+    from cluster.supervisor.voters import CAUGHT_UP_S
     from rafting.net import NetError, admin_request_sync
     from tests.e2e.test_e2e_cluster import Up
 
@@ -122,7 +122,7 @@ def test_thirty_agents_five_voters_two_voters_killed_then_the_leader(tmp_path):
         a, b = [v for v in first["voters"] if v != first["id"]][:2]
         began = time.monotonic()
         for victim in (a, b):
-            _control(run, {"verb": "kill", "node": victim})  # through the supervisor: the run records it
+            ask_supervisor(run, {"verb": "kill", "node": victim})  # through the supervisor: the run records it
         commits: list[tuple[float, int]] = []  # the leader's commit index as the test sees it
 
         def five_caught_up_voters() -> dict | None:
@@ -152,7 +152,7 @@ def test_thirty_agents_five_voters_two_voters_killed_then_the_leader(tmp_path):
 
         old = back
         killed_at = time.monotonic()
-        _control(run, {"verb": "kill", "node": old["id"], "wait": False})
+        ask_supervisor(run, {"verb": "kill", "node": old["id"], "wait": False})
         others = sorted(set(old["voters"]) - {old["id"]})
         new = wait_for(lambda: (l := leader_among(others)) and l["term"] > old["term"] and l, "a new leader",
                        timeout=10, poll=0.005)

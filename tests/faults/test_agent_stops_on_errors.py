@@ -8,7 +8,7 @@ import logging
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from rafting.agent import EXIT_INTERNAL_ERROR, Agent
 from cluster.testbed.processes import make_settings
 from rafting.raft import RaftNode

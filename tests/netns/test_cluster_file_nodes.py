@@ -11,7 +11,7 @@ import signal
 import subprocess
 import sys
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.rundir import alive
 from rafting.net import admin_request_sync
 from cluster.testbed.processes import wait_for

@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-from cluster import netns
+from cluster.supervisor import netns
 from cluster.rundir import RunDir, alive
 from cluster.testbed.processes import wait_for
 from tests.e2e.test_e2e_cluster import Up

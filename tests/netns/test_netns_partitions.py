@@ -18,7 +18,7 @@ import time
 
 import pytest
 
-from cluster import check
+from cluster.record import check
 from cluster.rundir import RunDir
 from cluster.testbed.processes import wait_for
 from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster

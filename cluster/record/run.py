@@ -2,9 +2,9 @@
 
 `Run.load(path)` opens a run directory (cluster/rundir.py) and hands it to
 whoever makes something of it -- the merged timeline and the event table
-(cluster/events.py), the committed trajectory (cluster/trajectory.py), the
-summary (cluster/summary.py), the verdict (cluster/check.py), a scenario's
-expectations (cluster/scenario.py) and the figures (cluster/plots.py).
+(cluster/record/events.py), the committed trajectory (cluster/record/trajectory.py), the
+summary (cluster/record/summary.py), the verdict (cluster/record/check.py), a scenario's
+expectations (cluster/scenario.py) and the figures (cluster/record/plots.py).
 Each file is read at most once, when first asked for, and parsed into the
 rows of rafting/records; so `rafting-cluster run`, which merges,
 summarizes, draws, prints the table and judges, reads each file once
@@ -22,9 +22,9 @@ import logging
 from functools import cached_property
 from pathlib import Path
 
-from cluster import events as timeline
-from cluster import trajectory as merging
-from cluster.trajectory import NodeView
+from cluster.record import events as timeline
+from cluster.record import trajectory as merging
+from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
 from rafting.records import AppliedRow, Event, TornLine, read_applied, read_events
 from rafting.settings import Settings
@@ -108,12 +108,12 @@ class Run(RunDir):
 
     @cached_property
     def events(self) -> list[Event]:
-        """The run's timeline (cluster/events.py): every writer's rows, time-ordered, repeats removed."""
+        """The run's timeline (cluster/record/events.py): every writer's rows, time-ordered, repeats removed."""
         return timeline.merged(self.supervisor_events, self.node_events)
 
     @cached_property
     def trajectory(self) -> merging.Trajectory:
-        """The nodes' views merged frame by frame (cluster/trajectory.py), disagreements kept."""
+        """The nodes' views merged frame by frame (cluster/record/trajectory.py), disagreements kept."""
         return merging.merged(self.views)
 
     @property

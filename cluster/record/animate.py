@@ -26,8 +26,8 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cluster import plots
-from cluster.run import Run
+from cluster.record import plots
+from cluster.record.run import Run
 from cluster.rundir import RunDir
 from rafting.records import Event
 

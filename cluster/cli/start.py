@@ -1,6 +1,6 @@
 """The verbs of `rafting-cluster` that start a run: `up` (in the foreground
 or `--detach`ed), `run SCENARIO`, and the detached supervisor's own
-`_supervise`; each ends by writing the run's report and figures (`_finish`).
+`_supervise`; each ends by writing the run's report and figures (cluster/cli/finish.py).
 """
 
 from __future__ import annotations
@@ -14,15 +14,16 @@ from pathlib import Path
 
 import uvloop
 
-from cluster import cli_net
+from cluster.cli import net as cli_net
 from cluster import scenario as scenarios
-from cluster.cli_control import CliError, _control
-from cluster.cli_read import _summary_line
-from cluster.launch import check_ports
-from cluster.run import Run
+from cluster.cli.control import CliError, ask_supervisor
+from cluster.cli.finish import finish_run
+from cluster.cli.verbs import NEW_RUN_DIR_HELP, Verbs
+from cluster.supervisor.launch import check_ports
+from cluster.record.run import Run
 from cluster.rundir import RunDir
-from cluster.supervisor import Supervisor
-from rafting.options import from_options
+from cluster.supervisor.supervisor import Supervisor
+from rafting.options import add_options, from_options
 from rafting.settings import Settings, dump_toml
 
 
@@ -55,7 +56,7 @@ def _supervise(run: RunDir, settings: Settings, actions=(), *, duration: float =
 def _supervisor_log(run: RunDir) -> None:
     """The supervisor's own lines go to supervisor.log, stamped like the nodes'
     (so `rafting-cluster logs` can interleave them)."""
-    from cluster import logs
+    from cluster.record import logs
 
     handler = logging.FileHandler(run.path / "supervisor.log")
     handler.setFormatter(logging.Formatter(logs.FORMAT))
@@ -64,29 +65,6 @@ def _supervisor_log(run: RunDir) -> None:
         logger = logging.getLogger(name)
         logger.addHandler(handler)
         logger.setLevel(min(logger.getEffectiveLevel(), logging.INFO))
-
-
-def _finish(run: RunDir, quiet: bool = False) -> dict:
-    """Merge the nodes' files into the run's, summarize, draw."""
-    run = Run.of(run)  # read once, for all of them
-    summary: dict = {}
-    try:
-        from cluster import report
-
-        summary = report.finish(run)
-    except Exception as exc:  # a report must not hide the run's outcome
-        log.error("writing the run's report failed: %s: %s", type(exc).__name__, exc)
-    try:
-        from cluster import plots
-
-        plots.draw_all(run)
-    except Exception as exc:
-        log.error("drawing the figures failed: %s: %s", type(exc).__name__, exc)
-    if not quiet:
-        print(f"run directory: {run.path}")
-        if summary:
-            print("summary: " + _summary_line(summary))
-    return summary
 
 
 def _warn_small(settings: Settings) -> None:
@@ -104,7 +82,7 @@ def cmd_up(args) -> int:
     if args.detach:
         return _detach(run, args)
     supervisor = _supervise(run, settings, duration=args.duration or 0.0, live=not args.quiet)
-    _finish(run)
+    finish_run(run)
     return _exit_code(supervisor)
 
 
@@ -130,7 +108,7 @@ def _detach(run: RunDir, args) -> int:
         if proc.poll() is not None:
             raise CliError(f"the supervisor exited with status {proc.returncode}; see {run.path / 'supervisor.log'}")
         try:
-            info = _control(run, {"verb": "info"}, timeout=2.0)
+            info = ask_supervisor(run, {"verb": "info"}, timeout=2.0)
             if info.get("leader") is not None:
                 print(f"cluster up: {len(info['nodes'])} agents, leader {info['leader']}, "
                       f"supervisor pid {proc.pid}, run directory {run.path}")
@@ -145,7 +123,7 @@ def cmd_supervise(args) -> int:
     """The detached supervisor (internal: not listed)."""
     run = RunDir.open(args.run_dir)
     supervisor = _supervise(run, run.settings(), duration=args.duration or 0.0, live=False)
-    _finish(run)
+    finish_run(run)
     return 1 if supervisor.errors else 0
 
 
@@ -162,9 +140,9 @@ def cmd_run(args) -> int:
     supervisor = _supervise(run, settings, scn.actions, duration=args.timeout, live=not args.quiet)
     wall = time.monotonic() - began
     run = Run.of(run)  # read once: merged, summarized, drawn, tabled and judged
-    _finish(run, quiet=True)
+    finish_run(run, quiet=True)
     try:
-        from cluster import report
+        from cluster.record import report
 
         print(report.events_table(run))
     except Exception as exc:
@@ -180,3 +158,19 @@ def cmd_run(args) -> int:
     print(f"scenario {scn.name}: {'passed' if not failed else f'{failed} expectation(s) failed'} "
           f"in {wall:.1f} s; run directory {run.path}")
     return 1 if failed else 0
+
+
+def add_verbs(verbs: Verbs) -> None:
+    up = verbs.add("up", cmd_up, "start a cluster and run it until Ctrl-C, --frames or --duration", run_dir=False)
+    up.add_argument("--run-dir", type=Path, default=None, help=NEW_RUN_DIR_HELP)
+    add_options(up, "rafting-cluster")
+    up.add_argument("--duration", type=float, help="stop after this many seconds")
+    up.add_argument("--detach", action="store_true", help="return once a leader is elected; stop with `down`")
+    up.add_argument("--quiet", action="store_true", help="no live status line")
+
+    run = verbs.add("run", cmd_run, "run a scenario file; exit non-zero if the run misses what it expects",
+                    run_dir=False)
+    run.add_argument("scenario", type=Path, help="a scenario file (TOML), e.g. scenarios/F.toml")
+    run.add_argument("--run-dir", type=Path, default=None, help=NEW_RUN_DIR_HELP)
+    run.add_argument("--timeout", type=float, default=120.0, help="give up after this many seconds (default: 120)")
+    run.add_argument("--quiet", action="store_true", help="no live status line")

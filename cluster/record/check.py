@@ -25,10 +25,10 @@ row (rafting/records), so it can neither disagree with another node nor
 hide a real disagreement, and it is named in a note, which fails nothing.
 
 Comparing nodes where both have a row cannot see what a node skipped, nor a
-node that applied nothing at all; cluster/node_checks.py adds that each
+node that applied nothing at all; cluster/record/node_checks.py adds that each
 node's files have no hole (but inside snapshots it installed) and that every
 member running at the end applied what was committed, within a stated bound.
-Nor can it see a node that crashed or hung: cluster/exits.py names every
+Nor can it see a node that crashed or hung: cluster/record/exits.py names every
 node process that ended unasked (an exit code, a signal, no stop row) unless
 a fault of the run's own ended it.
 
@@ -46,12 +46,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cluster import exits, node_checks
-from cluster.events import leaders_by_term
-from cluster.run import Run
-from cluster.trajectory import NodeView
+from cluster.record import exits
+
+from cluster.record import node_checks
+from cluster.record.events import leaders_by_term
+from cluster.record.run import Run
+from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
-from cluster.trajectory import TOLERANCE, in_formation, max_error
+from cluster.record.trajectory import TOLERANCE, in_formation, max_error
 from rafting.formation.polygon import vertices
 from rafting.records import AppliedRow
 

@@ -9,7 +9,7 @@ directory (`control.sock`: one JSON request per line, one JSON answer).
 
 Faults are injected from outside, as a user would: signals to processes,
 and partitions through the nodes' admin port -- or, with `--netns`, through
-the network itself: links taken down or moved (cluster/netns.py).  Joins
+the network itself: links taken down or moved (cluster/supervisor/netns.py).  Joins
 and leaves are real Raft membership changes: a new process starts outside
 the cluster, the leader adds it as a learner, promotes it once it has
 caught up, and only then puts it into the formation.
@@ -21,10 +21,10 @@ paused by SIGSTOP, which watches nothing), so a SIGKILLed supervisor leaves
 no orphans behind.
 
 The Supervisor lives in four rooms: this one (its life, the processes it
-starts, the schedule, the control socket), cluster/watch.py (polling the
-nodes, noticing exits, the live line), cluster/faults.py (resolving a target
-and injecting a fault, the --netns network) and cluster/membership.py (joins
-and leaves through the leader, with cluster/voters.py's VoterKeeper).
+starts, the schedule, the control socket), cluster/supervisor/watch.py (polling the
+nodes, noticing exits, the live line), cluster/supervisor/faults.py (resolving a target
+and injecting a fault, the --netns network) and cluster/supervisor/membership.py (joins
+and leaves through the leader, with cluster/supervisor/voters.py's VoterKeeper).
 """
 
 from __future__ import annotations
@@ -37,17 +37,19 @@ import signal
 import sys
 import time
 
-from cluster import netns, outcome
+from cluster.supervisor import netns
+
+from cluster.supervisor import outcome
 from cluster.actions import Action, ActionError, NotMade
-from cluster.faults import Faults
-from cluster.launch import LaunchError, block_option, check_ports, start_node
-from cluster.membership import Membership
+from cluster.supervisor.faults import Faults
+from cluster.supervisor.launch import LaunchError, block_option, check_ports, start_node
+from cluster.supervisor.membership import Membership
 from cluster.process import send_signal
-from cluster.reach import Reach
+from cluster.supervisor.reach import Reach
 from cluster.rundir import RunDir
-from cluster.voters import VoterKeeper
-from cluster.watch import TICK_S, NodeProc, Watch
-from cluster.zygote import Zygote
+from cluster.supervisor.voters import VoterKeeper
+from cluster.supervisor.watch import TICK_S, NodeProc, Watch
+from cluster.supervisor.zygote import Zygote
 from rafting.aio import wait_set
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -94,12 +96,12 @@ class Supervisor(Watch, Faults, Membership):
         self._loop: asyncio.AbstractEventLoop | None = None
         self.keeper = VoterKeeper.for_settings(settings)
         self.zygote: Zygote | None = None
-        # A few nodes start as fast from fresh interpreters; many share one import (cluster/zygote.py).
+        # A few nodes start as fast from fresh interpreters; many share one import (cluster/supervisor/zygote.py).
         self.use_zygote = settings.cluster.agents >= ZYGOTE_MIN_AGENTS and not os.environ.get("RAFTING_NO_ZYGOTE")
         self._voters = set(range(settings.cluster.voting_set()))  # whom to ask while no leader is known
-        self._blocked_by: tuple[int, ...] = ()  # voters whose abstention blocks elections (cluster/watch.py)
+        self._blocked_by: tuple[int, ...] = ()  # voters whose abstention blocks elections (cluster/supervisor/watch.py)
         self.network: netns.Network | None = None  # --netns: every node on a "host" of its own
-        self.reach = Reach()  # who hears whom: partition, isolate and heal replace it (cluster/reach.py)
+        self.reach = Reach()  # who hears whom: partition, isolate and heal replace it (cluster/supervisor/reach.py)
         self._reach_epoch = 0
         self._reaper = None
 
@@ -152,7 +154,7 @@ class Supervisor(Watch, Faults, Membership):
 
     async def _main_loop(self) -> None:
         """Woken by a poll round, an exit the zygote reports, a stop, or
-        every TICK_S (cluster/watch.py)."""
+        every TICK_S (cluster/supervisor/watch.py)."""
         poller = self._spawn(self._poller())
         while not self.stop_requested.is_set():
             self._wake.clear()
@@ -258,7 +260,7 @@ class Supervisor(Watch, Faults, Membership):
         loop.add_reader(fd, ended)
 
     def _zygote(self):
-        """The pre-imported parent that forks the nodes (cluster/zygote.py);
+        """The pre-imported parent that forks the nodes (cluster/supervisor/zygote.py);
         None (plain subprocesses) if it cannot be started or has died."""
         if self.zygote is not None and self.zygote.proc.poll() is not None:
             log.warning("the zygote exited (status %s); starting nodes as subprocesses", self.zygote.proc.returncode)
@@ -322,7 +324,7 @@ class Supervisor(Watch, Faults, Membership):
             return {"ok": True, "done": "stopping"}
         if verb == "info":
             return {"ok": True, "pid": os.getpid(), "leader": self.leader, "term": self.term, "frame": self.frame,
-                    "voters": sorted(self._voters),  # the latest leader's voting set (cluster/watch.py)
+                    "voters": sorted(self._voters),  # the latest leader's voting set (cluster/supervisor/watch.py)
                     "network": "netns " + self.network.prefix if self.network is not None else "loopback",
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
                                           "paused": n.paused, "left": n.left}

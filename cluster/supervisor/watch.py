@@ -12,13 +12,13 @@ the leader less:
   connection): a node that has not answered within `ANSWER_S` is taken for
   silent, but its answer may still come on the same connection -- a busy
   leader is not re-dialled every time it is slow -- until `GIVE_UP_S`.
-- the main loop (cluster/supervisor.py) notices every process exit -- its
+- the main loop (cluster/supervisor/supervisor.py) notices every process exit -- its
   own kills and anybody's `kill -9` -- and records it, runs the schedule and
   the VoterKeeper on what the poller learnt.  It wakes on a new status, on an
-  exit the zygote reports (cluster/zygote.py), or every `TICK_S` (the exits
+  exit the zygote reports (cluster/supervisor/zygote.py), or every `TICK_S` (the exits
   of nodes started as plain subprocesses).
 
-`Watch` is the part of cluster/supervisor.py's Supervisor that does this.
+`Watch` is the part of cluster/supervisor/supervisor.py's Supervisor that does this.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from rafting.net import AdminClient, NetError, admin_request
 
 if TYPE_CHECKING:
     from cluster.actions import Action
-    from cluster.netns import Network
+    from cluster.supervisor.netns import Network
     from cluster.rundir import RunDir
     from rafting.settings import Settings
 
@@ -68,7 +68,7 @@ LAST_WORD_S = 2.0
 @dataclass
 class NodeProc:
     id: int
-    proc: Any = None  # subprocess.Popen, or the zygote's child (cluster/zygote.py)
+    proc: Any = None  # subprocess.Popen, or the zygote's child (cluster/supervisor/zygote.py)
     status: dict = field(default_factory=dict)
     client: AdminClient | None = None
     stopped: bool = False  # we stopped it on purpose (leave / down)
@@ -79,7 +79,7 @@ class NodeProc:
     join_config: int = 0  # the index of a join's last configuration entry for it (add_learner, promote)
     asking: asyncio.Task | None = None  # the status request in flight on `client`, if any
     asked_at: float = 0.0  # when it was sent
-    # The fault state on loopback (cluster/faults.py): the peers whose traffic this process
+    # The fault state on loopback (cluster/supervisor/faults.py): the peers whose traffic this process
     # drops, as its last answer said (None: unknown), and the request telling it, if in flight.
     blocked: frozenset[int] | None = frozenset()
     reaching: asyncio.Task | None = None

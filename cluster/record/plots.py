@@ -34,10 +34,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster.run import Run
-from cluster.trajectory import NodeView
+from cluster.record.run import Run
+from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
-from cluster.trajectory import final_state, in_formation
+from cluster.record.trajectory import final_state, in_formation
 from rafting.records import VALUE_FIELDS
 
 log = logging.getLogger(__name__)

@@ -1,12 +1,12 @@
 """A run's report: one timeline of events, one committed trajectory, one summary.
 
 What a finished run leaves (`finish`) is made in three rooms, from one
-reading of its files (cluster/run.py), and written here: the rooms merge
+reading of its files (cluster/record/run.py), and written here: the rooms merge
 rows and know no file.
 
-    events.csv     cluster/events.py      the nodes' and the supervisor's rows merged, and the table
-    positions.csv  cluster/trajectory.py  the nodes' views merged, disagreements kept
-    summary.json   cluster/summary.py     convergence, elections, failovers, latency
+    events.csv     cluster/record/events.py      the nodes' and the supervisor's rows merged, and the table
+    positions.csv  cluster/record/trajectory.py  the nodes' views merged, disagreements kept
+    summary.json   cluster/record/summary.py     convergence, elections, failovers, latency
 
 The functions below take a RunDir or a Run: given a RunDir they read it
 (once per call), given a Run they use what it has read already.
@@ -17,12 +17,12 @@ from __future__ import annotations
 import logging
 import os
 
-from cluster import events as _events
-from cluster.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
-from cluster.run import Run
+from cluster.record import events as _events
+from cluster.record.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
+from cluster.record.run import Run
 from cluster.rundir import SUPERVISOR_EVENTS, RunDir
-from cluster.summary import commit_latency, failovers, finite, frame_rate, summary
-from cluster.trajectory import TOLERANCE, NodeView, Trajectory, convergence_frame, final_state, max_error
+from cluster.record.summary import commit_latency, failovers, finite, frame_rate, summary
+from cluster.record.trajectory import TOLERANCE, NodeView, Trajectory, convergence_frame, final_state, max_error
 from rafting.records import EVENT_FIELDS, POSITION_FIELDS, Event, read_events, write_table
 
 log = logging.getLogger(__name__)
@@ -37,7 +37,7 @@ def finish(run: RunDir) -> dict:
 
 
 def merge_events(run: RunDir) -> list[Event]:
-    """Write the run's merged timeline (cluster/events.py) to its events.csv,
+    """Write the run's merged timeline (cluster/record/events.py) to its events.csv,
     replacing the supervisor-only file, which is first moved to
     supervisor-events.csv, so merging again gives the same file."""
     run = Run.of(run)
@@ -56,7 +56,7 @@ def merge_events(run: RunDir) -> list[Event]:
 
 
 def _write_positions(run: Run) -> Trajectory:
-    """The nodes' views merged (cluster/trajectory.py), written to the run's positions.csv."""
+    """The nodes' views merged (cluster/record/trajectory.py), written to the run's positions.csv."""
     traj = run.trajectory
     write_table(run.positions_file, POSITION_FIELDS, traj.rows())
     run.wrote_positions(traj)
@@ -70,7 +70,7 @@ def collect_events(run: RunDir) -> list[Event]:
 
 
 def events_table(run: RunDir, latex: bool = False, everything: bool = False) -> str:
-    """The timeline printed like the paper's Table III (cluster/events.py)."""
+    """The timeline printed like the paper's Table III (cluster/record/events.py)."""
     return _events.events_table(Run.of(run).events, latex=latex, everything=everything)
 
 

@@ -1,9 +1,9 @@
 """The verbs of `rafting-cluster` that act on a running cluster: `status`,
 `logs`, `kill`, `pause`, `resume`, `restart`, `join`, `leave`, `transfer`,
-and `down`.  Most ask the supervisor (cluster/cli_control.py) and wait for
+and `down`.  Most ask the supervisor (cluster/cli/control.py) and wait for
 the outcome; `status`, `logs`, `kill` and `down` also work on nodes started
 by hand, by their run directory's pid and address files.  (`partition`,
-`isolate`, `heal`: cluster/cli_net.py; `chaos`: cluster/cli_chaos.py.)
+`isolate`, `heal`: cluster/cli/net.py; `chaos`: cluster/cli/chaos.py.)
 """
 
 from __future__ import annotations
@@ -15,10 +15,12 @@ import sys
 import time
 from pathlib import Path
 
-from cluster import cli_net
-from cluster.cli_control import CliError, Failed, _control, _no_supervisor, _node_id, _node_target
-from cluster.cli_start import _finish
-from cluster.launch import port_free
+from cluster.cli.deployment import FileView
+from cluster.cli.control import CliError, Failed, ask_supervisor, no_supervisor, parse_node, parse_target
+from cluster.cli.finish import finish_run
+from cluster.cli.verbs import Verbs
+from cluster.actions import SIGNALS
+from cluster.ports import port_free
 from cluster.pids import signal_if_ours, stop_strays
 from cluster.rundir import RunDir, alive
 from rafting.settings import Settings
@@ -31,7 +33,7 @@ def cmd_status(args) -> int:
     running = args.peers is not None or args.cluster is not None or run.hand_started or run.supervisor_pid() is not None
     if not args.watch:
         if not running:
-            raise Failed(_no_supervisor(run))
+            raise Failed(no_supervisor(run))
         bound = _bound(args, addresses)
         rows = status.snapshot(run, addresses, cluster_id, token, bound)
         print(status.dumps(rows) if args.json else status.table(rows, bound))
@@ -39,7 +41,7 @@ def cmd_status(args) -> int:
     tty = sys.stdout.isatty()
     while True:
         if not (args.peers is not None or args.cluster is not None or run.hand_started or run.supervisor_pid() is not None):
-            print(_no_supervisor(run), flush=True)
+            print(no_supervisor(run), flush=True)
             return 1
         if run is not None and not run.hand_started:
             addresses = _addresses(run, run.settings())  # joins add nodes
@@ -69,7 +71,7 @@ def _status_target(args):
     from rafting.node_cli import parse_peers
 
     if args.cluster is not None:  # a deployment: the nodes its cluster file names, no run directory
-        view = cli_net.FileView(args.cluster, args.token_file)
+        view = FileView(args.cluster, args.token_file)
         addresses = {n: view.address(n) for n in view.node_ids()}
         return RunDir(Path(".").resolve() / "-"), addresses, view.settings().cluster.cluster_id, view.token()
     if args.peers is not None:
@@ -96,12 +98,12 @@ def _status_target(args):
 
 
 def cmd_logs(args) -> int:
-    from cluster import logs
+    from cluster.record import logs
 
     run = RunDir.open(args.run_dir)
     for i in args.ids:
         if i != "supervisor":
-            _node_id(run, i)
+            parse_node(run, i)
     try:
         return logs.logs(run, args.ids, follow=args.follow)
     except FileNotFoundError as exc:
@@ -110,13 +112,13 @@ def cmd_logs(args) -> int:
 
 def cmd_kill(args) -> int:
     run = RunDir.open(args.run_dir)
-    target = _node_target(run, args.id)
+    target = parse_target(run, args.id)
     if run.supervisor_pid() is not None:
-        print(_control(run, {"verb": "kill", "node": target, "signal": args.signal})["done"])
+        print(ask_supervisor(run, {"verb": "kill", "node": target, "signal": args.signal})["done"])
         return 0
     if not run.hand_started:
-        raise Failed(_no_supervisor(run))
-    node_id = _node_id(run, args.id)  # nodes started by hand: no supervisor knows who leads
+        raise Failed(no_supervisor(run))
+    node_id = parse_node(run, args.id)  # nodes started by hand: no supervisor knows who leads
     pid = run.node_pid(node_id)  # None for a stale pid file naming someone else's process
     if pid is None or not signal_if_ours(pid, getattr(signal, f"SIG{args.signal}"), run.path, f"node {node_id}"):
         raise Failed(f"node {node_id} is not running (no live pid of this run in {run.node_dir(node_id)})")
@@ -124,15 +126,16 @@ def cmd_kill(args) -> int:
     return 0
 
 
-def _simple(verb: str):
+def supervisor_verb(verb: str):
+    """A verb the supervisor carries out: ask it, print what it says was done."""
     def command(args) -> int:
         run = RunDir.open(args.run_dir)
         request = {"verb": verb}
         if hasattr(args, "id"):
-            request["node"] = _node_target(run, args.id)
+            request["node"] = parse_target(run, args.id)
         if hasattr(args, "count"):
             request["count"] = args.count
-        print(_control(run, request)["done"])
+        print(ask_supervisor(run, request)["done"])
         return 0
 
     return command
@@ -157,10 +160,12 @@ def cmd_down(args) -> int:
         path.unlink(missing_ok=True)
     report_note = ""
     if not run.hand_started and (stale or not run.summary_file.exists()) and not finished_by_supervisor:
-        _finish(run, quiet=True)  # the supervisor could not: finish the report from what the nodes wrote
+        finish_run(run, quiet=True)  # the supervisor could not: finish the report from what the nodes wrote
         report_note = "; the supervisor was gone: report written from the nodes' files"
     settings = run.settings()
     if settings.cluster.netns:  # what a SIGKILLed supervisor's reaper did not get to
+        from cluster.cli import net as cli_net
+
         problems = cli_net.down(run)
         print(f"cluster down ({run.path}); {len(left)} stray node(s) stopped"
               + (f"; network left behind: {'; '.join(problems)}" if problems else "; no namespace or link left"))
@@ -179,7 +184,7 @@ def _stop_supervisor(run: RunDir, sup: int) -> None:
     touched none of them -- the same in both modes."""
     os.kill(sup, signal.SIGCONT)  # a stopped supervisor (SIGSTOP, Ctrl-Z) cannot stop, as a paused node cannot
     try:
-        _control(run, {"verb": "down"}, timeout=5.0)
+        ask_supervisor(run, {"verb": "down"}, timeout=5.0)
     except CliError:
         os.kill(sup, signal.SIGTERM)
     deadline = time.monotonic() + SUPERVISOR_STOP_S
@@ -189,3 +194,46 @@ def _stop_supervisor(run: RunDir, sup: int) -> None:
         raise Failed(f"the supervisor of {run.path} (pid {sup}) is still running {SUPERVISOR_STOP_S:g} s after it "
                      f"was asked to stop (writing the report?); its files, nodes and network are left to it: "
                      f"run `down` again once it is done, or `kill {sup}` first")
+
+
+def add_verbs(verbs: Verbs) -> None:
+    from cluster.status import BOUND_PER_NODE_S, BOUND_S
+
+    status = verbs.add("status", cmd_status, "each node's address, pid, state, role, term, leader, commit, applied, "
+                                             "frame, and why it does not answer")
+    status.add_argument("--json", action="store_true", help="print a JSON list, one object per node")
+    status.add_argument("--watch", action="store_true", help="refresh every --interval seconds until Ctrl-C")
+    status.add_argument("--interval", type=float, default=1.0, help="seconds between refreshes (default: 1)")
+    status.add_argument("--bound", type=float, default=None,
+                        help=f"seconds to wait for each node, all asked at once (default: {BOUND_S:g}, "
+                             f"or {BOUND_PER_NODE_S:g} per node if more)")
+    status.add_argument("--peers", metavar="ID=HOST:PORT,...",
+                        help="ask these nodes (e.g. started by hand) instead of the run directory's")
+    status.add_argument("--token-file", type=Path, help="the cluster token (default: the run directory's token, "
+                        "else $RAFTING_TOKEN with --cluster)")
+    status.add_argument("--cluster", metavar="FILE", help="a deployment's cluster file: ask the nodes it names "
+                        "(instead of a run directory)")
+
+    logs = verbs.add("logs", cmd_logs, "the nodes' and the supervisor's logs, interleaved by time")
+    logs.add_argument("ids", nargs="*", metavar="ID", help="only these nodes (or `supervisor`); default: all")
+    logs.add_argument("-f", "--follow", action="store_true", help="keep printing new lines until the run ends")
+
+    kill = verbs.node_arg(verbs.add("kill", cmd_kill, "send a signal to a node (default SIGKILL) and wait until it "
+                                                      "took effect"), "to signal")
+    kill.add_argument("--signal", default="KILL", type=str.upper, choices=SIGNALS,
+                      help="KILL, TERM, STOP, CONT or INT")
+    for verb, text, what in (
+            ("pause", "SIGSTOP a node: it holds its port and answers nothing", "to pause"),
+            ("resume", "SIGCONT a paused node", "to resume"),
+            ("restart", "start a killed node again from its data directory (not one that left: `join` brings a "
+                        "new node)", "to restart")):
+        verbs.node_arg(verbs.add(verb, supervisor_verb(verb), text), what)
+    verbs.add("join", supervisor_verb("join"), "start new agents, add them to the cluster and the formation, "
+                                               "and wait until they are voters").add_argument(
+        "--count", type=int, default=1, help="how many (default 1)")
+    verbs.node_arg(verbs.add("leave", supervisor_verb("leave"), "take a node out of the formation and the cluster, "
+                                                                "then stop it"), "that leaves")
+    verbs.node_arg(verbs.add("transfer", supervisor_verb("transfer"), "hand leadership to a node (Raft leadership "
+                                                                      "transfer) and wait until it leads"), "to lead")
+    verbs.add("down", cmd_down, "stop the supervisor and every node of the run (and finish its report if the "
+                                "supervisor could not)")

@@ -1,10 +1,10 @@
 """Who hears whom: the one fault state that `partition`, `isolate` and `heal` set.
 
-The supervisor keeps it (cluster/faults.py), and each mode carries it out by
+The supervisor keeps it (cluster/supervisor/faults.py), and each mode carries it out by
 its own mechanism: in a loopback run every node is told the whole set of
 peers it must not hear (rafting/net/transport.py's block set, replaced
 whole); in a `--netns` run the links are put on bridges or taken down
-(cluster/netns.py).  Whatever the mode, the state means the same.
+(cluster/supervisor/netns.py).  Whatever the mode, the state means the same.
 
 A verb replaces the state whole, it never adds to it: `isolate 2` and then
 `partition 0` is the cut {0} | the rest -- node 2 is back with the others --

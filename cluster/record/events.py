@@ -116,12 +116,12 @@ def network_cut(e: Event) -> tuple[frozenset[int], ...] | None:
     `isolate 2` after `partition 0` is the cut {2}, and node 0 is back.
     None: not such a row, or one whose words this does not know.
 
-    The one reader of these rows (cluster/faults.py writes them), for every
+    The one reader of these rows (cluster/supervisor/faults.py writes them), for every
     wording they have had: the cut comes first, how it was made follows a
     `;` (`network: 0,1 on br0 | 2 on br1`, whose numbers are no groups):
 
         [0, 1] cut off from [2, 3, 4]; in-process: ...    partition
-        [0, 1] | [2, 3, 4]                                 partition, as cluster/reach.py describes it
+        [0, 1] | [2, 3, 4]                                 partition, as cluster/supervisor/reach.py describes it
         node 2 isolated; network: link ... down, ...       isolate (a `partition` row naming node 2)
         [2] | [0, 1, 3, 4]                                 isolate, as a cut
     A node's own `partition` row ("dropping traffic with [1, 2]") is not

@@ -13,11 +13,11 @@ terminal reaches the supervisor alone, which then stops the nodes in order.
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 from collections.abc import Iterable, Sequence
 
+from cluster.ports import port_free
 from cluster.rundir import RunDir
 
 
@@ -25,45 +25,11 @@ class LaunchError(Exception):
     """A node cannot be started (a busy port, a missing directory...)."""
 
 
-def port_free(host: str, port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
 def check_ports(host: str, ports: list[int]) -> None:
     busy = [p for p in ports if not port_free(host, p)]
     if busy:
         raise LaunchError(f"port{'s' if len(busy) > 1 else ''} {', '.join(map(str, busy))} on {host} "
                           f"{'are' if len(busy) > 1 else 'is'} busy; choose another --base-port")
-
-
-def _ephemeral_low() -> int:
-    """The bottom of the kernel's range for outgoing connections' ports."""
-    try:
-        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
-            return int(f.read().split()[0])
-    except (OSError, ValueError, IndexError):
-        return 32768
-
-
-def free_base_port(host: str, count: int, start: int = 10000, stop: int | None = None) -> int:
-    """A base port with `count` free ports after it (for tests and benchmarks).
-    Drawn below the ephemeral range, so no outgoing connection can take one
-    of them between this check and the node's bind."""
-    import random
-
-    stop = stop or _ephemeral_low()
-    rng = random.Random()  # seeded by the OS: parallel callers spread out
-    for _ in range(200):
-        base = rng.randrange(start, stop - count)
-        if all(port_free(host, base + i) for i in range(count)):
-            return base
-    raise LaunchError(f"no {count} free ports found on {host}")
 
 
 def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | None = None,
@@ -76,7 +42,7 @@ def node_command(run: RunDir, node_id: int, join: bool = False, parent: int | No
 
 def block_option(peers: Iterable[int]) -> list[str]:
     """rafting-node's `--block` for a node started inside a partition: the
-    peers whose traffic it drops from its first message (cluster/reach.py)."""
+    peers whose traffic it drops from its first message (cluster/supervisor/reach.py)."""
     peers = sorted(peers)
     return ["--block", ",".join(map(str, peers))] if peers else []
 
@@ -84,7 +50,7 @@ def block_option(peers: Iterable[int]) -> list[str]:
 def start_node(run: RunDir, node_id: int, join: bool = False, *, address: tuple[str, int] | None = None,
                prefix: list[str] = (), own_address: bool = False, zygote=None,
                extra: Sequence[str] = ()) -> subprocess.Popen:
-    """Start node `node_id`: forked by `zygote` (cluster/zygote.py) when one
+    """Start node `node_id`: forked by `zygote` (cluster/supervisor/zygote.py) when one
     is given and nothing has to run before it, else a fresh interpreter;
     `prefix` runs it elsewhere (`ip netns exec NS`), `address` is where it
     listens (recorded in nodes/<id>/address for the CLI), and `own_address`

@@ -28,7 +28,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
-from cluster.cli_control import CliError, Failed, _control, _no_supervisor
+from cluster.cli.control import CliError, Failed, ask_supervisor, no_supervisor
+from cluster.cli.verbs import Verbs
 from cluster.rundir import RunDir
 
 
@@ -49,13 +50,13 @@ class Live:
         self._settings = run.settings()
 
     def gone(self) -> str | None:
-        return None if self.run.supervisor_pid() is not None else _no_supervisor(self.run)
+        return None if self.run.supervisor_pid() is not None else no_supervisor(self.run)
 
     def info(self) -> dict:
-        return _control(self.run, {"verb": "info"})
+        return ask_supervisor(self.run, {"verb": "info"})
 
     def act(self, request: dict) -> dict:
-        return _control(self.run, request)
+        return ask_supervisor(self.run, request)
 
     def own(self, ids: list[int]) -> dict[int, dict]:
         from cluster import status
@@ -111,7 +112,7 @@ def broken(cluster: Cluster, premises: list[Premise]) -> str | None:
 def cmd_chaos(args) -> int:
     run = RunDir.open(args.run_dir)
     if run.supervisor_pid() is None:
-        raise CliError(_no_supervisor(run) + "; chaos needs a running cluster (`rafting-cluster up --detach`)")
+        raise CliError(no_supervisor(run) + "; chaos needs a running cluster (`rafting-cluster up --detach`)")
     return chaos(Live(run), args.seed, args.duration, args.rate, run.settings().cluster.netns)
 
 
@@ -238,3 +239,11 @@ def minority_of_voters(rng: random.Random, voters: list[int], live: list[int]) -
     if learners:
         group += rng.sample(learners, rng.randint(0, len(learners) // 2))
     return sorted(group)
+
+
+def add_verbs(verbs: Verbs) -> None:
+    chaos = verbs.add("chaos", cmd_chaos, "seeded random kills, pauses, restarts and transfers over a running "
+                                          "cluster (and partitions in a --netns run)")
+    chaos.add_argument("--seed", type=int, required=True, help="the seed of the fault schedule")
+    chaos.add_argument("--duration", type=float, required=True, help="seconds")
+    chaos.add_argument("--rate", type=float, default=1.0, help="faults per second, roughly (default 1)")

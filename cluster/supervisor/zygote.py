@@ -183,7 +183,7 @@ class Zygote:
         env = dict(os.environ)
         # A forked node keeps the zygote's command line (/proc/<pid>/cmdline), so
         # it names the run: cluster/pids.py knows the run's nodes by it.
-        self.proc = subprocess.Popen([sys.executable, "-m", "cluster.zygote", str(os.getpid()), str(run_path)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "cluster.supervisor.zygote", str(os.getpid()), str(run_path)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                      start_new_session=True)
         self._exits: dict[int, int] = {}  # written by the reader thread only; read without the lock

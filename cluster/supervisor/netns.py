@@ -26,7 +26,7 @@ the connected /24) and forward nothing, the hub has no address at all, and
 forwarding is switched off on the supervisor's interface.
 
 Faults are facts of the network, not promises of the nodes.  The
-supervisor keeps who hears whom (cluster/reach.py) and `Network.apply` puts
+supervisor keeps who hears whom (cluster/supervisor/reach.py) and `Network.apply` puts
 every port where that says, whatever it held before (a partition replaces
 the one before it), then reads the ports back from the kernel:
 - a group of one (`isolate N`, `partition N`): node N's bridge port is taken
@@ -41,7 +41,7 @@ the one before it), then reads the ports back from the kernel:
 Life.  `up` writes the plan (prefix, subnet, addresses) to `netns.json` in
 the run directory; the supervisor creates the namespaces and links before it
 starts the nodes and deletes them when it stops.  A reaper process
-(`python -m cluster.netns reap`) outlives a SIGKILLed supervisor: it stops
+(`python -m cluster.supervisor.netns reap`) outlives a SIGKILLed supervisor: it stops
 whatever is left of the nodes (they follow their parent on their own; a
 stopped one is resumed and stopped), then deletes what the run made.
 `down` deletes whatever is still left.
@@ -288,7 +288,7 @@ class Network:
 
     def apply(self, groups: list[list[int]]) -> tuple[str, dict[int, str]]:
         """Put every link where `groups` says (each node of the run in exactly
-        one group; cluster/reach.py), whatever it held before: the largest
+        one group; cluster/supervisor/reach.py), whatever it held before: the largest
         group with the supervisor on <p>b0, each other group of two or more
         on a bridge of its own, a group of one cut off by its port taken down
         (a pulled cable).  Returns what was done, and the nodes whose port the
@@ -364,7 +364,7 @@ def _write_sysctl(name: str, value: str) -> None:
 
 
 def start_reaper(run_path: Path, supervisor_pid: int) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "cluster.netns", "reap", str(run_path), str(supervisor_pid)],
+    proc = subprocess.Popen([sys.executable, "-m", "cluster.supervisor.netns", "reap", str(run_path), str(supervisor_pid)],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=open(Path(run_path) / "netns-reaper.log", "ab"), start_new_session=True)
     (Path(run_path) / REAPER_PID_FILE).write_text(f"{proc.pid}\n")
@@ -407,5 +407,5 @@ def _reap(run_path: Path, supervisor_pid: int) -> int:
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "reap":
         sys.exit(_reap(Path(sys.argv[2]), int(sys.argv[3])))
-    print("usage: python -m cluster.netns reap RUN_DIR SUPERVISOR_PID", file=sys.stderr)
+    print("usage: python -m cluster.supervisor.netns reap RUN_DIR SUPERVISOR_PID", file=sys.stderr)
     sys.exit(2)

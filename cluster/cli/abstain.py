@@ -20,8 +20,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cluster import cli_net
-from cluster.cli_control import CliError, Failed
+from cluster.cli.deployment import FileView
+from cluster.cli.verbs import Verbs
+from cluster.cli.control import CliError, Failed
 from cluster.rundir import RunDir, RunDirError
 from rafting.abstention import FORGET_FLAG, RISK
 
@@ -56,7 +57,7 @@ def _target(args) -> tuple[tuple[str, int], str, str]:
     except ValueError:
         raise CliError(f"node id must be a number, got {args.id!r}") from None
     if args.cluster is not None:
-        view = cli_net.FileView(args.cluster, args.token_file)
+        view = FileView(args.cluster, args.token_file)
         if node_id not in view.nodes:
             raise CliError(f"no node {node_id} in {args.cluster} (nodes: {', '.join(map(str, view.node_ids()))})")
         return view.address(node_id), view.settings().cluster.cluster_id, view.token()
@@ -73,9 +74,8 @@ def _target(args) -> tuple[tuple[str, int], str, str]:
         raise CliError(str(exc)) from None
 
 
-def add_verb(verb, node_arg) -> None:
-    """Register forget-lost-tail with the CLI's `verb` and `node_arg` helpers (cluster/cli_parser.py)."""
-    p = node_arg(verb("forget-lost-tail", cmd_forget_lost_tail,
+def add_verbs(verbs: Verbs) -> None:
+    p = verbs.node_arg(verbs.add("forget-lost-tail", cmd_forget_lost_tail,
                       "end a node's abstention from elections (its storage lost synced entries), at a risk"),
                  "that abstains")
     p.description = ("end a node's abstention from elections after its storage lost synced entries -- the way "

@@ -35,7 +35,7 @@ about LAG_S seconds of the run's progress, plus slack for the entries in
 flight when the nodes were stopped.  Exempt, each named in the line: a node
 that was not running at the end (killed by the run's faults, stopped more
 than END_WINDOW_S before the last node stopped, or ended unasked -- which
-cluster/exits.py's own line names as a failure), one that left the
+cluster/record/exits.py's own line names as a failure), one that left the
 configuration, and one not settled for SETTLE_S before it stopped (started,
 resumed after SIGSTOP, or given back the side that commits by a partition,
 an isolation or a heal so recently that it may still be catching up), and
@@ -49,9 +49,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from cluster import exits
-from cluster.events import NETWORK_TYPES, network_cut
-from cluster.run import Run
+from cluster.record import exits
+from cluster.record.events import NETWORK_TYPES, network_cut
+from cluster.record.run import Run
 from rafting.records import Event
 
 LAG_S = 2.0

@@ -3,13 +3,13 @@
 A new process starts outside the cluster; the leader puts it into the
 formation at once (the leader moves the new agent from that frame on), adds
 it as a learner, and promotes it once it has caught up -- unless the voting
-set is full (cluster/voters.py, the VoterKeeper, decides), when it stays a
+set is full (cluster/supervisor/voters.py, the VoterKeeper, decides), when it stays a
 learner; one that does not catch up is not promoted, and the join fails.
 A node that leaves is taken out of the formation, then out of the
 configuration, and stopped only once a configuration without it is
 committed (else it keeps running, and the leave fails).  Every request goes
 to whoever leads, retried through elections and refusals.  `Membership` is the part of
-cluster/supervisor.py's Supervisor that does this.
+cluster/supervisor/supervisor.py's Supervisor that does this.
 """
 
 from __future__ import annotations
@@ -22,13 +22,13 @@ from typing import TYPE_CHECKING, Callable
 
 from cluster.actions import ActionError
 from cluster.process import send_signal
-from cluster.voters import FULL, VoterKeeper, promotion_blocked
+from cluster.supervisor.voters import FULL, VoterKeeper, promotion_blocked
 from rafting.net import AdminClient
 
 if TYPE_CHECKING:
-    from cluster.netns import Network
+    from cluster.supervisor.netns import Network
     from cluster.rundir import RunDir
-    from cluster.watch import NodeProc
+    from cluster.supervisor.watch import NodeProc
     from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -116,7 +116,7 @@ class Membership:
         return None
 
     async def _until_promotable(self, node_id: int, deadline: float) -> str | None:
-        """None once node_id may be promoted (cluster/voters.py: caught up, and
+        """None once node_id may be promoted (cluster/supervisor/voters.py: caught up, and
         not needed for a quorum); else, by `deadline` -- or once it has caught
         up, if the voting set is full -- why not."""
         why = "no leader"

@@ -1,9 +1,9 @@
 """The faults the supervisor injects, as a user would: signals to processes,
 and partitions through the nodes' admin port -- or, with `--netns`, through
-the network itself: links taken down or moved (cluster/netns.py).
+the network itself: links taken down or moved (cluster/supervisor/netns.py).
 
 Partitions.  `partition`, `isolate` and `heal` each replace the one fault
-state the supervisor keeps, who hears whom (cluster/reach.py), and each mode
+state the supervisor keeps, who hears whom (cluster/supervisor/reach.py), and each mode
 carries it out by its own mechanism.  With `--netns` the links are put where
 it says and read back from the kernel at once.  On loopback every node that
 runs is sent the whole set of peers it must drop, and holds it once it has
@@ -15,9 +15,9 @@ should not from its first message.
 
 `perform(action)` carries out one action of a scenario's schedule or of
 another shell's verb at once and says what it did, and to whom; joins and
-leaves are handed to cluster/membership.py, and cluster/outcome.py waits for
+leaves are handed to cluster/supervisor/membership.py, and cluster/supervisor/outcome.py waits for
 what a verb asked for to be visible.  `Faults` is the part of
-cluster/supervisor.py's Supervisor that does this.
+cluster/supervisor/supervisor.py's Supervisor that does this.
 """
 
 from __future__ import annotations
@@ -29,15 +29,15 @@ import signal
 import time
 from typing import TYPE_CHECKING, Any, Callable, Coroutine
 
-from cluster import netns
+from cluster.supervisor import netns
 from cluster.actions import Action, ActionError
-from cluster.launch import LaunchError
+from cluster.supervisor.launch import LaunchError
 from cluster.process import send_signal
-from cluster.reach import Reach, not_applied
+from cluster.supervisor.reach import Reach, not_applied
 
 if TYPE_CHECKING:
     from cluster.rundir import RunDir
-    from cluster.watch import NodeProc
+    from cluster.supervisor.watch import NodeProc
     from rafting.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,7 @@ class Faults:
     nodes: dict[int, NodeProc]
     leader: int | None
     network: netns.Network | None
-    reach: Reach  # who hears whom (cluster/reach.py): what partition, isolate and heal last made it
+    reach: Reach  # who hears whom (cluster/supervisor/reach.py): what partition, isolate and heal last made it
     _reach_epoch: int  # the number of the last block set sent to a node
     last_killed: int | None
     errors: list[str]
@@ -67,7 +67,7 @@ class Faults:
     _join: Callable[[int], Coroutine[Any, Any, str | None]]
     _leave: Callable[[int], Coroutine[Any, Any, str | None]]
 
-    # --- the network of a --netns run (cluster/netns.py) ---------------------------------------
+    # --- the network of a --netns run (cluster/supervisor/netns.py) ---------------------------------------
 
     def _make_network(self) -> None:
         network = netns.Network.load(self.run_dir.path)
@@ -94,7 +94,7 @@ class Faults:
     def _network_fault(self, action: Action) -> dict:
         """partition / isolate / heal: the fault state replaced whole, then
         carried out -- links moved or taken down (--netns), else every node
-        told whose traffic to drop (cluster/outcome.py waits for their answers)."""
+        told whose traffic to drop (cluster/supervisor/outcome.py waits for their answers)."""
         members = sorted(n for n, node in self.nodes.items() if not node.left)
         if action.do == "isolate":
             node_id = self.resolve(action.node)
@@ -229,7 +229,7 @@ class Faults:
                 self._start(new_id, join=True)
                 self._record("join", new_id, "process started outside the cluster")
                 joins[new_id] = self._spawn(self._join(new_id))
-            # Each node's own outcome (cluster/outcome.py says one line per node): its error or None, in order.
+            # Each node's own outcome (cluster/supervisor/outcome.py says one line per node): its error or None, in order.
             return {"done": f"joining {action.count} node(s)", "node": new_id, "nodes": list(joins),
                     "_task": self._spawn(asyncio.gather(*joins.values()))}
         if do in ("partition", "isolate", "heal"):

@@ -3,7 +3,7 @@
 A node process ends one of three ways: it stops when asked (SIGTERM from
 `down`, `leave`, the test harness, or its supervisor gone) and writes its
 last `stop` row, "exit code 0"; a fault of the run's own ends it (a `kill`
-of the schedule, of chaos, of a shell -- cluster/watch.py records a kill
+of the schedule, of chaos, of a shell -- cluster/supervisor/watch.py records a kill
 from outside as a `simulate failure` too); or something went wrong: it
 stopped itself on a failure ("exit code 4: disk full: ..."; 5, an internal
 error; 2 or 3, it could not open its storage or its port), it died of a
@@ -34,7 +34,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from cluster.run import Run
+from cluster.record.run import Run
 from rafting.records import Event
 
 SHOWN = 5

@@ -1,7 +1,7 @@
 """A run's summary.json: what the run showed, in numbers.
 
-Convergence is read off the committed trajectory (cluster/trajectory.py),
-elections and failovers off the merged timeline (cluster/events.py), commit
+Convergence is read off the committed trajectory (cluster/record/trajectory.py),
+elections and failovers off the merged timeline (cluster/record/events.py), commit
 latency off what the nodes said of themselves at the end (status.json).
 
 Failover (DESIGN targets: SIGKILL the leader -> next committed frame).  For
@@ -24,10 +24,10 @@ import statistics
 from pathlib import Path
 from typing import Iterable
 
-from cluster.events import leaders_by_term
-from cluster.run import Run
+from cluster.record.events import leaders_by_term
+from cluster.record.run import Run
 from cluster.rundir import RunDir
-from cluster.trajectory import TOLERANCE, Trajectory, convergence_frame, final_state, in_formation, max_error
+from cluster.record.trajectory import TOLERANCE, Trajectory, convergence_frame, final_state, in_formation, max_error
 from rafting.records import Event, as_float, write_whole
 
 log = logging.getLogger(__name__)

@@ -22,57 +22,52 @@ wrong, 130: interrupted by Ctrl-C).
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 
-# Ctrl-C while the modules below load (slow on a busy machine) exits 130 too, without a traceback.
-if __name__ == "__main__" or sys.argv[0].endswith("rafting-cluster"):
-    signal.signal(signal.SIGINT, lambda *_: sys.exit(130))
+from cluster.cli.registry import build_parser, supervise_parser
 
-# The verbs live by what they do: cli_start.py (up, run), cli_live.py (status, logs, kill, ..., down: a
-# running cluster, through cli_control.py), cli_read.py (plot, events, check, summary: a run's files),
-# cli_net.py (partition, isolate, heal), cli_chaos.py (chaos), cli_abstain.py (forget-lost-tail);
-# cli_parser.py holds their command line.  Here: main and exit codes.
-import logging  # noqa: E402
+# The verbs live in groups by what they do (cluster/cli/registry.py says which): start.py (up, run),
+# live.py (status, logs, kill, ..., down: a running cluster, through control.py), read.py (plot, events,
+# check, summary: a run's files), net.py (partition, isolate, heal), chaos.py, abstain.py
+# (forget-lost-tail).  Here: main and exit codes.
 
-from cluster import cli_net  # noqa: E402
-from cluster import scenario as scenarios  # noqa: E402
-from cluster.actions import ActionError  # noqa: E402
-from cluster.cli_control import CliError, Failed  # noqa: E402
-from cluster.cli_parser import _supervise_parser, build_parser  # noqa: E402
-from cluster.cli_start import cmd_supervise  # noqa: E402
-from cluster.launch import LaunchError  # noqa: E402
-from cluster.rundir import RunDirError  # noqa: E402
-from rafting.settings import SettingsError  # noqa: E402
+USER_ERRORS = (  # what the user can fix (exit 2), by module: only a module that was loaded can have raised
+    ("cluster.cli.control", "CliError"), ("cluster.rundir", "RunDirError"),
+    ("cluster.supervisor.launch", "LaunchError"), ("rafting.settings", "SettingsError"),
+    ("cluster.actions", "ActionError"), ("cluster.scenario", "ScenarioError"),
+    ("cluster.supervisor.netns", "NetnsError"),
+)
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    return tuple(getattr(sys.modules[module], name) for module, name in USER_ERRORS if module in sys.modules)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = _supervise_parser() if argv[:1] == ["_supervise"] else build_parser(__doc__)
-    try:
-        args = parser.parse_args(argv[1:] if argv[:1] == ["_supervise"] else argv)
-    except KeyboardInterrupt:
-        return 130
+    # Ctrl-C while a verb's modules load (slow on a busy machine) exits 130 too, without a traceback.
+    signal.signal(signal.SIGINT, lambda *_: sys.exit(130))
+    parser = supervise_parser() if argv[:1] == ["_supervise"] else build_parser(__doc__ or "", argv)
+    args = parser.parse_args(argv[1:] if argv[:1] == ["_supervise"] else argv)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # from here on, Ctrl-C is KeyboardInterrupt
     if getattr(args, "func", None) is None:  # a bare `rafting-cluster`
         parser.print_help()
         return 0
-    if args.func is not cmd_supervise:  # the detached supervisor logs to supervisor.log alone
+    if argv[:1] != ["_supervise"]:  # the detached supervisor logs to supervisor.log alone
         logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    from cluster.cli.control import Failed
+
     try:
         return args.func(args)
     except Failed as exc:
         print(f"rafting-cluster: {exc}", file=sys.stderr)
         return 1
-    except (CliError, RunDirError, LaunchError, SettingsError, ActionError, scenarios.ScenarioError,
-            cli_net.NetnsError) as exc:
+    except user_errors() as exc:
         print(f"rafting-cluster: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # `... | head`
         return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

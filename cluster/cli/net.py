@@ -3,9 +3,8 @@
     rafting-cluster partition A,B [C,D,E]    # the groups may not hear each other
     rafting-cluster isolate N|leader         # node N hears no one
     rafting-cluster heal
-    rafting-cluster status --cluster /etc/rafting/cluster.toml --token-file T   # a deployment, no run directory
 
-In a `--netns` run these move or take down links (cluster/netns.py); in a
+In a `--netns` run these move or take down links (cluster/supervisor/netns.py); in a
 loopback run they ask the nodes to drop each other's messages, as before.
 Either way the answer says which of the two was done.
 """
@@ -17,14 +16,16 @@ import os
 import signal
 import time
 
-from cluster import netns
+from cluster.cli.control import ask_supervisor, parse_node
+from cluster.cli.verbs import Verbs
+from cluster.supervisor import netns
 from cluster.actions import ActionError
-from cluster.netns import NetnsError
-from cluster.rundir import RunDir, RunDirError, alive
+from cluster.supervisor.netns import NetnsError
+from cluster.rundir import RunDir, alive
 from rafting import cluster_file
 from rafting.settings import Settings
 
-__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups", "FileView"]
+__all__ = ["NetnsError", "plan", "place", "down", "add_verbs", "parse_groups"]
 
 
 def plan(settings: Settings) -> netns.Network:
@@ -93,58 +94,24 @@ def parse_groups(run: RunDir, texts: list[str]) -> list[int]:
     return groups[0]
 
 
-def _cmd(verb: str, control, node_id):
+def _command(verb: str):
     def command(args) -> int:
         run = RunDir.open(args.run_dir)
         request: dict = {"verb": verb}
         if verb == "partition":
             request["group"] = parse_groups(run, args.groups)
         elif verb == "isolate":
-            request["node"] = args.id if args.id in ("leader", "follower") else node_id(run, args.id)
-        print(control(run, request)["done"])
+            request["node"] = args.id if args.id in ("leader", "follower") else parse_node(run, args.id)
+        print(ask_supervisor(run, request)["done"])
         return 0
 
     return command
 
 
-def add_verbs(verb, control, node_id) -> None:
-    """Register partition, isolate and heal with the CLI's `verb` helper
-    (`control` and `node_id` are the CLI's own: its errors stay its own)."""
-    p = verb("partition", _cmd("partition", control, node_id), "cut the cluster in two groups that cannot hear each other "
-             "(--netns: links moved onto separate bridges; else the nodes drop messages)")
+def add_verbs(verbs: Verbs) -> None:
+    p = verbs.add("partition", _command("partition"), "cut the cluster in two groups that cannot hear each other "
+                  "(--netns: links moved onto separate bridges; else the nodes drop messages)")
     p.add_argument("groups", nargs="+", metavar="GROUP", help="node ids separated by commas, e.g. 0,1 2,3,4")
-    verb("isolate", _cmd("isolate", control, node_id), "cut one node off from every other (--netns: its link taken down)").add_argument(
-        "id", help="node id, or leader / follower")
-    verb("heal", _cmd("heal", control, node_id), "end every partition and isolation")
-
-
-class FileView:
-    """What `status` reads from a run directory, read from a deployment's
-    cluster file instead: the founders' addresses, the token, no pids."""
-
-    def __init__(self, path, token_file) -> None:
-        self.path = path
-        self.nodes = cluster_file.load(path)
-        self.token_file = token_file
-
-    def settings(self) -> Settings:
-        settings = Settings.from_file(self.path)
-        return dataclasses.replace(settings, cluster=dataclasses.replace(settings.cluster, cluster_file=str(self.path)))
-
-    def token(self) -> str:
-        try:
-            token = open(self.token_file).read().strip() if self.token_file else os.environ.get("RAFTING_TOKEN", "")
-        except OSError as exc:
-            raise RunDirError(f"cannot read the token file: {exc}") from None
-        if not token:
-            raise RunDirError("no cluster token: give --token-file or set RAFTING_TOKEN")
-        return token
-
-    def node_ids(self) -> list[int]:
-        return sorted(self.nodes)
-
-    def pid(self, node_id: int) -> None:
-        return None
-
-    def address(self, node_id: int, settings=None) -> tuple[str, int]:
-        return self.nodes[node_id].address
+    verbs.add("isolate", _command("isolate"), "cut one node off from every other (--netns: its link taken "
+              "down)").add_argument("id", help="node id, or leader / follower")
+    verbs.add("heal", _command("heal"), "end every partition and isolation")

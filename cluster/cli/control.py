@@ -1,5 +1,5 @@
 """How `rafting-cluster` talks to a run's supervisor: one JSON request and
-its answer over the run's control socket (cluster/supervisor.py serves it),
+its answer over the run's control socket (cluster/supervisor/supervisor.py serves it),
 why no supervisor answers, and the errors every verb raises -- `CliError`
 (the user can fix it: exit 2) and `Failed` (it did not happen: exit 1).
 """
@@ -27,12 +27,12 @@ class Failed(CliError):
 
 
 CONTROL_TIMEOUT_S = 60.0
-"""Longest wait for the supervisor's answer (its own bounds are shorter: cluster/outcome.py)."""
+"""Longest wait for the supervisor's answer (its own bounds are shorter: cluster/supervisor/outcome.py)."""
 
 
-def _control(run: RunDir, request: dict, timeout: float = CONTROL_TIMEOUT_S) -> dict:
+def ask_supervisor(run: RunDir, request: dict, timeout: float = CONTROL_TIMEOUT_S) -> dict:
     if run.supervisor_pid() is None:
-        raise Failed(_no_supervisor(run))
+        raise Failed(no_supervisor(run))
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.settimeout(timeout)
@@ -54,7 +54,7 @@ def _control(run: RunDir, request: dict, timeout: float = CONTROL_TIMEOUT_S) -> 
     return reply
 
 
-def _no_supervisor(run: RunDir) -> str:
+def no_supervisor(run: RunDir) -> str:
     """Why no supervisor answers for `run`: finished, gone, or started by hand."""
     if run.hand_started:
         return f"{run.path} holds nodes started by hand: no supervisor to ask"
@@ -75,14 +75,14 @@ def _stale_pid(run: RunDir) -> int | None:
         return None
 
 
-def _node_target(run: RunDir, text: str) -> int | str:
+def parse_target(run: RunDir, text: str) -> int | str:
     """A node as every verb that acts on one names it: an id, or one of the
     words a scenario's actions use (cluster/actions.py), which the
     supervisor resolves when it acts."""
-    return text if text in TARGET_WORDS else _node_id(run, text)
+    return text if text in TARGET_WORDS else parse_node(run, text)
 
 
-def _node_id(run: RunDir, text: str) -> int:
+def parse_node(run: RunDir, text: str) -> int:
     try:
         node_id = int(text)
     except ValueError:

@@ -8,8 +8,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from cluster.cli_control import CliError, Failed
-from cluster.run import Run
+from cluster.cli.control import CliError, Failed
+from cluster.cli.finish import summary_line
+from cluster.cli.verbs import Verbs
+from cluster.record.run import Run
 
 
 def _reader_run(args) -> Run:
@@ -20,14 +22,14 @@ def _reader_run(args) -> Run:
 
 
 def cmd_plot(args) -> int:
-    from cluster import plots
+    from cluster.record import plots
 
     run = _reader_run(args)
     written = plots.draw_all(run) or []
     if not written:
         raise Failed(f"{run.path} has no frames to plot yet")
     if args.animate:
-        from cluster import animate
+        from cluster.record import animate
 
         written += animate.write(run)
     for path in written:
@@ -36,7 +38,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_events(args) -> int:
-    from cluster import report
+    from cluster.record import report
 
     run = _reader_run(args)
     events = report.merge_events(run)
@@ -65,7 +67,7 @@ def _typed(row: dict) -> dict:
 
 
 def cmd_check(args) -> int:
-    from cluster import check
+    from cluster.record import check
 
     run = _reader_run(args)
     verdicts = check.check(run)
@@ -77,14 +79,14 @@ def cmd_check(args) -> int:
 
 
 def cmd_summary(args) -> int:
-    from cluster import report
+    from cluster.record import report
 
     run = _reader_run(args)
     data = report.summary(run, write=False) if not run.summary_file.exists() else json.loads(run.summary_file.read_text())
     if args.json:
         print(json.dumps(report.finite(data), indent=1))
         return 0
-    print(f"run {data.get('run')}: {_summary_line(data)}")
+    print(f"run {data.get('run')}: {summary_line(data)}")
     for key in ("agents", "polygon_order", "final_max_error", "failover_median_s", "commit_latency_ms",
                 "frames_per_second", "disagreements"):
         value = data.get(key)
@@ -94,20 +96,28 @@ def cmd_summary(args) -> int:
     return 0
 
 
-def _summary_line(summary: dict) -> str:
-    """converged at frame 38 (max error 0.0012), 61 frames, 1 election -- no Python None in sight."""
-    if summary.get("converged"):
-        conv = f"converged at frame {summary.get('frame_of_convergence')}"
-    else:
-        err = summary.get("final_max_error")
-        conv = "not converged" + (f" (max error {err:.3g})" if isinstance(err, (int, float)) else "")
-    n = summary.get("elections", 0)
-    return f"{conv}, {summary.get('frames', 0)} frames, {n} election{'' if n == 1 else 's'}"
-
-
 def _fmt(value) -> str:
     if value is None:
         return "-"
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
+
+
+def add_verbs(verbs: Verbs) -> None:
+    for name, func, text in (("plot", cmd_plot, "(re)draw the figures of a run"),
+                             ("events", cmd_events, "print a run's event table, like the paper's Table III"),
+                             ("check", cmd_check, "verdict on the safety and consistency of a finished run"),
+                             ("summary", cmd_summary, "what a run showed: convergence, elections, failovers, "
+                                                      "latency (summary.json)")):
+        reader = verbs.add(name, func, text)
+        reader.add_argument("run", type=Path, nargs="?", default=None, metavar="RUN",
+                            help="the run directory (or --run-dir; default: runs/latest)")
+        if name == "events":
+            reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
+            reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
+        if name in ("events", "check", "summary"):
+            reader.add_argument("--json", action="store_true", help="print JSON")
+        if name == "plot":
+            reader.add_argument("--animate", action="store_true",
+                                help="also figures/formation.gif (and .mp4 where ffmpeg is installed)")

@@ -19,9 +19,9 @@ import time
 
 from cluster import process
 from cluster.actions import Action, ActionError, NotMade
-from cluster.membership import LEAVE_COMMIT_S, STOP_S
-from cluster.reach import not_applied
-from cluster.voters import target_size
+from cluster.supervisor.membership import LEAVE_COMMIT_S, STOP_S
+from cluster.supervisor.reach import not_applied
+from cluster.supervisor.voters import target_size
 from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
