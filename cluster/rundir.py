@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Self
 
 from cluster import pids
+from rafting.addresses import AddressBook
 from rafting.settings import Settings, SettingsError
 
 DEFAULT_ROOT = Path("runs")
@@ -180,7 +181,7 @@ class RunDir:
             host, port = (self.node_dir(node_id) / "address").read_text().strip().rsplit(":", 1)
             return host.strip("[]"), int(port)
         except (OSError, ValueError):
-            return (settings or self.settings()).address(node_id)
+            return AddressBook.of(settings or self.settings()).address(node_id)
 
     def pid(self, node_id: int) -> int | None:
         """What the node's pid file says (maybe stale: see `node_pid`)."""

@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 from rafting import cluster_file
+from rafting.addresses import AddressBook
 from rafting.abstention import RISK
 from rafting.agent import Agent
 from rafting.net.limits import raise_nofile_limit
@@ -193,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
 def describe(data_dir: Path, node_id: int, settings: Settings, peers) -> None:
     """pid, address and settings.toml in the data directory, so that a node
     started by hand can be inspected (`rafting-cluster status --run-dir DIR`)."""
-    host, port = (peers or {}).get(node_id) or settings.address(node_id)
+    host, port = AddressBook.of(settings, peers).address(node_id)
     data_dir.mkdir(parents=True, exist_ok=True)
     (data_dir / "pid").write_text(f"{os.getpid()}\n")
     (data_dir / "address").write_text(f"{host}:{port}\n")

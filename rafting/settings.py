@@ -196,17 +196,6 @@ class Settings:
                 f"AppendEntries of {core.max_entries_per_message} entries to fit [net] max_frame_size {frame}, got "
                 f"max_entry_bytes {core.max_entry_bytes}, max_bytes_per_message {core.max_bytes_per_message}")
 
-    def address(self, node_id: int) -> tuple[str, int]:
-        """Where node `node_id` listens: its entry in the cluster file, if
-        there is one, else host:base_port+id."""
-        if self.cluster.cluster_file:
-            from rafting.cluster_file import nodes_of
-
-            entry = nodes_of(self.cluster.cluster_file).get(node_id)
-            if entry is not None:
-                return entry.address
-        return self.cluster.host, self.cluster.base_port + node_id
-
     # --- TOML ------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, dict[str, Any]]:

@@ -50,6 +50,7 @@ from cluster.rundir import RunDir
 from cluster.supervisor.voters import VoterKeeper
 from cluster.supervisor.watch import TICK_S, NodeProc, Watch
 from cluster.supervisor.zygote import Zygote
+from rafting.addresses import AddressBook
 from rafting.aio import wait_set
 from rafting.records import EventLog
 from rafting.settings import Settings
@@ -70,6 +71,7 @@ class Supervisor(Watch, Faults, Membership):
                  frames: int = 0, duration: float = 0.0, live: bool = True) -> None:
         self.run_dir = run
         self.settings = settings
+        self.addresses = AddressBook.of(settings)  # read once: the cluster file, if any
         self.schedule = sorted(schedule, key=lambda a: a.frame or 0)
         self.frames = frames or settings.cluster.frames
         self.duration = duration

@@ -271,7 +271,7 @@ class Watch:
     def _addr(self, node_id: int) -> tuple[str, int]:
         if self.network is not None:
             return self.network.address(node_id)
-        return self.settings.address(node_id)
+        return self.addresses.address(node_id)
 
     # --- the live line -------------------------------------------------------------------------
 

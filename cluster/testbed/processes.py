@@ -35,6 +35,7 @@ from typing import Any, Callable, Iterable
 from cluster.ports import free_base_port
 from cluster.supervisor.launch import start_node
 from cluster.rundir import RunDir
+from rafting.addresses import AddressBook
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
 from rafting.records import EventLog, read_rows
@@ -94,6 +95,7 @@ class Cluster:
         self.run = RunDir.create(Path(path))
         base = free_base_port(HOST, agents + spare_ports)
         self.settings = make_settings(agents, base, cluster, raft, formation)
+        self.addresses = AddressBook.of(self.settings)
         self.run.config_file.write_text(self.settings.to_toml())
         self.token = self.run.write_token()
         self.procs: dict[int, subprocess.Popen] = {}  # the latest process of each node id
@@ -193,7 +195,7 @@ class Cluster:
     # --- talking to nodes ------------------------------------------------------
 
     def address(self, node_id: int) -> tuple[str, int]:
-        return self.settings.address(node_id)
+        return self.addresses.address(node_id)
 
     def request(self, node_id: int, request: dict, timeout: float = 2.0, token: str | None = None) -> dict:
         return admin_request_sync(self.address(node_id), self.settings.cluster.cluster_id,

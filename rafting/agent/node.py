@@ -31,6 +31,7 @@ from rafting.agent.admin import AdminHandlers
 from rafting.agent.frames import FramePacer
 from rafting.agent.inputs import InputForwarder
 from rafting.agent.machine import FormationMachine
+from rafting.addresses import AddressBook
 from rafting.agent.peers import Address, Peers, WireTransport
 from rafting.agent.telemetry import Telemetry, failure_reason
 from rafting.aio import wait_set
@@ -98,7 +99,7 @@ class AgentNode:
         self._base_nice = self._nice = self._session_nice = os.getpriority(os.PRIO_PROCESS, 0)
         self._set_priority()
         self.waiters = Waiters()  # proposals with `wait`, by (index, term)
-        self.peers = Peers(node_id, s, founders, self.raft)
+        self.peers = Peers(node_id, AddressBook.of(s, founders), self.raft)
         self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
         self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
         self.telemetry.on_record_error = self._storage_failed

@@ -12,20 +12,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from rafting.addresses import Address, AddressBook
 from rafting.cluster_file import parse_address
 from rafting.net import Transport as NetTransport
 from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, Message, RaftNode
 from rafting.raft_wire import encode
-from rafting.settings import Settings
-
-Address = tuple[str, int]
 
 
 class Peers:
-    def __init__(self, node_id: int, settings: Settings, founders: dict[int, Address], raft: RaftNode) -> None:
+    def __init__(self, node_id: int, book: AddressBook, raft: RaftNode) -> None:
         self.id = node_id
-        self._settings = settings
-        self._founders = dict(founders)
+        self._book = book
+        self._founders = dict(book.entries)
         self._raft = raft
         self._config_addresses: tuple[ClusterConfig | None, dict[int, Address]] = (None, {})
         self.reachable: set[int] = set()  # peers the transport can send to
@@ -40,7 +38,7 @@ class Peers:
                                                    for n, a in config.addresses})
             if node_id in self._config_addresses[1]:
                 return self._config_addresses[1][node_id]
-        return self._founders.get(node_id) or self._settings.address(node_id)
+        return self._book.address(node_id)
 
     @property
     def address(self) -> str:

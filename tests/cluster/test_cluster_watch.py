@@ -161,7 +161,7 @@ def test_the_keeper_looks_at_the_membership_at_most_every_step_s(monkeypatch):
 
 def test_every_running_node_gives_its_last_word_and_a_silent_one_keeps_its_status(sup, monkeypatch):
     async def fake(addr, cluster_id, token, request, timeout):
-        if addr[1] == sup.settings.address(1)[1]:
+        if addr[1] == sup.addresses.address(1)[1]:
             raise OSError("refused")
         return {"id": addr[1], "role": "follower"}
 

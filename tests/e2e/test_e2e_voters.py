@@ -109,7 +109,7 @@ def test_thirty_agents_five_voters_two_voters_killed_then_the_leader(tmp_path):
 
         def status(n: int) -> dict | None:
             try:
-                return admin_request_sync(settings.address(n), settings.cluster.cluster_id, token, {"op": "status"},
+                return admin_request_sync(run.address(n, settings), settings.cluster.cluster_id, token, {"op": "status"},
                                           0.5)
             except (NetError, OSError):
                 return None

@@ -8,6 +8,7 @@ import argparse
 import pytest
 
 from rafting import cluster_file
+from rafting.addresses import AddressBook
 from rafting.cluster_file import ClusterFileError
 from rafting.node_cli import load_settings, placement
 from rafting.settings import Settings, SettingsError
@@ -29,11 +30,13 @@ def test_nodes_table_maps_ids_to_addresses_and_optional_data_dirs(tmp_path):
     assert nodes[2].address == ("fd00::3", 4321) and str(nodes[2]) == "[fd00::3]:4321"
 
 
-def test_settings_address_comes_from_the_cluster_file_when_there_is_one(tmp_path):
+def test_the_address_book_comes_from_the_cluster_file_when_there_is_one(tmp_path):
     path = write(tmp_path, '[nodes]\n0 = "10.0.0.1:4321"\n1 = "10.0.0.2:4321"\n')
     settings = Settings.from_dict({"cluster": {"cluster_file": str(path)}})
-    assert settings.address(1) == ("10.0.0.2", 4321)
-    assert settings.address(7) == ("127.0.0.1", 4321 + 7)  # not in the file: host:base_port+id
+    book = AddressBook.of(settings)
+    path.write_text('[nodes]\n0 = "10.9.9.9:1"\n')  # read once, when the book was made
+    assert book.address(1) == ("10.0.0.2", 4321)
+    assert book.address(7) == ("127.0.0.1", 4321 + 7)  # not in the file: host:base_port+id
 
 
 @pytest.mark.parametrize("text, key, reason", [
