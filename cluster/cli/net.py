@@ -18,7 +18,7 @@ import time
 
 from cluster.cli.control import ask_supervisor, parse_node
 from cluster.cli.verbs import Verbs
-from cluster.supervisor import netns
+from cluster.supervisor import netns, netns_reaper
 from cluster.actions import ActionError
 from cluster.supervisor.netns import NetnsError
 from cluster.rundir import RunDir, alive
@@ -54,7 +54,7 @@ def down(run: RunDir) -> list[str]:
         while alive(reaper) and time.monotonic() < deadline:
             time.sleep(0.05)
     (run.path / netns.REAPER_PID_FILE).unlink(missing_ok=True)
-    problems = netns.cleanup(run.path, [run.pid(n) for n in run.node_ids()])
+    problems = netns_reaper.cleanup(run.path, [run.pid(n) for n in run.node_ids()])
     return problems
 
 

@@ -29,7 +29,7 @@ import signal
 import time
 from typing import TYPE_CHECKING, Any, Callable, Coroutine
 
-from cluster.supervisor import netns
+from cluster.supervisor import netns, netns_reaper
 from cluster.actions import Action, ActionError
 from cluster.supervisor.launch import LaunchError
 from cluster.process import send_signal
@@ -74,7 +74,7 @@ class Faults:
         if network is None:
             raise LaunchError(f"--netns: no {netns.STATE_FILE} in {self.run_dir.path}; start with `up --netns`")
         self.network = network
-        self._reaper = netns.start_reaper(self.run_dir.path, os.getpid())  # before anything exists to leak
+        self._reaper = netns_reaper.start_reaper(self.run_dir.path, os.getpid())  # before anything exists to leak
         try:
             network.create([])
         finally:
@@ -83,7 +83,7 @@ class Faults:
     def _unmake_network(self) -> None:
         if self.network is None:
             return
-        for problem in netns.cleanup(self.run_dir.path):
+        for problem in netns_reaper.cleanup(self.run_dir.path):
             self.errors.append(f"netns: {problem}")
             log.error("netns: %s", problem)
         if self._reaper is not None and self._reaper.poll() is None:

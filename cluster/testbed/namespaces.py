@@ -10,7 +10,7 @@ import os
 import threading
 from pathlib import Path
 
-from cluster.supervisor import netns
+from cluster.supervisor import netns, netns_reaper
 from cluster.rundir import RunDir, alive
 from cluster.testbed.processes import cli
 from rafting.net import admin_request_sync
@@ -83,7 +83,7 @@ class NetnsCluster:
             if self.prefix is not None:
                 left = netns.leftovers(self.prefix)
                 if left:
-                    netns.cleanup(self.path)
+                    netns_reaper.cleanup(self.path)
                     if (network := netns.Network.load(self.path)) is not None:
                         network.destroy()
                 self.left_behind = left

@@ -110,7 +110,7 @@ def test_the_netns_reaper_resumes_and_stops_a_paused_node_of_its_run(cluster):
     c.kill(0, signal.SIGSTOP)
     gone = subprocess.Popen(["true"])
     gone.wait()  # a supervisor pid that is no longer there
-    reaper = subprocess.run([sys.executable, "-m", "cluster.supervisor.netns", "reap", str(c.run.path), str(gone.pid)],
+    reaper = subprocess.run([sys.executable, "-m", "cluster.supervisor.netns_reaper", "reap", str(c.run.path), str(gone.pid)],
                             capture_output=True, text=True, timeout=60)
     assert reaper.returncode == 0, reaper.stderr
     code = c.wait_exit(0, timeout=5)
