@@ -45,12 +45,24 @@ def add_options(parser: argparse.ArgumentParser, program: str) -> None:
             kind, dest = types[f.name], f"{table}.{f.name}"
             if kind is bool:
                 group.add_argument(*flags, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=text)
+            elif typing.get_origin(kind) is tuple and typing.get_args(kind)[-1:] == (Ellipsis,):
+                group.add_argument(*flags, dest=dest, type=_pair, nargs="+", default=None, help=text,
+                                   metavar="X,Y")
             elif typing.get_origin(kind) is tuple:
                 group.add_argument(*flags, dest=dest, type=float, nargs=len(typing.get_args(kind)), default=None,
                                    help=text, metavar="V")
             else:
                 group.add_argument(*flags, dest=dest, type=kind, default=None, help=text,
                                    metavar=unit.upper() if unit else None)
+
+
+def _pair(text: str) -> tuple[float, float]:
+    """"X,Y" (a point of --points)."""
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers), got {text!r}") from None
+    return x, y
 
 
 _UNITS = {"ms": "milliseconds", "s": "seconds"}

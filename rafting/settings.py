@@ -296,7 +296,7 @@ def _table(obj) -> dict[str, Any]:
     out = {}
     for f in fields(obj):
         value = getattr(obj, f.name)
-        out[f.name] = list(value) if isinstance(value, tuple) else value
+        out[f.name] = [list(v) if isinstance(v, tuple) else v for v in value] if isinstance(value, tuple) else value
     return out
 
 
@@ -314,6 +314,10 @@ def coerce(value: Any, kind: Any, key: str) -> Any:
     elif kind is str:
         if isinstance(value, str):
             return value
+    elif typing.get_origin(kind) is tuple and typing.get_args(kind)[-1:] == (Ellipsis,):
+        item = typing.get_args(kind)[0]  # a list of any length, e.g. points = [[x, y], ...]
+        if isinstance(value, (list, tuple)):
+            return tuple(coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value))
     elif typing.get_origin(kind) is tuple:
         args = typing.get_args(kind)
         if isinstance(value, (list, tuple)) and len(value) == len(args):

@@ -1,4 +1,5 @@
-"""Formation control: the laws, the polygon goals and the replicated integrator.
+"""Formation control: the laws (built-in and a user's), the shapes, the
+dynamics models and the replicated swarm state.
 
 `Swarm` is the state machine every node feeds with committed entries; the
 `*_command` helpers build those entries; `reference.integrate` is the
@@ -17,13 +18,18 @@ from rafting.formation.commands import (
     remove_agent_command,
     step_command,
 )
+from rafting.formation.commands import reshape_command
 from rafting.formation.polygon import vertices
 from rafting.formation.settings import FormationSettings
-from rafting.formation.swarm import Outcome, SnapshotError, Swarm
+from rafting.formation.outcome import Outcome
+from rafting.formation.swarm import SnapshotError, Swarm
+from rafting.formation.user_law import LawError, LawMismatch
 from rafting.formation.wire import WireError
 
 __all__ = [
     "FormationSettings",
+    "LawError",
+    "LawMismatch",
     "Outcome",
     "SnapshotError",
     "Swarm",
@@ -37,6 +43,7 @@ __all__ = [
     "initial_positions",
     "input_command",
     "remove_agent_command",
+    "reshape_command",
     "step_command",
     "vertices",
 ]

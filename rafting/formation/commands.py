@@ -20,6 +20,7 @@ from typing import Any, Iterable, Sequence, Union
 import numpy as np
 
 from rafting.formation import wire
+from rafting.formation.models import model
 from rafting.formation.settings import FormationSettings
 from rafting.formation.wire import WireError
 
@@ -28,10 +29,15 @@ _MAX_ID = (1 << 63) - 1
 
 @dataclass(frozen=True, eq=False)
 class Init:
-    """The swarm's agents (ascending ids) and initial positions; all start in the formation."""
+    """The swarm's agents (ascending ids), initial positions and the dynamics
+    model's extra state (n×0, n×2 velocities or n×1 headings); all start in
+    the formation. `law` is the fingerprint of a user's law ("" for a built-in
+    one): a node whose copy differs stops (swarm.py)."""
 
     agents: tuple[int, ...]
     positions: np.ndarray
+    extra: np.ndarray
+    law: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,7 +90,17 @@ class RemoveAgent:
     agent: int
 
 
-Command = Union[Init, Step, Input, Close, SetFormation, AddAgent, RemoveAgent]
+@dataclass(frozen=True, eq=False)
+class Reshape:
+    """The formation takes this shape (the shape settings: rafting/formation/shapes)."""
+
+    shape: str
+    spacing: float
+    heading: float
+    points: np.ndarray  # m×2, for shape "points"
+
+
+Command = Union[Init, Step, Input, Close, SetFormation, AddAgent, RemoveAgent, Reshape]
 
 # The one table of wire tags.
 _TAGS: dict[type, str] = {
@@ -95,6 +111,7 @@ _TAGS: dict[type, str] = {
     SetFormation: "formation",
     AddAgent: "add",
     RemoveAgent: "remove",
+    Reshape: "reshape",
 }
 
 
@@ -106,7 +123,8 @@ def tag(cmd: Command) -> str:
 def encode(cmd: Command) -> bytes:
     tag = _TAGS[type(cmd)]
     if isinstance(cmd, Init):
-        body: list[Any] = [list(cmd.agents), wire.array_to_bytes(cmd.positions)]
+        body: list[Any] = [list(cmd.agents), wire.array_to_bytes(cmd.positions), wire.array_to_bytes(cmd.extra),
+                           cmd.law]
     elif isinstance(cmd, Step):
         body = [cmd.frame, cmd.epoch, wire.array_to_bytes(cmd.inputs)]
     elif isinstance(cmd, Input):
@@ -117,6 +135,8 @@ def encode(cmd: Command) -> bytes:
         body = [list(cmd.agents)]
     elif isinstance(cmd, AddAgent):
         body = [cmd.agent, wire.array_to_bytes(cmd.position), cmd.in_formation]
+    elif isinstance(cmd, Reshape):
+        body = [cmd.shape, cmd.spacing, cmd.heading, wire.array_to_bytes(cmd.points)]
     else:
         body = [cmd.agent]
     return wire.pack([tag, *body])
@@ -142,8 +162,10 @@ def decode(data: Any) -> Command:
     if decoder is None:
         raise WireError(f"unknown command tag {tag[:32]!r}")
     arity = decoder.__code__.co_argcount
-    if len(body) != arity:
-        raise WireError(f"{tag}: expected {arity} fields, got {len(body)}")
+    least = arity - len(decoder.__defaults__ or ())  # fields added later default (old logs)
+    if not least <= len(body) <= arity:
+        expected = arity if least == arity else f"{least} to {arity}"
+        raise WireError(f"{tag}: expected {expected} fields, got {len(body)}")
     return decoder(*body)
 
 
@@ -165,11 +187,17 @@ def check_ids(value: Any, what: str) -> tuple[int, ...]:
     return ids
 
 
-def _decode_init(agents: Any, positions: Any) -> Init:
+def _decode_init(agents: Any, positions: Any, extra: Any = b"", law: Any = "") -> Init:
     ids = check_ids(agents, "init agents")
     if not ids:
         raise WireError("init: no agents")
-    return Init(ids, wire.bytes_to_array(positions, (len(ids), 2), "init positions"))
+    if not isinstance(extra, bytes) or len(extra) % (8 * len(ids)) or len(extra) // (8 * len(ids)) > 2:
+        raise WireError("init extra: expected n×c float64 bytes, c at most 2")
+    if not isinstance(law, str) or len(law) > 64:
+        raise WireError("init law: expected a fingerprint string")
+    width = len(extra) // (8 * len(ids))
+    return Init(ids, wire.bytes_to_array(positions, (len(ids), 2), "init positions"),
+                wire.bytes_to_array(extra, (len(ids), width), "init extra"), law)
 
 
 def _decode_step(frame: Any, epoch: Any, inputs: Any) -> Step:
@@ -206,6 +234,17 @@ def _decode_remove(agent: Any) -> RemoveAgent:
     return RemoveAgent(check_int(agent, "remove agent"))
 
 
+def _decode_reshape(shape: Any, spacing: Any, heading: Any, points: Any) -> Reshape:
+    if not isinstance(shape, str) or len(shape) > 32:
+        raise WireError("reshape: shape must be a short string")
+    for name, value in (("spacing", spacing), ("heading", heading)):
+        if not isinstance(value, float):
+            raise WireError(f"reshape: {name} must be a float")
+    if not isinstance(points, bytes) or len(points) % 16:
+        raise WireError("reshape points: expected m×2 float64 bytes")
+    return Reshape(shape, spacing, heading, wire.bytes_to_array(points, (len(points) // 16, 2), "reshape points"))
+
+
 _DECODERS = {
     "init": _decode_init,
     "step": _decode_step,
@@ -214,6 +253,7 @@ _DECODERS = {
     "formation": _decode_formation,
     "add": _decode_add,
     "remove": _decode_remove,
+    "reshape": _decode_reshape,
 }
 assert set(_DECODERS) == set(_TAGS.values())
 
@@ -245,15 +285,23 @@ def initial_positions(settings: FormationSettings, agents: Iterable[int]) -> np.
     return np.array(rows, dtype=np.float64).reshape(len(rows), 2)
 
 
+def initial_extra(settings: FormationSettings, agents: Iterable[int]) -> np.ndarray:
+    """n×c starting extra state of the settings' dynamics model for `agents` in the order given."""
+    return model(settings.dynamics).initial(settings, [int(a) for a in agents])
+
+
 def init_command(agents: Sequence[int], positions: np.ndarray | None = None,
-                 settings: FormationSettings | None = None) -> bytes:
-    """Init with the given positions (row i for agents[i]), or drawn from settings.seed."""
+                 settings: FormationSettings | None = None, law: str = "") -> bytes:
+    """Init with the given positions (row i for agents[i]), or drawn from settings.seed,
+    the model's starting extra state, and the law's fingerprint `law`."""
     agents = [int(a) for a in agents]
+    settings = settings or FormationSettings()
     if positions is None:
-        positions = initial_positions(settings or FormationSettings(), agents)
+        positions = initial_positions(settings, agents)
     positions = np.asarray(positions, dtype=np.float64)
+    extra = initial_extra(settings, agents)
     order = sorted(range(len(agents)), key=agents.__getitem__)
-    return _checked(Init(tuple(agents[i] for i in order), positions[order]))
+    return _checked(Init(tuple(agents[i] for i in order), positions[order], extra[order], law))
 
 
 def step_command(frame: int, epoch: int, inputs: np.ndarray) -> bytes:
@@ -278,3 +326,11 @@ def add_agent_command(agent: int, position: Sequence[float], in_formation: bool 
 
 def remove_agent_command(agent: int) -> bytes:
     return _checked(RemoveAgent(agent))
+
+
+def reshape_command(shape: str, spacing: float = 1.0, heading: float = 0.0,
+                    points: Sequence[Sequence[float]] = ()) -> bytes:
+    """The formation takes `shape` (checked by every node when applied: a
+    shape it cannot take is refused there)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return _checked(Reshape(str(shape), float(spacing), float(heading), pts))

@@ -7,19 +7,28 @@ a leader for every agent's input.  Under the goal law the goals depend on
 the formation alone, not on the positions, so they are computed once per
 formation: the agents and the formation are tuples that every init, join,
 leave and formation change replaces, so while both are the very same
-objects the goals are the same.  Caching changes no bit: the same
-operations run on the same values, only less often.
+objects the goals are the same (a reshape replaces the settings, which
+the cache compares too).  Caching changes no bit: the same operations run
+on the same values, only less often.
+
+A law gives each agent of the formation a planar input u; the dynamics
+model's `actuate` makes the entry's inputs of it (the unicycle's v and ω).
+A user's law (user_law.py) is called with keyword arguments; when it raises
+or returns the wrong thing, `control_inputs` raises its LawError, the same
+on every node, and the leader proposes no step: the swarm holds.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from types import ModuleType
+
 from rafting.formation import commands as cmds
-from rafting.formation import laws
+from rafting.formation import laws, shapes
 from rafting.formation.graph import laplacian
-from rafting.formation.polygon import vertices
 from rafting.formation.settings import FormationSettings
+from rafting.formation.user_law import LawError, UserLaw
 
 
 class Controller:
@@ -29,15 +38,18 @@ class Controller:
     _agents: tuple[int, ...]
     _formation: tuple[int, ...]
     _positions: np.ndarray
+    _extra: np.ndarray
+    _model: ModuleType
+    _law: UserLaw | None
     _rows_of: tuple[tuple[int, ...], tuple[int, ...], list[int]] | None = None
-    _goals_of: tuple[tuple[int, ...], tuple[int, ...], np.ndarray] | None = None
+    _goals_of: tuple[tuple[int, ...], tuple[int, ...], FormationSettings, np.ndarray] | None = None
 
     def _index(self, agent: int) -> int: ...  # swarm.py
 
     def goals(self) -> np.ndarray:
         """n×2 goal of each agent; NaN for agents outside the formation.
 
-        Goal law: the polygon's vertices. Consensus law: the polygon moved
+        Goal law (and a user's): the shape's points. Consensus law: the shape moved
         onto the formation's centroid, which the law keeps fixed, i.e. the
         point the agent converges to.
         """
@@ -46,19 +58,19 @@ class Controller:
     def _goals(self) -> np.ndarray:
         """goals(), read-only: under the goal law the same array while the formation stays."""
         cached = self._goals_of
-        if cached is not None and cached[0] is self._agents and cached[1] is self._formation:
-            return cached[2]
+        s = self._settings
+        if cached is not None and cached[0] is self._agents and cached[1] is self._formation and cached[2] is s:
+            return cached[3]
         g = np.full_like(self._positions, np.nan)
         idx = self._formation_rows()
-        s = self._settings
         if len(idx):
-            star = vertices(len(idx), s.radius, s.center)
+            star = shapes.goals(s, len(idx))
             if s.law == "consensus":
                 star = star - star.mean(axis=0) + self._positions[idx].mean(axis=0)
             g[idx] = star
         g.setflags(write=False)
-        if s.law == "goal":
-            self._goals_of = (self._agents, self._formation, g)
+        if s.law != "consensus":
+            self._goals_of = (self._agents, self._formation, s, g)
         return g
 
     def errors(self) -> np.ndarray:
@@ -73,12 +85,28 @@ class Controller:
             return u
         s = self._settings
         x = self._positions[idx]
-        star = vertices(len(idx), s.radius, s.center)
+        star = shapes.goals(s, len(idx))
         if s.law == "goal":
-            u[idx] = laws.goal_tracking(x, star, s.k)
+            planar = laws.goal_tracking(x, star, s.k)
+        elif s.law == "consensus":
+            planar = laws.consensus(x, star, laplacian(s.graph, len(idx)), s.k)
         else:
-            u[idx] = laws.consensus(x, star, laplacian(s.graph, len(idx)), s.k)
+            planar = self._user_input(idx, x, star)
+        u[idx] = self._model.actuate(planar, x, self._extra[idx], s)
         return u
+
+    def _user_input(self, idx: list[int], x: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        s, law = self._settings, self._law
+        if law is None:
+            raise LawError(f"law {s.law} is not loaded on this node")
+        kwargs = {"x": x.copy(), "goals": np.array(goals), "k": s.k, "dt": s.dt,
+                  "laplacian": laplacian(s.graph, len(idx))}
+        extra = self._extra[idx]
+        if s.dynamics == "double":
+            kwargs["v"] = extra.copy()
+        elif s.dynamics == "unicycle":
+            kwargs["theta"] = extra[:, 0].copy()
+        return law(self._frame + 1, **kwargs)
 
     def agent_input(self, agent: int) -> np.ndarray:
         """This agent's own u (the same bits as its row of control_inputs)."""

@@ -2,11 +2,14 @@
 
 The yardstick of the design's target "fault-free frames equal a plain
 in-process numpy simulation of the same law exactly". It shares only the
-polygon's vertices (the goals are an input, not the law) and builds its own
-Laplacian. Its float operations are those of the law as written — u first,
-then x + u·dt; the consensus sum over j != i in ascending j — so a run
-through replicated commands that agrees with it agrees bit for bit, and
-any drift (a skipped or doubled frame, a stale input) shows as inequality.
+shapes' goals (the goals are an input, not the law) and each dynamics
+model's scalar `reference_step` (models/, written out apart from the
+vectorised step the swarm runs), and builds its own Laplacian. Its float
+operations are those of the law as written — u first, then the model's
+step; the consensus sum over j != i in ascending j — so a run through
+replicated commands that agrees with it agrees bit for bit, and any drift
+(a skipped or doubled frame, a stale input) shows as inequality. A user's
+law is called as the swarm calls it, on the formation's rows.
 
 Segments chain: to re-integrate a schedule with formation changes or joins,
 integrate up to the change, edit the last row (or the mask), integrate on.
@@ -18,8 +21,11 @@ from typing import Sequence
 
 import numpy as np
 
-from rafting.formation.polygon import vertices
+from rafting.formation import shapes
+from rafting.formation.commands import initial_extra
+from rafting.formation.models import model
 from rafting.formation.settings import FormationSettings
+from rafting.formation.user_law import is_user_law, load
 
 
 def integrate(
@@ -27,26 +33,54 @@ def integrate(
     initial_positions: np.ndarray,
     frames: int,
     in_formation: Sequence[bool] | None = None,
+    extra: np.ndarray | None = None,
 ) -> np.ndarray:
     """Trajectory of shape (frames + 1)×n×2: row f is the state at frame f (row 0 the start).
 
     Rows of initial_positions are the agents in ascending id order; agents
-    with in_formation False hold still and take no part in the polygon.
+    with in_formation False get no input and take no part in the shape.
+    `extra` is the model's starting extra state (default: that of agents 0..n-1).
     """
+    return integrate_state(settings, initial_positions, frames, in_formation, extra)[0]
+
+
+def integrate_state(
+    settings: FormationSettings,
+    initial_positions: np.ndarray,
+    frames: int,
+    in_formation: Sequence[bool] | None = None,
+    extra: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, extra) trajectories: (frames + 1)×n×2 and (frames + 1)×n×c."""
     x = np.array(initial_positions, dtype=np.float64).reshape(-1, 2)
     n = len(x)
+    dyn = model(settings.dynamics)
+    c = len(dyn.COLUMNS)
+    z = initial_extra(settings, range(n)) if extra is None else np.array(extra, dtype=np.float64).reshape(n, c)
     mask = [True] * n if in_formation is None else [bool(b) for b in in_formation]
     members = [i for i in range(n) if mask[i]]
     m = len(members)
-    k, dt = settings.k, settings.dt
-    star = vertices(m, settings.radius, settings.center)
+    k = settings.k
+    star = shapes.goals(settings, m)
     lap = _laplacian(settings.graph, m)
+    user = load(settings.law) if is_user_law(settings.law) else None
 
     out = np.empty((frames + 1, n, 2), dtype=np.float64)
-    out[0] = x
+    out_extra = np.empty((frames + 1, n, c), dtype=np.float64)
+    out[0], out_extra[0] = x, z
     for f in range(1, frames + 1):
         u = np.zeros((n, 2), dtype=np.float64)
+        if user is not None and m:
+            kwargs = {"x": x[members].copy(), "goals": np.array(star), "k": k, "dt": settings.dt,
+                      "laplacian": np.array(lap, dtype=np.float64)}
+            if settings.dynamics == "double":
+                kwargs["v"] = z[members].copy()
+            elif settings.dynamics == "unicycle":
+                kwargs["theta"] = z[members, 0].copy()
+            u[members] = user(f, **kwargs)
         for r, i in enumerate(members):
+            if user is not None:
+                continue
             if settings.law == "goal":
                 u[i] = k * (star[r] - x[i])
             else:
@@ -57,9 +91,13 @@ def integrate(
                     e = (x[j] - x[i]) - (star[q] - star[r])
                     s = s + lap[r][q] * e
                 u[i] = (-k) * s
-        x = x + u * dt
-        out[f] = x
-    return out
+        nx, nz = np.empty_like(x), np.empty_like(z)
+        for i in range(n):
+            xi, zi = dyn.reference_step(x[i].tolist(), z[i].tolist(), u[i].tolist(), settings)
+            nx[i], nz[i] = xi, zi
+        x, z = nx, nz
+        out[f], out_extra[f] = x, z
+    return out, out_extra
 
 
 def _laplacian(graph: str, m: int) -> list[list[float]]:

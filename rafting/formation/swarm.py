@@ -1,7 +1,9 @@
 """The replicated state machine: the swarm's integrator, fed by committed entries.
 
 State: the frame counter, the agent ids (ascending), their positions (n×2
-float64), which of them are in the formation, the inputs collected for the
+float64) and the dynamics model's extra columns (velocities or headings,
+models/), the shape (in the settings: a reshape replaces it), the
+fingerprint of a user's law, which of them are in the formation, the inputs collected for the
 open frame (agent control) and an `epoch` that every init, join, leave and
 formation change bumps. `apply` is a pure function of (state, command):
 numpy's elementwise float64 add and multiply are correctly rounded IEEE
@@ -15,6 +17,10 @@ bytes that are not a command at all — is ignored, leaves the state as it
 was, and is reported in the returned Outcome: a node must never crash on
 an entry it has already committed.
 
+A node whose copy of a user's law differs from the one the swarm was set up
+with (the fingerprint in init, user_law.py) is `halted`: it applies nothing
+from then on, and its node stops (rafting/agent/machine.py).
+
 The controller side (control.py: `goals`, `control_inputs`, `agent_input`,
 `next_*_command`, `rows`) reads only this committed state.
 """
@@ -22,45 +28,48 @@ The controller side (control.py: `goals`, `control_inputs`, `agent_input`,
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from rafting.formation import commands as cmds
 from rafting.formation import wire
+from rafting.formation.changes import FormationChanges
 from rafting.formation.control import Controller
+from rafting.formation.models import model
+from rafting.formation.outcome import Outcome
 from rafting.formation.settings import FormationSettings
+from rafting.formation.user_law import LawError, UserLaw, is_user_law, load
 
-_SNAPSHOT_VERSION = 1
+_SNAPSHOT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)  # version 1: single integrator, no law fingerprint
 
 
 class SnapshotError(ValueError):
     """Bytes that are not a snapshot of a swarm."""
 
 
-@dataclass(frozen=True)
-class Outcome:
-    """What apply did with one command: kind is its tag ("invalid" if unreadable)."""
-
-    kind: str
-    applied: bool
-    reason: str = ""
-
-    def __bool__(self) -> bool:
-        return self.applied
-
-
-class Swarm(Controller):
+class Swarm(FormationChanges, Controller):
     def __init__(self, settings: FormationSettings | None = None) -> None:
         settings = settings or FormationSettings()
         settings.validate()
         self._settings = settings
+        self._model = model(settings.dynamics)
+        self._law: UserLaw | None = None
+        self._law_problem = ""
+        if is_user_law(settings.law):
+            try:
+                self._law = load(settings.law)
+            except LawError as exc:
+                self._law_problem = str(exc)
+        self._law_fp = ""  # the fingerprint the swarm was set up with (init)
+        self._halted = ""
         self._initialized = False
         self._frame = 0
         self._epoch = 0
         self._agents: tuple[int, ...] = ()
         self._positions = np.zeros((0, 2), dtype=np.float64)
+        self._extra = self._model.rest(0)
         self._formation: tuple[int, ...] = ()
         self._pending: dict[int, np.ndarray] = {}
         self._digest: str | None = None  # of this state, once asked for (see digest)
@@ -72,6 +81,7 @@ class Swarm(Controller):
             cmds.SetFormation: self._set_formation,
             cmds.AddAgent: self._add,
             cmds.RemoveAgent: self._remove,
+            cmds.Reshape: self._reshape,
         }
 
     # ---- read-only views ------------------------------------------------------
@@ -107,6 +117,23 @@ class Swarm(Controller):
         return self._positions.copy()
 
     @property
+    def extra(self) -> np.ndarray:
+        """n×c copy of the dynamics model's extra state (vx, vy or theta), row i for agents[i]."""
+        return self._extra.copy()
+
+    @property
+    def law_fingerprint(self) -> str | None:
+        """This node's fingerprint of its law ("" for a built-in one, None if it cannot be loaded)."""
+        if self._law is not None:
+            return self._law.fingerprint
+        return None if self._law_problem else ""
+
+    @property
+    def halted(self) -> str:
+        """Why this node must not apply anything more ("" while it may)."""
+        return self._halted
+
+    @property
     def pending(self) -> dict[int, np.ndarray]:
         """Agent control: inputs collected for frame + 1 (copies)."""
         return {a: u.copy() for a, u in self._pending.items()}
@@ -130,6 +157,8 @@ class Swarm(Controller):
         except wire.WireError as exc:
             return Outcome("invalid", False, str(exc))
         kind = cmds.tag(cmd)
+        if self._halted:
+            return Outcome(kind, False, f"halted: {self._halted}")
         try:
             outcome = self._handlers[type(cmd)](cmd)
         except Exception as exc:  # a bug, not bad input; handlers assign state last
@@ -143,9 +172,19 @@ class Swarm(Controller):
         if self._initialized:
             # A new leader may re-propose init if unsure it committed.
             return Outcome("init", False, "already initialized")
+        mismatch = self._law_mismatch(c.law)
+        if mismatch:
+            self._halted = mismatch
+            return Outcome("init", False, mismatch)
         refusal = self._unstable(len(c.agents))
         if refusal:
             return Outcome("init", False, refusal)
+        width = len(self._model.COLUMNS)
+        if c.extra.shape != (len(c.agents), width):
+            return Outcome("init", False, f"init carries {c.extra.shape[1]} state column(s) beyond the position, "
+                                          f"the {self._settings.dynamics} model has {width}")
+        self._extra = np.array(c.extra, dtype=np.float64)
+        self._law_fp = c.law
         self._agents = c.agents
         self._positions = np.array(c.positions, dtype=np.float64)
         self._formation = c.agents
@@ -160,8 +199,8 @@ class Swarm(Controller):
             return refusal
         if c.inputs.shape != self._positions.shape:
             return Outcome("step", False, f"inputs for {c.inputs.shape[0]} agents, swarm has {len(self._agents)}")
-        # x ← x + u·dt: multiply, then add — the reference does the same two roundings.
-        self._positions = self._positions + c.inputs * self._settings.dt
+        # The model's step (single: x ← x + u·dt, multiply then add, as the reference).
+        self._positions, self._extra = self._model.step(self._positions, self._extra, c.inputs, self._settings)
         self._frame = c.frame
         return Outcome("step", True, f"frame {c.frame}")
 
@@ -187,55 +226,23 @@ class Swarm(Controller):
             if agent in self._pending:
                 u[i] = self._pending[agent]
         missing = [a for a in self._agents if a not in self._pending]
-        self._positions = self._positions + u * self._settings.dt
+        self._positions, self._extra = self._model.step(self._positions, self._extra, u, self._settings)
         self._frame = c.frame
         self._pending = {}
         detail = f"frame {c.frame}" + (f", no input from {missing}" if missing else "")
         return Outcome("close", True, detail)
 
-    def _set_formation(self, c: cmds.SetFormation) -> Outcome:
-        if not self._initialized:
-            return Outcome("formation", False, "not initialized")
-        unknown = [a for a in c.agents if a not in self._agents]
-        if unknown:
-            return Outcome("formation", False, f"unknown agents {unknown}")
-        if c.agents == self._formation:
-            # Idempotent, and no epoch bump: a retried change must not void the frame in flight.
-            return Outcome("formation", False, "unchanged")
-        refusal = self._unstable(len(c.agents))
-        if refusal:
-            return Outcome("formation", False, refusal)
-        self._formation = c.agents
-        self._bump()
-        return Outcome("formation", True, f"formation {list(c.agents)}")
-
-    def _add(self, c: cmds.AddAgent) -> Outcome:
-        if not self._initialized:
-            return Outcome("add", False, "not initialized")
-        if c.agent in self._agents:
-            return Outcome("add", False, f"agent {c.agent} already present")
-        formation = tuple(sorted(self._formation + (c.agent,))) if c.in_formation else self._formation
-        refusal = self._unstable(len(formation))
-        if refusal:
-            return Outcome("add", False, refusal)
-        at = sum(1 for a in self._agents if a < c.agent)
-        self._positions = np.insert(self._positions, at, c.position, axis=0)
-        self._agents = self._agents[:at] + (c.agent,) + self._agents[at:]
-        self._formation = formation
-        self._bump()
-        return Outcome("add", True, f"agent {c.agent}")
-
-    def _remove(self, c: cmds.RemoveAgent) -> Outcome:
-        if not self._initialized:
-            return Outcome("remove", False, "not initialized")
-        if c.agent not in self._agents:
-            return Outcome("remove", False, f"unknown agent {c.agent}")
-        at = self._agents.index(c.agent)
-        self._positions = np.delete(self._positions, at, axis=0)
-        self._agents = self._agents[:at] + self._agents[at + 1:]
-        self._formation = tuple(a for a in self._formation if a != c.agent)
-        self._bump()
-        return Outcome("remove", True, f"agent {c.agent}")
+    def _law_mismatch(self, fingerprint: str) -> str:
+        """Why this node must not follow a swarm set up with the law of
+        `fingerprint` ("" if its own copy is the same)."""
+        local = self.law_fingerprint
+        if local == fingerprint:
+            return ""
+        name = self._settings.law
+        if local is None:
+            return f"law {name}: the swarm runs fingerprint {fingerprint}, this node cannot load it: {self._law_problem}"
+        return (f"law {name}: the swarm runs fingerprint {fingerprint or '(built-in)'}, this node's copy has "
+                f"{local or '(built-in)'}; it stops rather than diverge")
 
     def _check_time(self, kind: str, control: str, frame: int, epoch: int) -> Outcome | None:
         if not self._initialized:
@@ -272,9 +279,12 @@ class Swarm(Controller):
 
     def snapshot(self) -> bytes:
         """The whole replicated state; equal states give equal bytes."""
+        # Version 1 (the paper's single integrator, no user law) keeps its bytes.
+        later = {"law": self._law_fp, "extra": wire.array_to_bytes(self._extra)} if self._law_fp or self._extra.size else {}
         return wire.pack({
-            "v": _SNAPSHOT_VERSION,
-            "settings": self._settings.to_dict(),
+            "v": _SNAPSHOT_VERSION if later else 1,
+            "settings": self._settings.snapshot_dict(),
+            **later,
             "initialized": self._initialized,
             "frame": self._frame,
             "epoch": self._epoch,
@@ -289,8 +299,8 @@ class Swarm(Controller):
         """A swarm in exactly the snapshotted state (its settings included); SnapshotError if corrupt."""
         try:
             d = wire.unpack(data)
-            if not isinstance(d, dict) or d.get("v") != _SNAPSHOT_VERSION:
-                raise SnapshotError("not a version-1 swarm snapshot")
+            if not isinstance(d, dict) or d.get("v") not in _READABLE_VERSIONS:
+                raise SnapshotError(f"not a swarm snapshot of version {' or '.join(map(str, _READABLE_VERSIONS))}")
             swarm = cls(FormationSettings.from_dict(d["settings"]))
             agents = cmds.check_ids(d["agents"], "snapshot agents")
             formation = cmds.check_ids(d["formation"], "snapshot formation")
@@ -312,6 +322,17 @@ class Swarm(Controller):
             )
             swarm._formation = formation
             swarm._pending = pending
+            width = len(swarm._model.COLUMNS)
+            if "extra" in d or d["v"] >= 2:
+                swarm._extra = np.array(wire.bytes_to_array(d["extra"], (len(agents), width), "snapshot extra"),
+                                        dtype=np.float64)
+                if not isinstance(d["law"], str):
+                    raise SnapshotError("snapshot law fingerprint is not a string")
+                swarm._law_fp = d["law"]
+            else:
+                swarm._extra = swarm._model.rest(len(agents))
+            if swarm._initialized:
+                swarm._halted = swarm._law_mismatch(swarm._law_fp)
             return swarm
         except SnapshotError:
             raise
@@ -328,4 +349,5 @@ class Swarm(Controller):
 
     def __repr__(self) -> str:
         return (f"Swarm(frame={self._frame}, epoch={self._epoch}, agents={list(self._agents)}, "
-                f"formation={list(self._formation)}, law={self._settings.law!r})")
+                f"formation={list(self._formation)}, law={self._settings.law!r}, "
+                f"shape={self._settings.shape!r}, dynamics={self._settings.dynamics!r})")

@@ -122,6 +122,7 @@ def test_vertices_are_computed_once_and_read_only():
 def test_settings_dict_is_asdicts_in_field_order(settings):
     want = dataclasses.asdict(settings)
     want["center"] = list(settings.center)
+    want["points"] = [list(p) for p in settings.points]  # msgpack and TOML spell a pair as a list
     got = settings.to_dict()
     assert list(got) == list(want) and got == want
     got["center"].append(0.0)  # the caller's to change
