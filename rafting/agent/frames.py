@@ -13,6 +13,7 @@ thing on every node and across leader changes.
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import Callable
 
@@ -20,9 +21,11 @@ from rafting.agent.inputs import InputForwarder
 from rafting.agent.machine import FormationMachine
 from rafting.agent.telemetry import Telemetry
 from rafting.aio import wait_set
-from rafting.formation import init_command
+from rafting.formation import LawError, init_command
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode, Role
 from rafting.settings import Settings
+
+log = logging.getLogger(__name__)
 
 PROPOSAL_WAIT_S = 1.0  # the leader proposes the next frame once its last is applied, or after this
 
@@ -42,6 +45,7 @@ class FramePacer:
         self._proposed_at = 0.0
         self._frame_started = 0.0
         self._init_proposed_term = -1
+        self._law_error_at: tuple[int, int] | None = None
 
     async def run(self) -> None:
         """The leader sleeps until the next frame is due, or until the frame
@@ -80,9 +84,13 @@ class FramePacer:
             return  # only a leader whose term has begun (its no-op committed) drives
         if not swarm.initialized:
             if self._init_proposed_term != raft.term:
-                agents = sorted(raft.config.members)  # learners are agents too
                 self._init_proposed_term = raft.term
-                raft.propose(init_command(agents, settings=swarm.settings))
+                law = swarm.law_fingerprint
+                if law is None:  # a user's law this node cannot load: it sets no swarm up
+                    log.error("not proposing init: law %s cannot be loaded here", swarm.settings.law)
+                    return
+                agents = sorted(raft.config.members)  # learners are agents too
+                raft.propose(init_command(agents, settings=swarm.settings, law=law))
             return
         if limit and swarm.frame >= limit:
             return
@@ -90,9 +98,21 @@ class FramePacer:
         if waiting or now - self._frame_started < period:
             return
         self._frame_started = now if now - self._frame_started > 2 * period else self._frame_started + period
-        command = swarm.next_step_command() if swarm.settings.control == "leader" else swarm.next_close_command()
+        try:
+            command = swarm.next_step_command() if swarm.settings.control == "leader" else swarm.next_close_command()
+        except LawError as exc:
+            # The same error on every node (the law ran on committed state): the swarm holds.
+            self._law_failed(exc)
+            return
         raft.propose(command)
         self._proposed_frame, self._proposed_at = swarm.frame + 1, now
+
+    def _law_failed(self, exc: LawError) -> None:
+        swarm = self._machine.swarm
+        if self._law_error_at != (swarm.frame, swarm.epoch):  # once per frame it holds at
+            self._law_error_at = (swarm.frame, swarm.epoch)
+            log.error("%s (epoch %d); the swarm holds at frame %d", exc, swarm.epoch, swarm.frame)
+            self._telemetry.event("law error", str(exc))
 
     def _until_due(self, period: float) -> float:
         """How long the leader may sleep, a period at most: a tenth of one

@@ -11,6 +11,7 @@ import logging
 
 from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Peers
+from rafting.formation import LawError
 from rafting.net import AdminClient
 from rafting.raft import RaftNode, Role
 from rafting.settings import Settings
@@ -36,7 +37,11 @@ class InputForwarder:
         if self._sent_frame == swarm.frame + 1:
             return
         self._sent_frame = swarm.frame + 1
-        command = swarm.next_input_command(self.id)
+        try:
+            command = swarm.next_input_command(self.id)
+        except LawError as exc:  # the same on every node: this agent sends nothing, and stays put
+            log.error("%s (epoch %d): no input from agent %d", exc, swarm.epoch, self.id)
+            return
         if self._raft.role is Role.LEADER:
             self._raft.propose(command)
         elif self._raft.leader_id is not None:

@@ -14,6 +14,8 @@ by `rafting-cluster check`, not hidden behind the row it wrote before.  Its
 positions.csv gets no frame twice (`CsvLog.last_key`; the digests in
 applied.csv cover the positions), and a frame a full disk cut short is
 finished (`_finish_last_frame`).
+A node whose copy of a user's law differs from the swarm's (the fingerprint
+in init) raises LawMismatch instead of applying: its node stops.
 Proposals waiting for their entry (rafting/waiters.py) learn here that it
 was applied -- or skipped by a snapshot.
 """
@@ -23,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from rafting.formation import FormationSettings, Swarm
+from rafting.formation import FormationSettings, LawMismatch, Swarm
 from rafting.raft import Entry, EntryKind, RaftNode, Snapshot
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, NumberLog, restart_row
 from rafting.waiters import Waiters
@@ -55,6 +57,11 @@ class FormationMachine:
             if entry.kind is EntryKind.NORMAL:
                 before = swarm.frame
                 outcome = swarm.apply(entry.data)
+                if swarm.halted:
+                    # No row for this entry: what this node holds is not what the others do.
+                    if rows:
+                        self.applied_csv.write_many(rows)
+                    raise LawMismatch(swarm.halted)
                 if outcome.applied and (swarm.frame != before or outcome.kind == "init"):
                     self._write_frame()
             kind = outcome.kind if outcome is not None else entry.kind.name.lower()
@@ -62,6 +69,12 @@ class FormationMachine:
             self._waiters.applied(entry.index, entry.term)
         if rows:
             self.applied_csv.write_many(rows)
+
+    def check_law(self) -> None:
+        """LawMismatch if this node's copy of the user's law is not the swarm's
+        (swarm.py `halted`): the node must stop, not apply another entry."""
+        if self.swarm.halted:
+            raise LawMismatch(self.swarm.halted)
 
     def restore(self, snapshot: Snapshot) -> None:
         self.swarm = Swarm.restore(snapshot.data)

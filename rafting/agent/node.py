@@ -36,7 +36,7 @@ from rafting.agent.peers import Address, Peers, WireTransport
 from rafting.agent.telemetry import Telemetry, failure_reason
 from rafting.aio import wait_set
 from rafting.driver import ReadyDriver
-from rafting.formation import formation_command
+from rafting.formation import LawMismatch, formation_command
 from rafting.net import ProtocolError, Transport as NetTransport
 from rafting.raft import ClusterConfig, NotLeader, RaftNode, Role
 from rafting.raft_wire import CodecError, decode
@@ -53,6 +53,7 @@ AUTOGROUP = Path("/proc/self/autogroup")  # Linux's per-session CPU share (see s
 LATE_TICKS = 2  # how far a late loop turn may move a node's election (or check-quorum) timer
 EXIT_STORAGE_FAILED = 4  # a write or fsync failed (the log's, or a record's): the node stops rather than carrying on
 EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background task
+EXIT_LAW_MISMATCH = 6  # this node's copy of the user's law is not the swarm's: it stops rather than diverge
 
 
 class AgentNode:
@@ -217,10 +218,15 @@ class AgentNode:
             return
         self.wire.begin_batch()
         try:
+            self.machine.check_law()
             self.driver.process()
             self._observe()
         except (StorageError, RecordError) as exc:
             self._storage_failed(exc)
+        except LawMismatch as exc:
+            log.critical("stopping, applying nothing more: %s", exc)
+            self._failed = True
+            self._stop(EXIT_LAW_MISMATCH, f"law mismatch: {exc}")
         except Exception:
             # A Ready taken and not carried out leaves memory and disk apart:
             # every later Ready would build on a log that is not on disk.

@@ -8,6 +8,7 @@ ended in the exit code.
     4  a write or fsync failed while running      (EXIT_STORAGE_FAILED)
        -- to the log, or to a record file (applied.csv, positions.csv, events.csv)
     5  an unexpected exception in the loop or a background task (EXIT_INTERNAL_ERROR)
+    6  this node's copy of the user's law differs from the swarm's (EXIT_LAW_MISMATCH)
 
 A node that a failure stops says why, as far as its disk lets it: in its
 log, its last `stop` row and its status.json ("disk full: No space left on
