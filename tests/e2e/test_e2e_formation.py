@@ -1,0 +1,98 @@
+"""End to end (issue 19): each dynamics model and shape over real processes.
+
+Every node holds bit-identical state for every model -- the same digest at
+every index on every node, across a follower's and the leader's SIGKILL and
+restart -- and the positions every node wrote equal the model's in-process
+reference exactly. A user's law from a module outside the project drives a
+swarm; a follower restarted with a changed copy of that module stops with
+the fingerprint message, and the others keep framing."""
+
+from __future__ import annotations
+
+import signal
+import textwrap
+
+import pytest
+
+from tests.e2e.test_e2e_agent import assert_contiguous, assert_logs_agree, assert_matches_reference, frames_of
+
+FAST = {"dt": 0.05}
+
+
+def at_frame(c, frame, ids=None):
+    def done():
+        st = c.statuses(ids)
+        want = len(c.ids if ids is None else list(ids))
+        return len(st) == want and all(s["frame"] >= frame for s in st.values())
+    return done
+
+
+@pytest.mark.parametrize("dynamics,shape", [("single", "wedge"), ("double", "line"), ("unicycle", "grid")])
+def test_every_node_holds_the_same_state_for_each_model_across_kills_and_restarts(cluster, dynamics, shape):
+    c = cluster(3, cluster={"frames": 90}, formation=FAST | {"dynamics": dynamics, "shape": shape})
+    c.start()
+    leader = c.wait_leader()
+    follower = next(i for i in c.ids if i != leader)
+    c.wait_until(at_frame(c, 15, [leader]), "frame 15", timeout=30)
+    c.kill(follower, signal.SIGKILL)
+    assert c.wait_exit(follower) == -signal.SIGKILL
+    c.wait_until(at_frame(c, 30, [leader]), "frame 30 without the follower", timeout=30)
+    c.start_node(follower)
+    c.wait_until(at_frame(c, 40), "the follower back and caught up", timeout=30)
+    c.kill(leader, signal.SIGKILL)
+    assert c.wait_exit(leader) == -signal.SIGKILL
+    survivors = [i for i in c.ids if i != leader]
+    c.wait_leader(survivors, exclude=[leader], timeout=20)
+    c.wait_until(at_frame(c, 60, survivors), "frame 60 under the new leader", timeout=30)
+    c.start_node(leader)
+
+    def all_done():
+        st = c.statuses()
+        return len(st) == 3 and all(s["frame"] == 90 for s in st.values()) \
+            and len({s["applied"] for s in st.values()}) == 1
+    c.wait_until(all_done, "every node at frame 90 with the same entries applied", timeout=40)
+    assert c.stop() == []
+
+    union = assert_logs_agree(c, c.ids)  # the same digest at every index on every node
+    assert {kind for _, kind, _ in union.values()} >= {"init", "step"}
+    for n in c.ids:
+        order, positions = frames_of(c, n)
+        assert_contiguous(order, n)
+        assert_matches_reference(c, positions)  # each frame exactly the model's reference
+
+
+LAW = """
+def law(x, goals, k, **_):
+    return k * (goals - x)
+"""
+
+
+def test_a_follower_with_a_changed_copy_of_the_law_stops_and_the_others_frame_on(cluster, tmp_path, monkeypatch):
+    lawdir = tmp_path / "laws"
+    lawdir.mkdir()
+    module = lawdir / "outside_law.py"
+    module.write_text(textwrap.dedent(LAW))
+    monkeypatch.setenv("PYTHONPATH", f"{lawdir}:{__import__('os').environ.get('PYTHONPATH', '')}")
+    c = cluster(3, formation=FAST | {"law": "outside_law:law"})
+    c.start()
+    leader = c.wait_leader()
+    c.wait_until(at_frame(c, 120), "the user's law to drive every node to frame 120", timeout=40)
+    assert max(abs(float(r["error"])) for r in c.rows(leader, "positions.csv")[-3:]) < 0.05  # converged
+
+    follower = next(i for i in c.ids if i != leader)
+    c.kill(follower, signal.SIGKILL)
+    c.wait_exit(follower)
+    module.write_text(module.read_text() + "\n# edited on one host only\n")
+    c.start_node(follower)
+    assert c.wait_exit(follower, timeout=20) == 6  # EXIT_LAW_MISMATCH
+    text = c.log_text(follower)
+    assert "law outside_law:law" in text and "the swarm runs fingerprint" in text and "this node's copy has" in text
+    assert "Traceback" not in text
+    stop = c.rows(follower, "events.csv")[-1]
+    assert stop["type"] == "stop" and "law mismatch" in stop["detail"]
+
+    others = [i for i in c.ids if i != follower]
+    now = max(s["frame"] for s in c.statuses(others).values())
+    c.wait_until(at_frame(c, now + 20, others), "the others to frame on", timeout=30)
+    assert c.stop() == []
+    assert_logs_agree(c, c.ids)  # the stopped node wrote no row for what it refused
