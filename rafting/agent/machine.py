@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from rafting.formation import FormationSettings, LawMismatch, Swarm
+from rafting.formation.models import model
 from rafting.raft import Entry, EntryKind, RaftNode, Snapshot
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, NumberLog, restart_row
 from rafting.waiters import Waiters
@@ -39,7 +40,9 @@ class FormationMachine:
         self._waiters = waiters
         self.swarm = Swarm.restore(snapshot.data) if snapshot and snapshot.data else Swarm(settings)
         self.applied_csv = CsvLog(data_dir / "applied.csv", APPLIED_FIELDS)
-        self.positions_csv = NumberLog(data_dir / "positions.csv", POSITION_FIELDS)
+        # positions.csv keeps its columns and gains the model's extra state (vx, vy or theta) after them.
+        columns = POSITION_FIELDS + tuple(model(self.swarm.settings.dynamics).COLUMNS)
+        self.positions_csv = NumberLog(data_dir / "positions.csv", columns)
         if self.applied_csv.last_key() is not None:  # a restart: mark where the re-applied rows begin
             meta = snapshot.meta if snapshot is not None else None
             self.applied_csv.write(restart_row(meta.last_included_index if meta else 0,

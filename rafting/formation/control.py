@@ -126,18 +126,25 @@ class Controller:
 
     def rows(self, only: int | None = None) -> list[tuple]:
         """positions.csv rows for the current frame (the columns of
-        rafting/records's PositionRow, in its order), one per
+        rafting/records's PositionRow, in its order, then the dynamics
+        model's extra columns), one per
         agent -- or only agent `only`'s, with the same bits as its row among
         all (the same array operations, on its slice), at the cost of one."""
         g = self._goals()
-        agents, x = self._agents, self._positions
+        agents, x, z = self._agents, self._positions, self._extra
         if only is not None:
             i = self._index(only)
-            agents, x, g = (only,), x[i:i + 1], g[i:i + 1]
+            agents, x, g, z = (only,), x[i:i + 1], g[i:i + 1], z[i:i + 1]
         e = np.linalg.norm(x - g, axis=1)  # errors(), row by row
+        if not z.shape[1]:  # the single integrator: the columns of before
+            return [
+                (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei)
+                for a, xi, gi, ei in zip(agents, x.tolist(), g.tolist(), e.tolist())
+            ]
+        # The model's extra state (vx, vy or theta) after the columns of before.
         return [
-            (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei)
-            for a, xi, gi, ei in zip(agents, x.tolist(), g.tolist(), e.tolist())
+            (self._frame, a, xi[0], xi[1], gi[0], gi[1], ei, *zi)
+            for a, xi, gi, ei, zi in zip(agents, x.tolist(), g.tolist(), e.tolist(), z.tolist())
         ]
 
     def _formation_rows(self) -> list[int]:

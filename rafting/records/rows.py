@@ -149,8 +149,10 @@ Rules = tuple[int, tuple[tuple[int, str, Callable[[str], object], str], ...]]
 
 def _rules(columns: tuple[str, ...]) -> Rules:
     """`_WHOLE` for a file with these columns: its field count, and (position, name, read, what) of each key."""
+    # A positions.csv of a model with extra state has more columns after the usual ones.
+    known = next((c for c in _WHOLE if tuple(columns[:len(c)]) == c), ())
     return len(columns), tuple((columns.index(name), name, read, what)
-                               for name, (read, what) in _WHOLE.get(tuple(columns), {}).items())
+                               for name, (read, what) in _WHOLE.get(known, {}).items())
 
 
 def _why_not(rules: Rules, fields: list[str]) -> str | None:

@@ -148,3 +148,23 @@ def test_a_gain_just_inside_the_bound_really_converges_and_one_outside_really_do
         for _ in range(300):
             swarm.apply(swarm.next_step_command())
         assert np.max(swarm.errors()) > e0
+
+
+@pytest.mark.parametrize("dynamics,columns", [("single", ()), ("double", ("vx", "vy")), ("unicycle", ("theta",))])
+def test_positions_rows_keep_their_columns_and_gain_the_models_state_after_them(tmp_path, dynamics, columns):
+    from rafting.records import POSITION_FIELDS, NumberLog, read_rows
+    s = FormationSettings(dynamics=dynamics)
+    swarm, _, _ = run(s, [0, 1, 2], 3)
+    rows = swarm.rows()
+    assert [r[:7] for r in rows] == [r[:7] for r in swarm.rows()] and len(rows[0]) == 7 + len(columns)
+    assert [list(r[7:]) for r in rows] == swarm.extra.tolist()
+    assert swarm.rows(only=1) == [rows[1]]
+    log = NumberLog(tmp_path / "positions.csv", POSITION_FIELDS + columns)
+    log.write_many(rows)
+    log.close()
+    with open(tmp_path / "positions.csv", "a") as f:
+        f.write("3,7,0.5\n")  # a torn line: too few fields
+    torn = []
+    back = list(read_rows(tmp_path / "positions.csv", torn))
+    assert len(back) == 3 and len(torn) == 1
+    assert [float(back[1][c]) for c in columns] == list(rows[1][7:])
