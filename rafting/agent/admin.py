@@ -3,7 +3,7 @@
 
 status, transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
-heal (chaos), shutdown, propose (with `wait`: answered once applied here),
+reshape (the formation's shape, answered once applied), heal (chaos), shutdown, propose (with `wait`: answered once applied here),
 and forget_lost_tail (the operator's way out of an abstention that blocks
 elections, answered once it is durable).  A refusal is an answer
 `{"error": ...}` -- with `leader` when this node is not the leader -- never
@@ -13,6 +13,7 @@ a broken connection.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -20,7 +21,8 @@ from typing import Any
 from rafting.agent.machine import FormationMachine
 from rafting.agent.telemetry import Telemetry
 from rafting.cluster_file import format_address, parse_address
-from rafting.formation import add_agent_command, draw_position, formation_command, remove_agent_command
+from rafting.formation import (add_agent_command, draw_position, formation_command, remove_agent_command,
+                               reshape_command)
 from rafting.net import Transport as NetTransport
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode
 from rafting.waiters import ProposalLost, Waiters
@@ -99,6 +101,41 @@ class AdminHandlers:
 
     def op_formation(self, request: Request) -> Request:
         return {"index": self._raft.propose(formation_command([int(a) for a in request["agents"]]))}
+
+    def op_reshape(self, request: Request) -> Request | Awaitable[Request]:
+        """The formation takes `shape` (with `spacing`, `heading`, `points`;
+        each left out stays as it is): refused here when the swarm could not
+        take it, else proposed and answered once applied -- a success only if
+        the swarm then holds that shape (rafting/formation/changes.py)."""
+        swarm = self._machine.swarm
+        current = swarm.settings
+        wanted = dataclasses.replace(
+            current, shape=str(request.get("shape", current.shape)),
+            spacing=float(request.get("spacing", current.spacing)),
+            heading=float(request.get("heading", current.heading)),
+            points=tuple((float(x), float(y)) for x, y in request.get("points", current.points)))
+        wanted.validate(len(swarm.formation))  # a ValueError is the answer
+        if not swarm.initialized:
+            raise ValueError("the swarm is not set up yet")
+        if wanted == current:
+            return {"ok": True, "done": f"the formation is a {wanted.shape} already", "unchanged": True}
+        data = reshape_command(wanted.shape, wanted.spacing, wanted.heading, wanted.points)
+        index = self._raft.propose(data)
+        term = self._raft.term
+        waiter = self._waiters.expect(index, term)
+        return self._reshaped(index, term, waiter, wanted, float(request.get("timeout", 5.0)))
+
+    async def _reshaped(self, index: int, term: int, waiter: asyncio.Future, wanted: Any,
+                        timeout: float) -> Request:
+        answer = await self._applied(index, term, waiter, timeout, time.perf_counter())
+        if "error" in answer:
+            return answer
+        now = self._machine.swarm.settings
+        got = (now.shape, now.spacing, now.heading, now.points)
+        if got != (wanted.shape, wanted.spacing, wanted.heading, wanted.points):
+            return {"error": f"reshape at index {index} was refused when applied (the formation changed "
+                             f"meanwhile?); the shape is {now.shape}", "index": index}
+        return answer | {"ok": True, "done": f"the formation is now a {wanted.shape}"}
 
     def op_partition(self, request: Request) -> Request:
         """Drop the traffic of exactly `peers`: a partition replaces the one

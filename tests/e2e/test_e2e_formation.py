@@ -96,3 +96,30 @@ def test_a_follower_with_a_changed_copy_of_the_law_stops_and_the_others_frame_on
     c.wait_until(at_frame(c, now + 20, others), "the others to frame on", timeout=30)
     assert c.stop() == []
     assert_logs_agree(c, c.ids)  # the stopped node wrote no row for what it refused
+
+
+def test_a_reshape_is_replicated_to_every_node_and_a_shape_it_cannot_take_is_refused(cluster):
+    from rafting.formation import FormationSettings, shapes
+
+    c = cluster(3, formation=FAST)
+    c.start()
+    leader = c.wait_leader()
+    c.wait_until(at_frame(c, 5), "frame 5", timeout=30)
+    bad = c.request(leader, {"op": "reshape", "shape": "points", "points": [[0, 0], [1, 1]]}, timeout=10)
+    assert "give at least 3" in bad["error"]
+    answer = c.request(leader, {"op": "reshape", "shape": "line", "spacing": 0.5, "wait": True}, timeout=10)
+    assert answer.get("ok") and "now a line" in answer["done"], answer
+    again = c.request(leader, {"op": "reshape", "shape": "line", "spacing": 0.5}, timeout=10)
+    assert again.get("unchanged")
+    now = c.status(leader)["frame"]
+    c.wait_until(at_frame(c, now + 5), "frames after the reshape", timeout=30)
+    assert c.stop() == []
+    line = shapes.goals(FormationSettings(shape="line", spacing=0.5), 3).tolist()
+    for n in c.ids:
+        rows = c.rows(n, "positions.csv")
+        last = max(int(r["frame"]) for r in rows)
+        goals = [[float(r["goal_x"]), float(r["goal_y"])] for r in rows if int(r["frame"]) == last]
+        assert goals == line, f"node {n}"
+        kinds = [r["kind"] for r in c.rows(n, "applied.csv")]
+        assert kinds.count("reshape") == 1
+    assert_logs_agree(c, c.ids)
