@@ -2,19 +2,22 @@
 verbs and `rafting-cluster chaos`.
 
 An `Action` names what to do (`kill`, `restart`, `pause`, `resume`, `join`,
-`leave`, `transfer`, `partition`, `isolate`, `heal`), to whom, and -- in a
+`leave`, `transfer`, `partition`, `isolate`, `heal`, `reshape`), to whom, and -- in a
 scenario -- at which frame.  `partition`, `isolate` and `heal` move or take
 down links in a `--netns` run, and ask the nodes to drop messages otherwise.  A target is a node id or one of the words a schedule needs
 before it knows who will lead: "leader", "follower" (the lowest-numbered
 live follower), "next" (the node after the leader, round robin) and
-"last-killed".
+"last-killed".  `reshape` takes no node but a `shape` (and optionally
+`spacing`, `heading`, `points`: rafting/formation/shapes), which the leader
+proposes as a replicated entry.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "isolate", "heal")
+VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "isolate", "heal", "reshape")
+SHAPE_KEYS = ("shape", "spacing", "heading", "points")  # a reshape's own keys
 TARGET_WORDS = ("leader", "follower", "next", "last-killed")
 SIGNALS = ("KILL", "TERM", "STOP", "CONT", "INT")
 NEEDS_TARGET = {"kill", "restart", "pause", "resume", "leave", "transfer", "isolate"}
@@ -39,6 +42,7 @@ class Action:
     signal: str = "KILL"
     count: int = 1
     group: tuple = field(default=())  # partition: the nodes cut off from the rest
+    shape: tuple = field(default=())  # reshape: (key, value) pairs of SHAPE_KEYS
 
     def __post_init__(self) -> None:
         if self.do not in VERBS:
@@ -57,10 +61,16 @@ class Action:
             raise ActionError("partition needs a group of nodes to cut off")
         if self.frame is not None and self.frame < 0:
             raise ActionError("frame must be >= 0")
+        if self.do == "reshape" and "shape" not in dict(self.shape):
+            raise ActionError("reshape needs a shape")
+        if self.shape and self.do != "reshape":
+            raise ActionError(f"{', '.join(k for k, _ in self.shape)} belong(s) to a reshape, not to {self.do}")
 
     def describe(self) -> str:
         who = f" {self.node}" if self.node is not None else ""
         extra = f" [{', '.join(map(str, self.group))}]" if self.group else ""
+        if self.shape:  # key=value words, read back by cluster/record/shape_check.py
+            extra = " " + " ".join(f"{k}={_word(k, v)}" for k, v in self.shape)
         when = f" at frame {self.frame}" if self.frame is not None else ""
         return f"{self.do}{who}{extra}{when}"
 
@@ -76,11 +86,13 @@ class Action:
             d["count"] = self.count
         if self.group:
             d["group"] = list(self.group)
+        for key, value in self.shape:
+            d[key] = [list(p) for p in value] if key == "points" else value
         return d
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "action") -> "Action":
-        known = {"do", "node", "frame", "signal", "count", "group"}
+        known = {"do", "node", "frame", "signal", "count", "group", *SHAPE_KEYS}
         unknown = set(data) - known
         if unknown:
             raise ActionError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -92,8 +104,45 @@ class Action:
         group = data.get("group", ())
         if not isinstance(group, (list, tuple)) or not all(isinstance(g, int) and not isinstance(g, bool) for g in group):
             raise ActionError(f"{where}: group must be a list of node ids")
+        shape = _shape(data, where)
         try:
             return cls(do=data["do"], node=data.get("node"), frame=data.get("frame"),
-                       signal=data.get("signal", "KILL").upper(), count=data.get("count", 1), group=tuple(group))
+                       signal=data.get("signal", "KILL").upper(), count=data.get("count", 1), group=tuple(group),
+                       shape=shape)
         except ActionError as exc:
             raise ActionError(f"{where}: {exc}") from None
+
+
+def _shape(data: dict, where: str) -> tuple:
+    """A reshape's keys of `data`, checked for their types (every node checks
+    the shape itself when the entry is applied)."""
+    out = []
+    for key in SHAPE_KEYS:
+        if key not in data:
+            continue
+        value = data[key]
+        if key == "shape":
+            ok = isinstance(value, str)
+        elif key == "points":
+            ok = isinstance(value, (list, tuple)) and all(
+                isinstance(p, (list, tuple)) and len(p) == 2 and all(_number(c) for c in p) for p in value)
+            value = tuple((float(p[0]), float(p[1])) for p in value) if ok else value
+        else:
+            ok = _number(value)
+            value = float(value) if ok else value
+        if not ok:
+            what = {"shape": "a string", "points": "a list of [x, y] pairs"}.get(key, "a number")
+            raise ActionError(f"{where}: {key} must be {what}, got {value!r}")
+        out.append((key, value))
+    return tuple(out)
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _word(key: str, value) -> str:
+    """A reshape value as one word: points as x,y;x,y;..., numbers by repr (exact)."""
+    if key == "points":
+        return ";".join(f"{x!r},{y!r}" for x, y in value)
+    return repr(value) if isinstance(value, float) else str(value)

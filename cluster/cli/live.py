@@ -1,6 +1,6 @@
 """The verbs of `rafting-cluster` that act on a running cluster: `status`,
 `logs`, `kill`, `pause`, `resume`, `restart`, `join`, `leave`, `transfer`,
-and `down`.  Most ask the supervisor (cluster/cli/control.py) and wait for
+`reshape` and `down`.  Most ask the supervisor (cluster/cli/control.py) and wait for
 the outcome; `status`, `logs`, `kill` and `down` also work on nodes started
 by hand, by their run directory's pid and address files.  (`partition`,
 `isolate`, `heal`: cluster/cli/net.py; `chaos`: cluster/cli/chaos.py.)
@@ -135,6 +135,9 @@ def supervisor_verb(verb: str):
             request["node"] = parse_target(run, args.id)
         if hasattr(args, "count"):
             request["count"] = args.count
+        for key in ("shape", "spacing", "heading", "points"):  # reshape's
+            if getattr(args, key, None) is not None:
+                request[key] = args.shape if key == "shape" else args.points if key == "points" else getattr(args, key)
         print(ask_supervisor(run, request)["done"])
         return 0
 
@@ -196,6 +199,14 @@ def _stop_supervisor(run: RunDir, sup: int) -> None:
                      f"run `down` again once it is done, or `kill {sup}` first")
 
 
+def _point(text: str) -> list[float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers), got {text!r}") from None
+    return [x, y]
+
+
 def add_verbs(verbs: Verbs) -> None:
     from cluster.status import BOUND_PER_NODE_S, BOUND_S
 
@@ -235,5 +246,11 @@ def add_verbs(verbs: Verbs) -> None:
                                                                 "then stop it"), "that leaves")
     verbs.node_arg(verbs.add("transfer", supervisor_verb("transfer"), "hand leadership to a node (Raft leadership "
                                                                       "transfer) and wait until it leads"), "to lead")
+    reshape = verbs.add("reshape", supervisor_verb("reshape"), "change the shape of the running formation (a "
+                                                               "replicated entry) and wait until it is applied")
+    reshape.add_argument("--shape", required=True, help="polygon, line, grid, wedge or points")
+    reshape.add_argument("--spacing", type=float, help="distance between neighbours (line, grid, wedge)")
+    reshape.add_argument("--heading", type=float, help="direction of a line or wedge, in degrees")
+    reshape.add_argument("--points", nargs="+", type=_point, metavar="X,Y", help="the goals of shape points")
     verbs.add("down", cmd_down, "stop the supervisor and every node of the run (and finish its report if the "
                                 "supervisor could not)")

@@ -13,7 +13,7 @@ from cluster.cli.verbs import Verbs
 
 GROUPS: dict[str, tuple[str, ...]] = {  # in the order `--help` lists them
     "start": ("up", "run"),
-    "live": ("status", "logs", "kill", "pause", "resume", "restart", "join", "leave", "transfer", "down"),
+    "live": ("status", "logs", "kill", "pause", "resume", "restart", "join", "leave", "transfer", "reshape", "down"),
     "read": ("plot", "events", "check", "summary"),
     "net": ("partition", "isolate", "heal"),
     "abstain": ("forget-lost-tail",),

@@ -13,7 +13,8 @@ every `leader` row, in the nodes' events.csv and the run's merged one; a
 node writes its row before the first message it sends as leader, so a
 leader killed or deposed at once is on record too.  Frame time is
 replicated state, so the run's trajectory has no gaps and no frame twice.
-Last, a converged run must end in the regular polygon it was asked for:
+Last, a converged run must end in the shape it ran (cluster/record/shape_check.py
+for any shape but a polygon from start to end); for the regular polygon:
 with every error below the tolerance, each agent lies within it of its
 vertex, so its distance from the formation's centroid is within 2·tol of
 the radius and each side within 2·tol of 2R·sin(π/n).
@@ -48,7 +49,7 @@ import numpy as np
 
 from cluster.record import exits
 
-from cluster.record import node_checks
+from cluster.record import node_checks, shape_check
 from cluster.record.events import leaders_by_term
 from cluster.record.run import Run
 from cluster.record.trajectory import NodeView
@@ -129,7 +130,11 @@ def check(run: RunDir, expected_order: int | None = None) -> list[Verdict]:
     node_checks.liveness(out, run)
     exits.verdict(out, run)
     _one_leader_per_term(out, run)
-    _polygon(out, run, run_view, expected_order)
+    s = run.settings().formation
+    if s.shape == "polygon" and not shape_check.reshaped(run.events):
+        _polygon(out, run, run_view, expected_order)
+    else:
+        shape_check.final_shape(out, shape_check.shape_that_ran(s, run.events), run_view, expected_order)
     return out
 
 

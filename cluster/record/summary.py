@@ -24,6 +24,7 @@ import statistics
 from pathlib import Path
 from typing import Iterable
 
+from cluster.record.shape_check import shape_that_ran
 from cluster.record.events import leaders_by_term
 from cluster.record.run import Run
 from cluster.rundir import RunDir
@@ -39,7 +40,8 @@ MAX_LISTED = 20
 def summary(run: RunDir, write: bool = True) -> dict:
     """What the run showed, written to run.summary_file (summary.json):
 
-    run, law, control, agents (configured), radius, tolerance (TOLERANCE·radius);
+    run, law, shape (configured), final_shape (after the run's reshapes), dynamics,
+    control, agents (configured), radius, tolerance (TOLERANCE·radius);
     converged (the last frame's largest error below tolerance), final_max_error,
     frame_of_convergence (from it on every error stays below tolerance; null if
     not converged), first_frame, frames (how many), last_frame; elections (terms with
@@ -70,6 +72,9 @@ def summary(run: RunDir, write: bool = True) -> dict:
     out = {
         "run": str(run.path.resolve()),  # absolute, however the run was started
         "law": formation.law,
+        "shape": formation.shape,
+        "final_shape": shape_that_ran(formation, events).shape,  # after the run's reshapes
+        "dynamics": formation.dynamics,
         "control": formation.control,
         "agents": settings.cluster.agents,
         "radius": formation.radius,

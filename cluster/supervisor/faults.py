@@ -240,6 +240,12 @@ class Faults:
             finally:
                 if self.network is not None:
                     self.network.save(self.run_dir.path)
+        if do == "reshape":
+            if self.leader is None:
+                raise ActionError("cannot reshape: no leader")
+            request = {"op": "reshape", **dict(action.shape), "timeout": 5.0}
+            return {"done": f"reshaping to {dict(action.shape)['shape']}", "node": self.leader,
+                    "_task": self._spawn(self._reshape(self.leader, request, action.describe()))}
         node_id = self.resolve(action.node)
         node = self.nodes.get(node_id)
         if node is not None and node.left:
@@ -287,6 +293,13 @@ class Faults:
             return {"done": f"node {node_id} leaving", "node": node_id, "_task": self._spawn(self._leave(node_id))}
         raise ActionError(f"cannot {do}")
 
+
+    async def _reshape(self, leader: int, request: dict, what: str) -> dict:
+        """Ask the leader to reshape the formation; the `reshape` row is written once it is applied."""
+        answer = await self._admin(leader, request)
+        if "error" not in answer:
+            self._record("reshape", leader, f"{what}: {answer.get('done', '')}")
+        return answer
 
     async def _transfer(self, leader: int, target: int) -> dict:
         """Ask the leader to hand over; the `transfer` row is written only when it agreed."""

@@ -25,7 +25,8 @@ from cluster.supervisor.voters import target_size
 from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
-            "leave": LEAVE_COMMIT_S + STOP_S + 2.0, "partition": 5.0, "isolate": 5.0, "heal": 5.0}
+            "leave": LEAVE_COMMIT_S + STOP_S + 2.0, "partition": 5.0, "isolate": 5.0, "heal": 5.0,
+            "reshape": 8.0}
 """How long each verb waits for its outcome before it reports failure (a
 leave's own bounds fit in its: it must not stop a node after saying it failed)."""
 ROLE_S = 3.0
@@ -88,6 +89,13 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         why = "it exited" if not node.running else "it does not answer"
         raise ActionError(f"node {node_id} (pid {pid}) was started but {why} after {bound:g} s; "
                           f"see {sup.run_dir.node_dir(node_id) / 'node.log'}")
+    if action.do == "reshape":
+        answer = await _task_result(task, deadline)
+        if answer is None:
+            raise ActionError(f"reshape: the leader did not answer within {bound:g} s")
+        if "error" in answer:
+            raise ActionError(f"reshape refused: {answer['error']}")
+        return reply | {"done": answer.get("done", "reshaped")}
     if action.do == "transfer":
         answer = await _task_result(task, deadline)
         if answer is None:
