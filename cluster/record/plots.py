@@ -17,7 +17,9 @@ so n nodes that agree give n concentric rings per agent.
 One function per panel, each drawing onto a given Axes from a `PlotData`;
 `draw_all` saves each panel to its own PNG and all four to overview.png.
 Figures are made without pyplot (no global state; the Agg canvas renders).
-Panels (a) and (b) keep x and y at one scale (a square looks square); the
+Panels (a) and (b) keep x and y at one scale (a square looks square) in a
+readable frame for any shape, a line too; (a) draws the unicycles' headings
+as arrows, and (a) and (b) the shape's goals; the
 legends of (c) and (d) sit outside the axes, where they hide no curve.  The
 title names the scenario (or the run) and counts the agents in the formation
 at the end -- a node that left is not one of them.
@@ -34,7 +36,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from cluster.record import model_state
 from cluster.record.run import Run
+from cluster.record.shape_check import shape_that_ran
 from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
 from cluster.record.trajectory import final_state, in_formation
@@ -64,6 +68,7 @@ class PlotData:
     recoveries: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate recovery`
     views: dict[int, NodeView] = field(default_factory=dict)  # each node's own positions.csv
     title: str = ""
+    theta: np.ndarray | None = None  # the unicycles' headings (cluster/record/model_state.py), else None
 
     def column(self, agent: int) -> int | None:
         return self.agents.index(agent) if agent in self.agents else None
@@ -94,7 +99,23 @@ def load(run: RunDir) -> PlotData:
     except Exception:  # a figure is still worth drawing without its caption
         title = run.path.name
     return PlotData(frames, agents, *arrays, leader_changes=marks("leader"), faults=marks("simulate failure"),
-                    recoveries=marks("simulate recovery"), views=run.views, title=title)
+                    recoveries=marks("simulate recovery"), views=run.views, title=title,
+                    theta=_headings(run, frames, col))
+
+
+def _headings(run: Run, frames: np.ndarray, col: dict[int, int]) -> np.ndarray | None:
+    cols, state = model_state.read(run)
+    if cols != ("theta",):
+        return None
+    theta = np.full((len(frames), len(col)), np.nan)
+    row = {int(f): r for r, f in enumerate(frames)}
+    for (frame, agent), (value,) in state.items():
+        if frame in row and agent in col:
+            try:
+                theta[row[frame], col[agent]] = float(value)
+            except ValueError:
+                pass
+    return theta
 
 
 def scenario_name(run: RunDir) -> str | None:
@@ -115,8 +136,14 @@ def caption(run: RunDir, traj) -> str:
     members = sum(1 for v in final.values() if in_formation(v))
     name = scenario_name(run)
     head = f"Scenario {name}" if name else f"Run {run.path.name}"
-    return (f"{head}: {members} agent{'s' if members != 1 else ''} in the formation, {s.formation.law} law, "
-            f"{s.formation.control} control")
+    f = s.formation
+    shape = shape_that_ran(f, Run.of(run).events).shape
+    model = "" if f.dynamics == "single" else f", {DYNAMICS[f.dynamics]}"
+    return (f"{head}: {members} agent{'s' if members != 1 else ''} in the formation ({shape}{model}), {f.law} law, "
+            f"{f.control} control")
+
+
+DYNAMICS = {"single": "single integrators", "double": "double integrators", "unicycle": "unicycles"}
 
 
 def colour(agent: int) -> str:
@@ -138,6 +165,8 @@ def final_positions(data: PlotData, ax, node_views: bool = False) -> None:
         if r is not None:
             ax.plot(data.x[r, c], data.y[r, c], "o", color=colour(agent), markersize=7, label=f"agent {agent}",
                     markeredgecolor="white", markeredgewidth=0.8, zorder=4)
+    if data.theta is not None:
+        _arrows(data, ax)
     if node_views:
         _node_circles(data, ax)
     ax.set_title("(a) Final positions")
@@ -157,6 +186,10 @@ def trajectories(data: PlotData, ax) -> None:
         if first is not None:
             ax.plot(x[first], y[first], "^", color=colour(agent), markersize=8)
             ax.plot(x[last], y[last], "v", color=colour(agent), markersize=8)
+    last_goals = _last_goals(data)
+    if len(last_goals):  # the shape the agents ran to
+        ax.plot(last_goals[:, 0], last_goals[:, 1], "x", color="red", markersize=10, mew=1.2, alpha=0.6,
+                label="goal", zorder=2)
     ax.set_title("(b) Trajectories")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
@@ -275,10 +308,39 @@ def _proxy(marker: str, label: str, colour: str = "black", **kw) -> Line2D:
     return Line2D([], [], marker=marker, color=colour, linestyle="none", label=label, **kw)
 
 
+MIN_SPAN = 1.0
+"""The least extent of either axis of panels (a) and (b), in the run's units."""
+
+
 def _square(ax) -> None:
-    """One unit of x as long as one of y, the box keeping its place (a square looks square)."""
-    ax.set_aspect("equal", adjustable="box")
+    """One unit of x as long as one of y (a square looks square), the box
+    keeping its shape: the limits widen instead, so goals on a line (two
+    agents, a line formation) leave a readable frame, not a sliver; and
+    neither axis spans less than MIN_SPAN (a lone agent at its goal)."""
     ax.margins(0.12)
+    ax.autoscale_view()
+    for get, put in ((ax.get_xlim, ax.set_xlim), (ax.get_ylim, ax.set_ylim)):
+        lo, hi = get()
+        if hi - lo < MIN_SPAN:
+            mid = (lo + hi) / 2
+            put(mid - MIN_SPAN / 2, mid + MIN_SPAN / 2)
+    ax.set_aspect("equal", adjustable="datalim")
+
+
+def _arrows(data: PlotData, ax) -> None:
+    """Each unicycle's heading at its last position, an arrow of a fifth of the frame."""
+    xs, ys, us, vs = [], [], [], []
+    for c, _ in enumerate(data.agents):
+        r = _last_finite(data.x[:, c])
+        if r is None or not np.isfinite(data.theta[r, c]):
+            continue
+        xs.append(data.x[r, c])
+        ys.append(data.y[r, c])
+        us.append(math.cos(data.theta[r, c]))
+        vs.append(math.sin(data.theta[r, c]))
+    if xs:
+        ax.quiver(xs, ys, us, vs, angles="xy", scale_units="inches", scale=3.0, width=0.006, color="black",
+                  zorder=5, label="heading")
 
 
 def _legend(ax, data: PlotData, extra: list | None = None, outside: bool = False) -> None:

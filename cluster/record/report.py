@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 
+from cluster.record import model_state
 from cluster.record import events as _events
 from cluster.record.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
 from cluster.record.run import Run
@@ -58,7 +59,8 @@ def merge_events(run: RunDir) -> list[Event]:
 def _write_positions(run: Run) -> Trajectory:
     """The nodes' views merged (cluster/record/trajectory.py), written to the run's positions.csv."""
     traj = run.trajectory
-    write_table(run.positions_file, POSITION_FIELDS, traj.rows())
+    cols, state = model_state.read(run)  # the model's vx, vy or theta after the usual columns
+    write_table(run.positions_file, POSITION_FIELDS + cols, model_state.with_state(traj.rows(), cols, state))
     run.wrote_positions(traj)
     log.info("wrote %d frames to %s", len(traj.frames), run.positions_file)
     return traj

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from cluster.rundir import RunDir
+from rafting.formation.models import model
 from rafting.formation import FormationSettings, Swarm, init_command
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, CsvLog, EVENT_FIELDS
 from rafting.settings import ClusterSettings, Settings
@@ -34,14 +35,15 @@ def build_run(path: Path, agents: int = 3, frames: int = 60, nodes: int | None =
         assert swarm.apply(swarm.next_step_command())
         positions[frame] = swarm.rows()
         applied.append((frame + 1, 1, "step", swarm.digest()))
+    extra = tuple(model(settings.formation.dynamics).COLUMNS)  # a node writes its model's state after
     for node in range(agents if nodes is None else nodes):
-        write_positions(run, node, [r for f in sorted(positions) for r in positions[f]])
+        write_positions(run, node, [r for f in sorted(positions) for r in positions[f]], POSITION_FIELDS + extra)
         write_applied(run, node, applied)
     return run, positions, applied
 
 
-def write_positions(run: RunDir, node: int, rows) -> None:
-    write_csv(run.node_dir(node) / "positions.csv", POSITION_FIELDS, rows)
+def write_positions(run: RunDir, node: int, rows, columns=POSITION_FIELDS) -> None:
+    write_csv(run.node_dir(node) / "positions.csv", columns, rows)
 
 
 def write_applied(run: RunDir, node: int, rows) -> None:

@@ -66,7 +66,7 @@ def _panels(data):
 def test_panels_a_and_b_keep_one_scale_for_x_and_y(run):
     fig, (a, b, c, d) = _panels(plots.load(run))
     for ax in (a, b):
-        assert ax.get_aspect() == 1.0 and ax.get_adjustable() == "box"
+        assert ax.get_aspect() == 1.0 and ax.get_adjustable() == "datalim"  # the box keeps its shape
 
 
 def test_the_goal_marker_lies_beneath_the_agents_dots(run):
@@ -140,3 +140,45 @@ def test_plot_animate_from_the_command_line(run, capsys, monkeypatch):
     monkeypatch.setattr(animate, "MAX_FRAMES", 6)
     assert main(["plot", str(run.path), "--animate"]) == 0
     assert "formation.gif" in capsys.readouterr().out
+
+
+# --- issue 19: any shape, any model ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("agents,shape", [(2, "polygon"), (5, "line")])
+def test_collinear_goals_leave_a_readable_equal_aspect_frame(tmp_path, agents, shape):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    run, _, _ = build_run(tmp_path / "run", agents=agents, frames=100, shape=shape)
+    fig, (a, b, _, _) = _panels(plots.load(run))
+    FigureCanvasAgg(fig).draw()
+    for ax in (a, b):
+        box = ax.get_window_extent()
+        assert box.height > 0.6 * box.width  # not a sliver (`up --agents 2` drew one)
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        assert abs((x1 - x0) / box.width - (y1 - y0) / box.height) < 1e-6 * (x1 - x0)  # one unit, one length
+
+
+def test_unicycles_headings_are_drawn_and_written_to_the_runs_positions(tmp_path):
+    from rafting.records import read_rows
+
+    run, positions, _ = build_run(tmp_path / "run", agents=3, frames=60, dynamics="unicycle")
+    report.finish(run)
+    rows = list(read_rows(run.positions_file))
+    assert "theta" in rows[0] and float(rows[-1]["theta"]) == positions[60][-1][7]
+    data = plots.load(run)
+    assert data.theta is not None and data.theta[-1].tolist() == [r[7] for r in positions[60]]
+    _, (a, *_) = _panels(data)
+    arrows = [c for c in a.collections if c.get_label() == "heading"]
+    assert len(arrows) == 1 and len(arrows[0].get_offsets()) == 3
+    assert "unicycles" in data.title and "(polygon" in data.title
+
+
+def test_a_double_integrators_velocities_follow_the_runs_columns(tmp_path):
+    from rafting.records import read_rows
+
+    run, positions, _ = build_run(tmp_path / "run", agents=2, frames=10, dynamics="double")
+    report.finish(run)
+    first = next(iter(read_rows(run.positions_file)))
+    assert list(first)[-3:] == ["error", "vx", "vy"]
+    assert plots.load(run).theta is None
