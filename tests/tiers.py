@@ -35,6 +35,8 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_forget_lost_tail.py",
     # Each dynamics model and a user's law over real processes, with kills and restarts (issue 19).
     "tests/e2e/test_e2e_formation.py",
+    *(f"tests/e2e/test_e2e_scenarios.py::test_scenario_passes_its_own_expectations[{name}]"
+      for name in ("grid", "line", "unicycle")),
     # The fault verbs over real clusters, in both modes (their quick ones -- the netns reaper, down
     # and a supervisor that will not stop -- stay in the default run).
     "tests/e2e/test_e2e_faults.py::test_a_partition_replaces_the_fault_state_instead_of_adding_to_it",

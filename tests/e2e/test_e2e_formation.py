@@ -123,3 +123,25 @@ def test_a_reshape_is_replicated_to_every_node_and_a_shape_it_cannot_take_is_ref
         kinds = [r["kind"] for r in c.rows(n, "applied.csv")]
         assert kinds.count("reshape") == 1
     assert_logs_agree(c, c.ids)
+
+
+@pytest.mark.timeout(120)
+def test_rafting_cluster_reshape_tells_the_truth_in_its_exit_code(tmp_path):
+    from tests.e2e.test_e2e_cluster import Up, leader_of
+    from cluster.testbed.processes import cli, wait_for
+
+    with Up(tmp_path, 3, "--dt", "0.05") as up:
+        wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= 5, "frame 5", timeout=30)
+        done = cli("reshape", "--shape", "wedge", "--spacing", "0.5", "--run-dir", up.run)
+        assert "the formation is now a wedge" in done.stdout
+        refused = cli("reshape", "--shape", "points", "--points", "0,0", "--run-dir", up.run, check=False)
+        assert refused.returncode != 0 and "give at least 3" in refused.stderr + refused.stdout
+        bad = cli("reshape", "--shape", "hexagon", "--run-dir", up.run, check=False)
+        assert bad.returncode != 0 and "shape must be one of" in bad.stderr + bad.stdout
+        wait_for(lambda: (l := leader_of(up.run)) and l["max_error"] is not None and l["max_error"] < 0.02,
+                 "the wedge", timeout=40)
+    rows = list(__import__("rafting.records", fromlist=["read_rows"]).read_rows(up.run / "events.csv"))
+    assert [r["detail"] for r in rows if r["type"] == "reshape"] == [
+        "reshape shape=wedge spacing=0.5: the formation is now a wedge"]
+    verdicts = cli("check", "--run-dir", up.run, check=False).stdout
+    assert "final formation at frame" in verdicts and "a wedge of 3 agents" in verdicts
