@@ -49,7 +49,7 @@ import numpy as np
 
 from cluster.record import exits
 
-from cluster.record import node_checks, shape_check
+from cluster.record import node_checks, replay, shape_check
 from cluster.record.events import leaders_by_term
 from cluster.record.run import Run
 from cluster.record.trajectory import NodeView
@@ -130,6 +130,7 @@ def check(run: RunDir, expected_order: int | None = None) -> list[Verdict]:
     node_checks.liveness(out, run)
     exits.verdict(out, run)
     _one_leader_per_term(out, run)
+    replay.verdict(out, run, run_view)
     s = run.settings().formation
     if s.shape == "polygon" and not shape_check.reshaped(run.events):
         _polygon(out, run, run_view, expected_order)

@@ -36,7 +36,6 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster.record import model_state
 from cluster.record.run import Run
 from cluster.record.shape_check import shape_that_ran
 from cluster.record.trajectory import NodeView
@@ -104,7 +103,7 @@ def load(run: RunDir) -> PlotData:
 
 
 def _headings(run: Run, frames: np.ndarray, col: dict[int, int]) -> np.ndarray | None:
-    cols, state = model_state.read(run)
+    cols, state = run.model_state
     if cols != ("theta",):
         return None
     theta = np.full((len(frames), len(col)), np.nan)

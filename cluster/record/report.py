@@ -59,7 +59,7 @@ def merge_events(run: RunDir) -> list[Event]:
 def _write_positions(run: Run) -> Trajectory:
     """The nodes' views merged (cluster/record/trajectory.py), written to the run's positions.csv."""
     traj = run.trajectory
-    cols, state = model_state.read(run)  # the model's vx, vy or theta after the usual columns
+    cols, state = run.model_state  # the model's vx, vy or theta after the usual columns
     write_table(run.positions_file, POSITION_FIELDS + cols, model_state.with_state(traj.rows(), cols, state))
     run.wrote_positions(traj)
     log.info("wrote %d frames to %s", len(traj.frames), run.positions_file)

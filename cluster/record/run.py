@@ -23,6 +23,7 @@ from functools import cached_property
 from pathlib import Path
 
 from cluster.record import events as timeline
+from cluster.record import model_state
 from cluster.record import trajectory as merging
 from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
@@ -85,6 +86,11 @@ class Run(RunDir):
         files = {n: self.node_dir(n) / "applied.csv" for n in self.node_ids()}
         self._applied_torn: dict[int, list[TornLine]] = {n: [] for n in files}
         return {n: read_applied(path, self._applied_torn[n]) for n, path in files.items() if path.is_file()}
+
+    @cached_property
+    def model_state(self) -> tuple[tuple[str, ...], dict]:
+        """The dynamics model's extra columns and values, read once (cluster/record/model_state.py)."""
+        return model_state.read(self)
 
     @cached_property
     def torn(self) -> dict[int, list[TornLine]]:

@@ -28,7 +28,7 @@ def build_run(path: Path, agents: int = 3, frames: int = 60, nodes: int | None =
     settings = Settings(cluster=ClusterSettings(agents=agents), formation=FormationSettings(**formation))
     run.config_file.write_text(settings.to_toml())
     swarm = Swarm(settings.formation)
-    assert swarm.apply(init_command(range(agents), settings=settings.formation))
+    assert swarm.apply(init_command(range(agents), settings=settings.formation, law=swarm.law_fingerprint))
     positions = {0: swarm.rows()}
     applied = [(1, 1, "init", swarm.digest())]
     for frame in range(1, frames + 1):

@@ -38,7 +38,7 @@ def test_a_clean_run_passes_every_check(run):
     report.finish(run)
     ok, lines = printed(run, expected_order=3)
     assert ok, "\n".join(lines)
-    assert len(lines) == 12 and all(x.startswith("[ok]") for x in lines)
+    assert len(lines) == 13 and all(x.startswith("[ok]") for x in lines)
     assert "frames 0..80 contiguous in positions.csv (81 frames)" in lines[0]
     assert "regular, order 3, expected 3" in line(lines, "final polygon")
     assert format_verdict(check(run, expected_order=3)).endswith("PASS: the run is safe and consistent\n")

@@ -378,6 +378,18 @@ def _off_polygon(run):
         write_positions(run, node, lines)
 
 
+def _bent(run):
+    # Every node agrees on a frame the law would not have made: agent 1 nudged
+    # by 1e-12 at frame 30 and carried on from there (the later frames are
+    # its steps again). Only a replay of the model can see it.
+    for node in run.node_ids():
+        lines = rows(run, node, "positions.csv", POSITION_FIELDS)
+        for line in lines:
+            if line[0] == "30" and line[1] == "1":
+                line[2] = repr(float(line[2]) + 1e-12)
+        write_positions(run, node, lines)
+
+
 DOCTORED = {
     "frames contiguous": _gap,
     "each agent once per frame": _agent_twice,
@@ -389,6 +401,7 @@ DOCTORED = {
     "no unplanned exit": _crashed,
     "one leader per term": _two_leaders,
     "final polygon": _off_polygon,
+    "trajectory replay": _bent,
 }
 
 

@@ -101,7 +101,7 @@ def test_finishing_checking_and_judging_a_run_read_each_file_once(run, monkeypat
     scn = scenario.Scenario(name="x", description="", frames=40, settings=loaded.settings(),
                             expect={"goals_fixed": True, "max_elections": 3, "events": ["simulate failure"]})
     judged = scenario.judge(scn, loaded)
-    assert len(judged) == 15 and all(ok for ok, _ in judged), judged
+    assert len(judged) == 16 and all(ok for ok, _ in judged), judged
     report.events_table(loaded)
     assert reads and max(reads.values()) == 1, reads
     assert sum(1 for p in reads if p.endswith("positions.csv")) == 3  # the nodes'; the run's is written, not read
@@ -123,7 +123,7 @@ def test_check_gives_one_named_verdict_per_property(run):
         "frames contiguous", "each agent once per frame", "node 0 positions equal the run's",
         "node 1 positions equal the run's", "node 2 positions equal the run's", "applied entries agree",
         "no index missing", "no frame missing", "members caught up", "no unplanned exit", "one leader per term",
-        "final polygon"]
+        "trajectory replay", "final polygon"]
     assert all(v.line == f"[ok]   {v.detail}" for v in verdicts if v.ok and not v.skipped)
 
 
