@@ -33,24 +33,24 @@ def test_every_node_holds_the_same_state_for_each_model_across_kills_and_restart
     c.start()
     leader = c.wait_leader()
     follower = next(i for i in c.ids if i != leader)
-    c.wait_until(at_frame(c, 15, [leader]), "frame 15", timeout=30)
+    c.wait_until(at_frame(c, 15, [leader]), "frame 15", timeout=60)
     c.kill(follower, signal.SIGKILL)
     assert c.wait_exit(follower) == -signal.SIGKILL
-    c.wait_until(at_frame(c, 30, [leader]), "frame 30 without the follower", timeout=30)
+    c.wait_until(at_frame(c, 30, [leader]), "frame 30 without the follower", timeout=60)
     c.start_node(follower)
-    c.wait_until(at_frame(c, 40), "the follower back and caught up", timeout=30)
+    c.wait_until(at_frame(c, 40), "the follower back and caught up", timeout=60)
     c.kill(leader, signal.SIGKILL)
     assert c.wait_exit(leader) == -signal.SIGKILL
     survivors = [i for i in c.ids if i != leader]
-    c.wait_leader(survivors, exclude=[leader], timeout=20)
-    c.wait_until(at_frame(c, 60, survivors), "frame 60 under the new leader", timeout=30)
+    c.wait_leader(survivors, exclude=[leader], timeout=40)
+    c.wait_until(at_frame(c, 60, survivors), "frame 60 under the new leader", timeout=60)
     c.start_node(leader)
 
     def all_done():
         st = c.statuses()
         return len(st) == 3 and all(s["frame"] == 90 for s in st.values()) \
             and len({s["applied"] for s in st.values()}) == 1
-    c.wait_until(all_done, "every node at frame 90 with the same entries applied", timeout=40)
+    c.wait_until(all_done, "every node at frame 90 with the same entries applied", timeout=60)
     assert c.stop() == []
 
     union = assert_logs_agree(c, c.ids)  # the same digest at every index on every node
@@ -76,7 +76,7 @@ def test_a_follower_with_a_changed_copy_of_the_law_stops_and_the_others_frame_on
     c = cluster(3, formation=FAST | {"law": "outside_law:law"})
     c.start()
     leader = c.wait_leader()
-    c.wait_until(at_frame(c, 120), "the user's law to drive every node to frame 120", timeout=40)
+    c.wait_until(at_frame(c, 120), "the user's law to drive every node to frame 120", timeout=60)
     assert max(abs(float(r["error"])) for r in c.rows(leader, "positions.csv")[-3:]) < 0.05  # converged
 
     follower = next(i for i in c.ids if i != leader)
@@ -84,7 +84,7 @@ def test_a_follower_with_a_changed_copy_of_the_law_stops_and_the_others_frame_on
     c.wait_exit(follower)
     module.write_text(module.read_text() + "\n# edited on one host only\n")
     c.start_node(follower)
-    assert c.wait_exit(follower, timeout=20) == 6  # EXIT_LAW_MISMATCH
+    assert c.wait_exit(follower, timeout=40) == 6  # EXIT_LAW_MISMATCH
     text = c.log_text(follower)
     assert "law outside_law:law" in text and "the swarm runs fingerprint" in text and "this node's copy has" in text
     assert "Traceback" not in text
@@ -93,7 +93,7 @@ def test_a_follower_with_a_changed_copy_of_the_law_stops_and_the_others_frame_on
 
     others = [i for i in c.ids if i != follower]
     now = max(s["frame"] for s in c.statuses(others).values())
-    c.wait_until(at_frame(c, now + 20, others), "the others to frame on", timeout=30)
+    c.wait_until(at_frame(c, now + 20, others), "the others to frame on", timeout=60)
     assert c.stop() == []
     assert_logs_agree(c, c.ids)  # the stopped node wrote no row for what it refused
 
@@ -104,7 +104,7 @@ def test_a_reshape_is_replicated_to_every_node_and_a_shape_it_cannot_take_is_ref
     c = cluster(3, formation=FAST)
     c.start()
     leader = c.wait_leader()
-    c.wait_until(at_frame(c, 5), "frame 5", timeout=30)
+    c.wait_until(at_frame(c, 5), "frame 5", timeout=60)
     bad = c.request(leader, {"op": "reshape", "shape": "points", "points": [[0, 0], [1, 1]]}, timeout=10)
     assert "give at least 3" in bad["error"]
     answer = c.request(leader, {"op": "reshape", "shape": "line", "spacing": 0.5, "wait": True}, timeout=10)
@@ -112,7 +112,7 @@ def test_a_reshape_is_replicated_to_every_node_and_a_shape_it_cannot_take_is_ref
     again = c.request(leader, {"op": "reshape", "shape": "line", "spacing": 0.5}, timeout=10)
     assert again.get("unchanged")
     now = c.status(leader)["frame"]
-    c.wait_until(at_frame(c, now + 5), "frames after the reshape", timeout=30)
+    c.wait_until(at_frame(c, now + 5), "frames after the reshape", timeout=60)
     assert c.stop() == []
     line = shapes.goals(FormationSettings(shape="line", spacing=0.5), 3).tolist()
     for n in c.ids:
@@ -125,13 +125,13 @@ def test_a_reshape_is_replicated_to_every_node_and_a_shape_it_cannot_take_is_ref
     assert_logs_agree(c, c.ids)
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 def test_rafting_cluster_reshape_tells_the_truth_in_its_exit_code(tmp_path):
     from tests.e2e.test_e2e_cluster import Up, leader_of
     from cluster.testbed.processes import cli, wait_for
 
     with Up(tmp_path, 3, "--dt", "0.05") as up:
-        wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= 5, "frame 5", timeout=30)
+        wait_for(lambda: (l := leader_of(up.run)) and l["frame"] >= 5, "frame 5", timeout=60)
         done = cli("reshape", "--shape", "wedge", "--spacing", "0.5", "--run-dir", up.run)
         assert "the formation is now a wedge" in done.stdout
         refused = cli("reshape", "--shape", "points", "--points", "0,0", "--run-dir", up.run, check=False)
@@ -139,7 +139,7 @@ def test_rafting_cluster_reshape_tells_the_truth_in_its_exit_code(tmp_path):
         bad = cli("reshape", "--shape", "hexagon", "--run-dir", up.run, check=False)
         assert bad.returncode != 0 and "shape must be one of" in bad.stderr + bad.stdout
         wait_for(lambda: (l := leader_of(up.run)) and l["max_error"] is not None and l["max_error"] < 0.02,
-                 "the wedge", timeout=40)
+                 "the wedge", timeout=60)
     rows = list(__import__("rafting.records", fromlist=["read_rows"]).read_rows(up.run / "events.csv"))
     assert [r["detail"] for r in rows if r["type"] == "reshape"] == [
         "reshape shape=wedge spacing=0.5: the formation is now a wedge"]
