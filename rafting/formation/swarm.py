@@ -73,6 +73,7 @@ class Swarm(FormationChanges, Controller):
         self._formation: tuple[int, ...] = ()
         self._pending: dict[int, np.ndarray] = {}
         self._digest: str | None = None  # of this state, once asked for (see digest)
+        self._settings_packed: tuple[FormationSettings, dict] | None = None
         self._handlers: dict[type, Callable[[Any], Outcome]] = {
             cmds.Init: self._init,
             cmds.Step: self._step,
@@ -283,7 +284,7 @@ class Swarm(FormationChanges, Controller):
         later = {"law": self._law_fp, "extra": wire.array_to_bytes(self._extra)} if self._law_fp or self._extra.size else {}
         return wire.pack({
             "v": _SNAPSHOT_VERSION if later else 1,
-            "settings": self._settings.snapshot_dict(),
+            "settings": self._settings_dict(),
             **later,
             "initialized": self._initialized,
             "frame": self._frame,
@@ -293,6 +294,14 @@ class Swarm(FormationChanges, Controller):
             "formation": list(self._formation),
             "pending": [[a, wire.array_to_bytes(self._pending[a])] for a in sorted(self._pending)],
         })
+
+    def _settings_dict(self) -> dict:
+        """The settings' snapshot dict, made once per settings object (every
+        digest packs a snapshot; a reshape replaces the settings)."""
+        cached = self._settings_packed
+        if cached is None or cached[0] is not self._settings:
+            cached = self._settings_packed = (self._settings, self._settings.snapshot_dict())
+        return cached[1]
 
     @classmethod
     def restore(cls, data: bytes) -> Swarm:
