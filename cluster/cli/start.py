@@ -23,6 +23,7 @@ from cluster.supervisor.launch import check_ports
 from cluster.record.run import Run
 from cluster.rundir import RunDir
 from cluster.supervisor.supervisor import Supervisor
+from rafting.formation.user_law import LawError, is_user_law, load
 from rafting.options import add_options, from_options
 from rafting.settings import Settings, dump_toml
 
@@ -32,6 +33,11 @@ log = logging.getLogger("rafting-cluster")
 
 def _prepare(settings: Settings, run_dir: Path | None, extra: dict | None = None) -> tuple[RunDir, Settings]:
     c = settings.cluster
+    if is_user_law(settings.formation.law):
+        try:  # here, with the PYTHONPATH the nodes will get, before any process starts
+            load(settings.formation.law)
+        except LawError as exc:
+            raise CliError(f"{exc} (the nodes get this shell's PYTHONPATH)") from None
     if c.netns:  # before anything is written: namespaces possible, address block free
         network = cli_net.plan(settings)
     else:
