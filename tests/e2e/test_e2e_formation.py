@@ -145,3 +145,24 @@ def test_rafting_cluster_reshape_tells_the_truth_in_its_exit_code(tmp_path):
         "reshape shape=wedge spacing=0.5: the formation is now a wedge"]
     verdicts = cli("check", "--run-dir", up.run, check=False).stdout
     assert "final formation at frame" in verdicts and "a wedge of 3 agents" in verdicts
+
+
+def test_a_law_that_raises_holds_the_swarm_with_an_error_row_and_crashes_no_process(cluster, tmp_path, monkeypatch):
+    lawdir = tmp_path / "laws"
+    lawdir.mkdir()
+    (lawdir / "raising_law.py").write_text("def law(x, goals, k, **_):\n    raise ValueError('no input today')\n")
+    monkeypatch.setenv("PYTHONPATH", f"{lawdir}:{__import__('os').environ.get('PYTHONPATH', '')}")
+    c = cluster(3, formation=FAST | {"law": "raising_law:law"})
+    c.start()
+    leader = c.wait_leader()
+
+    def error_row():
+        return [r for r in c.rows(leader, "events.csv") if r["type"] == "law error"]
+    c.wait_until(error_row, "a law error row on the leader", timeout=60)
+    row = error_row()[0]
+    assert row["detail"] == "law raising_law:law computing frame 1 raised ValueError: no input today"
+    assert all(s["frame"] == 0 for s in c.statuses().values())  # the swarm holds at frame 0
+    assert all(c.running(i) for i in c.ids)
+    assert len(error_row()) == 1  # once per frame it holds at, not once per period
+    assert c.stop() == []
+    assert "Traceback" not in c.log_text(leader)
