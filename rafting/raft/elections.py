@@ -28,6 +28,7 @@ from rafting.raft.messages import (
     RequestVoteResponse,
     TimeoutNow,
 )
+from rafting.raft.observations import AppendRejected, Refusal, RoundEnded, RoundStarted, VoteCast
 from rafting.raft.progress import Progress
 from rafting.raft.state import NodeState, Role
 
@@ -77,6 +78,9 @@ class Elections(NodeState):
         that arrive while we hear from a live leader (thesis §4.2.3)."""
         if isinstance(message, RequestVote):
             if self._in_lease() and not message.transfer:
+                self._observe(VoteCast(sender, message.term, message.pre_vote, False, Refusal.LEASE,
+                                       f"heard from leader {self.leader_id} within the minimum election timeout",
+                                       answered=False))
                 return False
             if message.pre_vote:
                 return True
@@ -90,8 +94,12 @@ class Elections(NodeState):
         """A message from an older term: tell the sender our term so it steps
         down; responses from older terms are dropped."""
         if isinstance(message, (AppendEntries, InstallSnapshot)):
+            at = (message.prev_log_index, message.prev_log_term) if isinstance(message, AppendEntries) else (0, 0)
+            self._observe(AppendRejected(sender, message.term, *at, None, self.log.last_index, stale_term=True))
             self._send(sender, AppendEntriesResponse(self.term, False))
         elif isinstance(message, RequestVote):
+            self._observe(VoteCast(sender, message.term, message.pre_vote, False, Refusal.STALE_TERM,
+                                   f"its term {message.term} is older than ours {self.term}"))
             self._send(sender, RequestVoteResponse(self.term, False, message.pre_vote))
 
     def _campaign(self, pre_vote: bool, transfer: bool = False) -> None:
@@ -111,10 +119,12 @@ class Elections(NodeState):
             self._hs_dirty = True
             term = self.term
         self._votes = {self.id: True}
+        asked = tuple(sorted(self.config.voters - {self.id}))
+        self._observe(RoundStarted(term, pre_vote, transfer, asked))
         if self._tally() is True:
-            self._win_round()
+            self._end_round(True)
             return
-        for peer in self.config.voters - {self.id}:
+        for peer in asked:
             self._send(peer, RequestVote(term, self.id, self.log.last_index, self.log.last_term, pre_vote, transfer))
 
     def _tally(self) -> bool | None:
@@ -127,8 +137,17 @@ class Elections(NodeState):
             return False
         return None
 
-    def _win_round(self) -> None:
-        if self.role is Role.PRE_CANDIDATE:
+    def _end_round(self, won: bool) -> None:
+        """The votes in decide this round: won, on to the election (after a
+        pre-vote) or to leading; lost, back to follower in our own term."""
+        pre_vote = self.role is Role.PRE_CANDIDATE
+        voters = self.config.voters
+        self._observe(RoundEnded(self.term + 1 if pre_vote else self.term, pre_vote, won,
+                                 tuple(sorted(v for v, ok in self._votes.items() if ok and v in voters)),
+                                 tuple(sorted(v for v, ok in self._votes.items() if not ok and v in voters))))
+        if not won:
+            self._become_follower(self.term, None)
+        elif pre_vote:
             self._campaign(pre_vote=False)
         else:
             self._become_leader()
@@ -158,17 +177,34 @@ class Elections(NodeState):
         another in this term and the candidate's log is at least as up to
         date as ours (§5.4.1).  A pre-vote is answered as the vote would be
         (for the term asked), but changes nothing here."""
-        log_ok = self.log.is_up_to_date(msg.last_log_index, msg.last_log_term)
+        refusal = self._refusal(msg)
+        grant = refusal is None
+        self._observe(VoteCast(msg.candidate_id, msg.term, msg.pre_vote, grant,
+                               refusal[0] if refusal else None, refusal[1] if refusal else ""))
         if msg.pre_vote:
-            grant = log_ok and msg.term > self.term and not self._in_lease() and self._vote_allowed(msg)
             self._send(sender, RequestVoteResponse(msg.term if grant else self.term, grant, True))
             return
-        grant = log_ok and self.voted_for in (None, msg.candidate_id) and self._vote_allowed(msg)
         if grant:
             self.voted_for = msg.candidate_id
             self._hs_dirty = True
             self.election_elapsed = 0
         self._send(sender, RequestVoteResponse(self.term, grant))
+
+    def _refusal(self, msg: RequestVote) -> tuple[Refusal, str] | None:
+        """Why `msg` is not granted, in the order a reader checks (None: granted)."""
+        if msg.pre_vote:
+            if msg.term <= self.term:
+                return Refusal.TERM_NOT_AHEAD, f"it asks for term {msg.term}, ours is {self.term}"
+            if self._in_lease():
+                return Refusal.LEASE, f"heard from leader {self.leader_id} within the minimum election timeout"
+        elif self.voted_for not in (None, msg.candidate_id):
+            return Refusal.ALREADY_VOTED, f"voted for {self.voted_for} in term {self.term}"
+        if not self.log.is_up_to_date(msg.last_log_index, msg.last_log_term):
+            return Refusal.STALE_LOG, (f"its last entry {msg.last_log_index} of term {msg.last_log_term}, "
+                                       f"ours {self.log.last_index} of term {self.log.last_term}")
+        if not self._vote_allowed(msg):
+            return Refusal.ABSTAINING, "this node lost synced entries and waits for a log through them"
+        return None
 
     def _on_vote_response(self, sender: int, msg: RequestVoteResponse) -> None:
         expected = Role.PRE_CANDIDATE if msg.pre_vote else Role.CANDIDATE
@@ -178,7 +214,5 @@ class Elections(NodeState):
             return  # a grant from an earlier round
         self._votes[sender] = msg.vote_granted
         outcome = self._tally()
-        if outcome is True:
-            self._win_round()
-        elif outcome is False:
-            self._become_follower(self.term, None)
+        if outcome is not None:
+            self._end_round(outcome)

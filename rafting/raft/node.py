@@ -145,7 +145,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
         return bool(
             self._hs_dirty or self._out_entries or self._out_truncate is not None
             or self._out_snapshot or self._out_messages or self._out_early or self._broadcast_due
-            or self._out_lost_tails or self._next_committed_index() > self.applied_index
+            or self._out_lost_tails or self._out_observations or self._next_committed_index() > self.applied_index
         )
 
     def ready(self) -> Ready:
@@ -166,6 +166,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
             messages=self._out_messages,
             early_messages=self._out_early,
             lost_tails=self._out_lost_tails,
+            observations=self._out_observations,
             sync=self.is_voter,
         )
         check_consistent(rd)
@@ -175,7 +176,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
             self.applied_index = upto
         self._hs_dirty = False
         self._out_entries, self._out_messages, self._out_early = [], [], []
-        self._out_lost_tails = []
+        self._out_lost_tails, self._out_observations = [], []
         self._out_truncate, self._out_snapshot, self._out_restore = None, None, False
         return rd
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from rafting.raft.messages import AppendEntries, Entry, HardState, InstallSnapshot, Message, Snapshot, TimeoutNow
+from rafting.raft.observations import Observation
 
 # What a leader may send before it has persisted: none of these promises
 # anything about its own disk.
@@ -32,6 +33,8 @@ class Ready:
     # (follower, the match we believed, its real last index) for each follower
     # found to have lost entries it acknowledged: worth an event.
     lost_tails: list[tuple[int, int, int]] = field(default_factory=list)
+    # Votes, rounds, rejections and truncations, for the record (observations.py).
+    observations: list[Observation] = field(default_factory=list)
     # False while this node is no voter (per the newest configuration in its
     # log, this Ready's entries included): the log is written but not fsynced.
     sync: bool = True
@@ -40,7 +43,7 @@ class Ready:
         return bool(
             self.hard_state or self.snapshot or self.truncate_from is not None
             or self.entries or self.messages or self.committed or self.early_messages
-            or self.lost_tails
+            or self.lost_tails or self.observations
         )
 
 

@@ -27,6 +27,7 @@ the leader's commit index as far as the entries it now shares.
 from __future__ import annotations
 
 from rafting.raft.messages import AppendEntries, AppendEntriesResponse, Entry, EntryKind
+from rafting.raft.observations import AppendRejected, LogTruncated
 from rafting.raft.progress import Mode, Progress
 from rafting.raft.state import NodeState, Role
 from rafting.raft.errors import NotLeader
@@ -269,6 +270,7 @@ class Replication(NodeState):
         # 2. Reply false if log doesn't contain an entry at prevLogIndex whose term matches.
         ours = self.log.term_at(prev)
         if ours != prev_term:
+            self._observe(AppendRejected(sender, msg.term, prev, prev_term, ours, self.log.last_index))
             if ours is None:
                 hint = AppendEntriesResponse(self.term, False, prev, 0, self.log.last_index + 1)
             else:
@@ -281,6 +283,7 @@ class Replication(NodeState):
             if existing == entry.term:
                 continue
             if existing is not None:
+                self._observe(LogTruncated(entry.index, self.log.last_index, existing, entry.term, sender))
                 self._truncate(entry.index)
             for new in entries[n:]:
                 if new.index == self.log.last_index + 1:

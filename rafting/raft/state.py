@@ -35,6 +35,7 @@ from rafting.raft.messages import (
     Snapshot,
     SnapshotMeta,
 )
+from rafting.raft.observations import Observation
 from rafting.raft.progress import Progress
 from rafting.raft.ready import EARLY
 from rafting.raft.settings import RaftSettings
@@ -102,6 +103,7 @@ class NodeState:
         self._out_messages: list[tuple[int, Message]] = []
         self._out_early: list[tuple[int, Message]] = []
         self._out_lost_tails: list[tuple[int, int, int]] = []
+        self._out_observations: list[Observation] = []  # observations.py: what a person would want told
         self._broadcast_due = False
         self._commit_news = False
         if bootstrap:
@@ -122,6 +124,9 @@ class NodeState:
             self._out_early.append((peer, message))
         else:
             self._out_messages.append((peer, message))
+
+    def _observe(self, observation: Observation) -> None:
+        self._out_observations.append(observation)
 
     def _reset_timeout(self) -> None:
         s = self.settings
