@@ -14,6 +14,12 @@ abstains from elections (its storage lost synced entries) says so in the why
 column, with the term it lost them in and what it waits for; when no leader
 is known and a majority of the voters abstain, a warning under the table
 names them and the way out (`abstention_warning`).
+
+The leader's view of each follower -- Figure 2's nextIndex and matchIndex,
+and how it replicates to it (probe, replicate, snapshot) -- is its row's
+`followers`, and each follower's row carries its own as `next_index`,
+`match_index` and `replication` (the `next/match` column): what a student
+watches fall behind and catch up (`with_leaders_view`).
 """
 
 from __future__ import annotations
@@ -43,10 +49,13 @@ def bound_for(nodes: int) -> float:
     return max(BOUND_S, BOUND_PER_NODE_S * nodes)
 
 FIELDS = ("role", "membership", "term", "leader", "commit", "applied", "frame", "voters", "learners", "max_error",
-          "latency_ms", "lost_tail_term", "lost_tail_index")
+          "latency_ms", "lost_tail_term", "lost_tail_index", "followers")
 """What a row takes from the node's own status."""
 
-ROW_KEYS = ("id", "address", "pid", "alive", "state") + FIELDS + ("age_ms", "why", "stopped")
+LEADERS_VIEW = ("next_index", "match_index", "replication")
+"""What a follower's row takes from the leader's `followers` (`with_leaders_view`)."""
+
+ROW_KEYS = ("id", "address", "pid", "alive", "state") + FIELDS + LEADERS_VIEW + ("age_ms", "why", "stopped")
 """Every row has every one of these keys (None where unknown), answered or not."""
 
 COLUMNS = (  # (header, least width, right-aligned, row -> text); a new column is one more line
@@ -61,6 +70,7 @@ COLUMNS = (  # (header, least width, right-aligned, row -> text); a new column i
     ("commit", 7, True, lambda r: _dash(r.get("commit"))),
     ("applied", 7, True, lambda r: _dash(r.get("applied"))),
     ("frame", 6, True, lambda r: _dash(r.get("frame"))),
+    ("next/match", 10, True, lambda r: "-" if r.get("next_index") is None else f"{r['next_index']}/{r['match_index']}"),
     ("age_ms", 6, True, lambda r: _dash(r.get("age_ms"))),
     ("why", 0, False, lambda r: r.get("why") or ""),
 )
@@ -76,7 +86,23 @@ async def _snapshot(run, addresses, cluster_id, token, bound) -> list[dict]:
     began = time.monotonic()
     rows = await asyncio.gather(*(_row(run, n, addr, cluster_id, token, bound, began)
                                   for n, addr in sorted(addresses.items())))
-    return [dict.fromkeys(ROW_KEYS) | row for row in rows]
+    return with_leaders_view([dict.fromkeys(ROW_KEYS) | row for row in rows])
+
+
+def with_leaders_view(rows: list[dict]) -> list[dict]:
+    """Each follower's row gets what the leader of the latest term among
+    the answers holds for it (the module docstring); a row no leader
+    answered for keeps None."""
+    leaders = [r for r in rows if r.get("role") == "leader" and r.get("followers")]
+    if not leaders:
+        return rows
+    view = max(leaders, key=lambda r: r.get("term") or 0)["followers"]
+    for row in rows:
+        mine = view.get(str(row["id"]))
+        if mine is not None:
+            row |= {"next_index": mine.get("next"), "match_index": mine.get("match"),
+                    "replication": mine.get("mode")}
+    return rows
 
 
 async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began) -> dict:

@@ -29,6 +29,7 @@ from typing import Protocol
 
 from rafting.interfaces import StateMachine, Storage, Transport
 from rafting.raft import HardState, RaftNode, Ready
+from rafting.raft.observations import Observation
 
 
 class ReadyEvents(Protocol):
@@ -39,6 +40,8 @@ class ReadyEvents(Protocol):
     def hard_state_saved(self, hs: HardState) -> None: ...
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None: ...
+
+    def observed(self, observations: list[Observation]) -> None: ...
 
     def restored(self, index: int) -> None: ...
 
@@ -91,6 +94,8 @@ class ReadyDriver:
                     self.events.hard_state_saved(rd.hard_state)
                 for peer, believed, last in rd.lost_tails:
                     self.events.lost_tail(peer, believed, last)
+                if rd.observations:  # votes, rounds, rejections: told once what they promise is durable
+                    self.events.observed(rd.observations)
             if not self.apply_first:
                 self._apply(rd)
             self.raft.advance(rd)

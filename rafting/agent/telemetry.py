@@ -1,8 +1,10 @@
 """What a node tells of itself: `events.csv` (its roles and terms, the
 peers it finds silent -- the paper's Table III `failure` and `recovery` --,
-snapshots, lost tails, its own abstention from elections, partitions), the
-status the admin protocol answers, and the commit latencies of the frames it
-led.
+snapshots, lost tails, its own abstention from elections, partitions, and
+what its core observed: votes, Pre-Vote rounds, rejected appends, discarded
+entries -- raft_rows.py), the status the admin protocol answers (a leader's
+with Figure 2's nextIndex and matchIndex per follower, `followers`), and the
+commit latencies of the frames it led.
 
 It also implements the driver's `ReadyEvents` (rafting/driver.py): what a
 Ready carries that is worth a row.
@@ -31,9 +33,11 @@ from typing import Any, NamedTuple
 
 from rafting import abstention
 from rafting.agent.machine import FormationMachine
+from rafting.agent.raft_rows import RaftRows
 from rafting.agent.peers import Peers
 from rafting.formation import Swarm
 from rafting.raft import ClusterConfig, HardState, RaftNode, Role
+from rafting.raft.observations import Observation
 from rafting.records import EventLog, RecordError, write_whole_or_over
 from rafting.settings import Settings
 
@@ -79,6 +83,8 @@ class Telemetry:
         # Ready's hard state is compared with it, nothing else is.
         self._lost_tail = (raft.lost_tail_term, raft.lost_tail_index)
         self._latencies: deque[float] = deque(maxlen=10000)
+        # The core's votes, rounds, rejections and truncations, rate-limited (raft_rows.py).
+        self._raft_rows = RaftRows(lambda kind, detail, term: self.event(kind, detail, term=term))
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
     def event(self, kind: str, detail: str = "", node: int | None = None, term: int | None = None) -> None:
@@ -99,6 +105,7 @@ class Telemetry:
         """The node's last words: its `stop` row, with the reason when a
         failure stopped it -- and then its status.json (module docstring)."""
         self.stop_reason = reason or self.stop_reason
+        self._raft_rows.flush(everything=True)  # what was held back, before the node's last row
         self.event("stop", f"exit code {exit_code}" + (f": {reason}" if reason else ""))
         if reason:
             self.save_status(exit_code=exit_code)
@@ -129,6 +136,10 @@ class Telemetry:
         if term != self._led:
             self._led = term
             self.event("leader", term=term)
+
+    def observed(self, observations: list[Observation]) -> None:
+        """What the core saw (rafting/raft/observations.py), as rows (raft_rows.py)."""
+        self._raft_rows.observed(observations)
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
@@ -187,6 +198,7 @@ class Telemetry:
         self._last_heard = {p: now for p in self._last_heard}
 
     def observe(self) -> Changes:
+        self._raft_rows.flush()  # rows held back in a window that ended (one test when there are none)
         raft = self._raft
         leader = config = False
         role = (raft.role, raft.term)
@@ -275,6 +287,8 @@ class Telemetry:
             formation=list(swarm.formation), agents=list(swarm.agents),
             max_error=_max_error(swarm),
             progress={str(p): pr.match for p, pr in raft.progress.items()},
+            followers={str(p): {"next": pr.next, "match": pr.match, "mode": pr.mode.value}
+                       for p, pr in raft.progress.items()},
             silent=sorted(self.silent), latency_ms=self.latency_summary(),
             snapshot_index=raft.log.snapshot_index,
             membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
