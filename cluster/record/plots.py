@@ -36,6 +36,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from cluster.record import raft_timeline
 from cluster.record.run import Run
 from cluster.record.shape_check import shape_that_ran
 from cluster.record.trajectory import NodeView
@@ -234,13 +235,16 @@ PANELS = {
 
 
 def draw_all(run: RunDir, node_views: bool = False, data: PlotData | None = None) -> list[Path]:
-    """Each panel to figures/<stem>.png, and all four to figures/overview.png."""
+    """Each panel to figures/<stem>.png, all four to figures/overview.png,
+    and the Raft timeline to figures/timeline.png (cluster/record/raft_timeline.py)."""
     data = load(run) if data is None else data
+    # The Raft timeline first: a run that never got to a frame (no leader) is what it shows best.
+    timeline = raft_timeline.draw(run)
+    written = [timeline] if timeline is not None else []
     if not len(data.frames):
         log.warning("%s has no frames to plot", run.path)
-        return []
+        return written
     run.figures.mkdir(parents=True, exist_ok=True)
-    written = []
     for stem, panel in PANELS.items():
         fig = Figure(figsize=(6.4, 4.8), layout="constrained")
         ax = fig.add_subplot()

@@ -23,7 +23,8 @@ def run(tmp_path):
 def test_draw_all_writes_the_four_panels_and_the_overview(run):
     written = plots.draw_all(run)
     names = sorted(p.name for p in written)
-    assert names == ["errors.png", "final_positions.png", "overview.png", "positions.png", "trajectories.png"]
+    assert names == ["errors.png", "final_positions.png", "overview.png", "positions.png", "timeline.png",
+                     "trajectories.png"]
     for path in written:
         assert path.parent == run.figures and path.read_bytes().startswith(PNG) and path.stat().st_size > 10_000
 
