@@ -45,10 +45,10 @@ def cmd_events(args) -> int:
     if args.json:
         origin = events[0].wall_time if events else 0.0
         rows = [dict(zip(report.EVENT_FIELDS, e.row(origin))) for e in events
-                if args.all or e.type not in report.ROUTINE_TYPES]
+                if report.shown(e, args.all, args.raft)]
         print(json.dumps([_typed(r) for r in rows], indent=1))
     else:
-        print(report.events_table(run, latex=args.latex, everything=args.all), end="")
+        print(report.events_table(run, latex=args.latex, everything=args.all, raft=args.raft), end="")
     return 0
 
 
@@ -114,7 +114,10 @@ def add_verbs(verbs: Verbs) -> None:
         reader.add_argument("run", type=Path, nargs="?", default=None, metavar="RUN",
                             help="the run directory (or --run-dir; default: runs/latest)")
         if name == "events":
-            reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
+            reader.add_argument("--all", action="store_true", help="every row: also the routine ones (start, stop, "
+                                "first-append) and Raft's own (as --raft)")
+            reader.add_argument("--raft", action="store_true", help="also what the nodes' Raft cores observed: votes "
+                                "granted and refused, pre-vote rounds, lost elections, rejected appends, truncations")
             reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
         if name in ("events", "check", "summary"):
             reader.add_argument("--json", action="store_true", help="print JSON")

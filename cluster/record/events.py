@@ -45,6 +45,21 @@ FAULT_TYPES = ("simulate failure", "simulate recovery", "failure", "recovery")
 ROUTINE_TYPES = frozenset({"start", "stop", "first-append"})
 """Left out of the table unless asked for."""
 
+RAFT_TYPES = frozenset({"vote", "vote-refused", "pre-vote", "election", "append-rejected", "truncate"})
+"""What a node's core observed (rafting/agent/raft_rows.py): Raft at work,
+a dozen rows an election.  Left out of the table unless asked for (`events
+--raft`), so that it still reads like the paper's Table III; none of them is
+a `failure` row, and nothing counted as one (summary.py, check.py) reads them."""
+
+
+def shown(e: Event, everything: bool = False, raft: bool = False) -> bool:
+    """Is `e` a row of the table (and of `events --json`)?"""
+    if everything:
+        return True
+    if e.type in RAFT_TYPES:
+        return raft
+    return e.type not in ROUTINE_TYPES
+
 
 def merged(supervisor: list[Event], nodes: dict[int, list[Event]]) -> list[Event]:
     """The supervisor's rows and every node's, time-ordered, repeats removed (module docstring)."""
@@ -142,19 +157,21 @@ def network_cut(e: Event) -> tuple[frozenset[int], ...] | None:
     return None
 
 
-def events_table(events: list[Event], latex: bool = False, everything: bool = False) -> str:
+def events_table(events: list[Event], latex: bool = False, everything: bool = False, raft: bool = False) -> str:
     """The timeline printed like the paper's Table III: type, node, term, frame,
-    and the time since the first row (s).  Fault rows add the node's address,
-    as the paper names nodes by theirs."""
+    the time since the first row (s), and what the row says (its detail).
+    Fault rows add the node's address, as the paper names nodes by theirs.
+    `raft`: with what the nodes' cores observed (RAFT_TYPES); `everything`:
+    every row."""
     t0 = events[0].wall_time if events else 0.0
-    header = ("type", "node", "term", "frame", "time_s")
+    header = ("type", "node", "term", "frame", "time_s", "detail")
     rows = []
     for e in events:
-        if e.type in ROUTINE_TYPES and not everything:
+        if not shown(e, everything, raft):
             continue
         who = f"{_text(e.node)} ({e.address})" if e.type in FAULT_TYPES and e.address else _text(e.node)
-        rows.append((e.type, who, _text(e.term), _text(e.frame), f"{e.wall_time - t0:.3f}"))
-    right = (False, False, True, True, True)
+        rows.append((e.type, who, _text(e.term), _text(e.frame), f"{e.wall_time - t0:.3f}", e.detail))
+    right = (False, False, True, True, True, False)
     if latex:
         return _latex_table(header, rows, right)
     widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(header)]

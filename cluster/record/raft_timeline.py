@@ -291,7 +291,7 @@ def draw(run: RunDir, tl: Timeline | None = None) -> Path | None:
         return None
     lanes = sorted(tl.lanes, reverse=True)  # node 0 on top
     row = {n: k for k, n in enumerate(lanes)}
-    fig = Figure(figsize=(10, 2.2 + 0.32 * len(lanes)), layout="constrained")
+    fig = Figure(figsize=(10, 3.2 + 0.32 * len(lanes)), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[max(2, 0.32 * len(lanes)), 1.6])
     for node, segments in tl.lanes.items():
         y = row[node]

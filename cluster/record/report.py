@@ -19,7 +19,7 @@ import os
 
 from cluster.record import model_state
 from cluster.record import events as _events
-from cluster.record.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
+from cluster.record.events import FAULT_TYPES, RAFT_TYPES, ROUTINE_TYPES, leaders_by_term, shown
 from cluster.record.run import Run
 from cluster.rundir import SUPERVISOR_EVENTS, RunDir
 from cluster.record.summary import commit_latency, failovers, finite, frame_rate, summary
@@ -71,9 +71,9 @@ def collect_events(run: RunDir) -> list[Event]:
     return Run.of(run).events
 
 
-def events_table(run: RunDir, latex: bool = False, everything: bool = False) -> str:
+def events_table(run: RunDir, latex: bool = False, everything: bool = False, raft: bool = False) -> str:
     """The timeline printed like the paper's Table III (cluster/record/events.py)."""
-    return _events.events_table(Run.of(run).events, latex=latex, everything=everything)
+    return _events.events_table(Run.of(run).events, latex=latex, everything=everything, raft=raft)
 
 
 def committed_trajectory(run: RunDir, write: bool = True) -> Trajectory:
@@ -88,8 +88,8 @@ def load_trajectory(run: RunDir) -> Trajectory:
 
 
 __all__ = [
-    "EVENT_FIELDS", "FAULT_TYPES", "ROUTINE_TYPES", "SUPERVISOR_EVENTS", "TOLERANCE",
+    "EVENT_FIELDS", "FAULT_TYPES", "RAFT_TYPES", "ROUTINE_TYPES", "SUPERVISOR_EVENTS", "TOLERANCE",
     "Event", "NodeView", "Run", "Trajectory", "collect_events", "commit_latency", "committed_trajectory",
     "convergence_frame", "events_table", "failovers", "final_state", "finish", "finite", "frame_rate",
-    "leaders_by_term", "load_trajectory", "max_error", "merge_events", "read_events", "summary",
+    "leaders_by_term", "load_trajectory", "max_error", "merge_events", "read_events", "shown", "summary",
 ]

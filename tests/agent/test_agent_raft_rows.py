@@ -150,3 +150,18 @@ def test_a_leaders_status_carries_next_and_match_of_each_follower(tmp_path):
     three = status["followers"]["3"]
     assert three["match"] < last and three["next"] <= last + 1
     assert status["progress"] == {"2": last, "3": three["match"]}
+
+
+def test_what_a_stopping_node_held_back_is_told_before_its_stop_row(tmp_path):
+    """A node's last row is its `stop` (the run's checks read it so): rows
+    held back by the limit are told before it."""
+    from rafting.agent.raft_rows import BURST
+
+    net = Network()
+    t = _telemetry(tmp_path, net.nodes[1])
+    t.observed([VoteCast(2, 5, False, True)] * (BURST + 5))
+    t.stopping(0)
+    t.close()
+    rows = [(e.type, e.detail) for e in read_events(tmp_path / "1" / "events.csv")]
+    assert [k for k, _ in rows] == ["vote"] * (BURST + 1) + ["stop"]
+    assert rows[BURST][1].startswith("5 more vote rows within")

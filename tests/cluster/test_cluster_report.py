@@ -175,14 +175,17 @@ def test_commit_latency_from_the_nodes_files(run):
 def test_events_table_reads_like_table_iii(run):
     table = report.events_table(run)
     lines = table.splitlines()
-    assert lines[1].split() == ["type", "node", "term", "frame", "time_s"]
+    assert lines[1].split() == ["type", "node", "term", "frame", "time_s", "detail"]
     body = [line.split() for line in lines[3:-1]]
     assert ["leader", "0", "1", "0", "0.350"] in body
-    assert ["simulate", "failure", "0", "(127.0.0.1:4321)", "1", "35", "4.500"] in body
-    assert ["failure", "0", "(127.0.0.1:4321)", "2", "37", "4.950"] in body
+    assert ["simulate", "failure", "0", "(127.0.0.1:4321)", "1", "35", "4.500", "SIGKILL"] in body
+    assert ["failure", "0", "(127.0.0.1:4321)", "2", "37", "4.950", "silent", "for", "an", "election", "timeout"] in body
     assert sum(row[0] == "failure" for row in body) == 1
+    # The detail is the last column, each starting under its header.
+    at = lines[1].index("detail")
+    assert [line[at:] for line in lines if line.startswith("transfer")] == ["leadership to 2"]
     latex = report.events_table(run, latex=True)
-    assert r"\toprule" in latex and r"simulate failure & 0 (127.0.0.1:4321) & 1 & 35 & 4.500 \\" in latex
+    assert r"\toprule" in latex and r"simulate failure & 0 (127.0.0.1:4321) & 1 & 35 & 4.500 & SIGKILL \\" in latex
 
 
 def test_events_table_of_a_run_still_going_leaves_the_files_alone(run):
