@@ -22,10 +22,12 @@ observes nothing; the driver makes one truth test of an empty list per
 Ready).  At a leader change each follower writes a row or two.  A storm --
 a node cut off and pre-voting every election timeout, a learner starved
 and probed again and again -- is held to BURST rows of a type per WINDOW_S
-on each node: the rest are counted, and once the window ends (the next
-tick looks) one row says how many were held back and what the last of them
-said, so no count is lost and the file grows by at most BURST + 1 rows a
-second a type.
+on each node, and a row the same as the one last written of its type in the
+window is a repeat (a starved learner answers ten queued probes at once,
+each rejected alike): the rest are counted, and once the window ends (the
+next tick looks) one row says how many were held back and what the last of
+them said, so no count is lost and the file grows by at most BURST + 1 rows
+a second a type.
 """
 
 from __future__ import annotations
@@ -79,9 +81,10 @@ class RaftRows:
         elif now - window.start >= self._window_s:
             if window.held:
                 self._tell_held(kind, window, now)
-            window.start, window.written = now, 0
-        if window.written < self._burst:
+            window.start, window.written, window.last_written = now, 0, ""
+        if window.written < self._burst and detail != window.last_written:
             window.written += 1
+            window.last_written = detail
             self._write(kind, detail, term)
             return
         window.held += 1
@@ -93,17 +96,18 @@ class RaftRows:
         self._held -= held
         window.held, window.last = 0, ""
         self._write(kind, f"{held} more {kind} row{'s' if held != 1 else ''} within {now - window.start:.1f} s "
-                    f"held back (at most {self._burst} a {self._window_s:g} s); the last: {last}", None)
+                    f"held back (repeats, or past {self._burst} a {self._window_s:g} s); the last: {last}", None)
 
 
 class _Window:
-    __slots__ = ("start", "written", "held", "last")
+    __slots__ = ("start", "written", "held", "last", "last_written")
 
     def __init__(self, start: float) -> None:
         self.start = start
         self.written = 0
         self.held = 0
         self.last = ""
+        self.last_written = ""  # a row the same as this one, in the same window, is counted, not written
 
 
 def describe(obs: Observation) -> tuple[str, str, int | None] | None:

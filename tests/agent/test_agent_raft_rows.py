@@ -53,7 +53,7 @@ def test_a_storm_is_held_to_a_burst_a_window_and_the_rest_is_counted_in_one_row(
     limiter = RaftRows(lambda kind, detail, term: rows.append((kind, detail)), clock, burst=3, window_s=1.0)
     for n in range(10):
         limiter.observed([AppendRejected(2, 4, 12 + n, 4, None, 10)])
-        limiter.observed([VoteCast(3, 5, False, True)])  # another type: a budget of its own
+        limiter.observed([VoteCast(3 + n, 5, False, True)])  # another type: a budget of its own
     assert [k for k, _ in rows] == ["append-rejected", "vote"] * 3
     limiter.flush()  # the window has not ended: nothing yet
     assert len(rows) == 6
@@ -62,7 +62,7 @@ def test_a_storm_is_held_to_a_burst_a_window_and_the_rest_is_counted_in_one_row(
     told = rows[6:]
     assert sorted(k for k, _ in told) == ["append-rejected", "vote"]
     detail = dict(told)["append-rejected"]
-    assert detail.startswith("7 more append-rejected rows within 1.0 s held back (at most 3 a 1 s)")
+    assert detail.startswith("7 more append-rejected rows within 1.0 s held back (repeats, or past 3 a 1 s)")
     assert detail.endswith("the last: from leader 2 at index 21 (term 4): our log ends at 10")
     limiter.flush()
     assert len(rows) == 8  # told once
@@ -70,14 +70,28 @@ def test_a_storm_is_held_to_a_burst_a_window_and_the_rest_is_counted_in_one_row(
     assert rows[-1] == ("vote", "granted to 3 for term 6")
 
 
+def test_a_row_the_same_as_the_last_of_its_type_is_counted_as_a_repeat():
+    """A starved learner answers queued probes at once, each rejected alike:
+    one row, and the count of its repeats once the window ends."""
+    rows, clock = [], _Clock()
+    limiter = RaftRows(lambda kind, detail, term: rows.append(detail), clock, burst=10, window_s=1.0)
+    limiter.observed([AppendRejected(3, 1, 2, 1, None, 1)] * 10)
+    limiter.observed([AppendRejected(3, 1, 5, 1, None, 1)])  # another row: written
+    assert rows == ["from leader 3 at index 2 (term 1): our log ends at 1",
+                    "from leader 3 at index 5 (term 1): our log ends at 1"]
+    clock.now += 1.0
+    limiter.flush()
+    assert rows[2].startswith("9 more append-rejected rows within 1.0 s held back")
+
+
 def test_what_is_held_back_is_told_when_the_next_row_of_its_type_opens_a_window_or_the_node_stops():
     rows, clock = [], _Clock()
     limiter = RaftRows(lambda kind, detail, term: rows.append(detail), clock, burst=1, window_s=1.0)
-    limiter.observed([VoteCast(3, 5, False, True)] * 3)
+    limiter.observed([VoteCast(3 + n, 5, False, True) for n in range(3)])
     clock.now += 2.0
     limiter.observed([VoteCast(3, 6, False, True)])
     assert rows[1].startswith("2 more vote rows") and rows[2] == "granted to 3 for term 6"
-    limiter.observed([VoteCast(3, 6, False, True)])
+    limiter.observed([VoteCast(4, 6, False, True)])
     limiter.flush(everything=True)
     assert rows[3].startswith("1 more vote row within")
 
@@ -159,7 +173,7 @@ def test_what_a_stopping_node_held_back_is_told_before_its_stop_row(tmp_path):
 
     net = Network()
     t = _telemetry(tmp_path, net.nodes[1])
-    t.observed([VoteCast(2, 5, False, True)] * (BURST + 5))
+    t.observed([VoteCast(2 + n, 5, False, True) for n in range(BURST + 5)])
     t.stopping(0)
     t.close()
     rows = [(e.type, e.detail) for e in read_events(tmp_path / "1" / "events.csv")]
