@@ -116,6 +116,15 @@ def test_kill_9_of_the_leader_from_outside_gives_a_new_leader_and_contiguous_fra
             return leads and (now[first["id"]].get("applied") or 0) >= leads[0]["commit"] - 2
 
         wait_for(caught_up, "the restarted node to catch up", timeout=20)
+        # Issue 20 item 5: the leader's nextIndex/matchIndex of each follower, in status --json and its table.
+        now = statuses(up.run)
+        lead = max((s for s in now if s.get("role") == "leader"), key=lambda s: s["term"])
+        assert set(lead["followers"]) == {"0", "1", "2"} - {str(lead["id"])}
+        for s in now:
+            if s["id"] != lead["id"]:
+                assert s["next_index"] > s["match_index"] >= 1, s
+                assert s["replication"] in ("probe", "replicate", "snapshot")
+        assert "next/match" in cli("status", "--run-dir", up.run).stdout
         # Across the restart: a restart row, then what it applies again -- what it applied before.
         rows = list(read_rows(up.run / "nodes" / str(first["id"]) / "applied.csv"))
         (at,) = [i for i, r in enumerate(rows) if r["kind"] == "restart"]
@@ -129,6 +138,13 @@ def test_kill_9_of_the_leader_from_outside_gives_a_new_leader_and_contiguous_fra
     assert failover["node"] == first["id"] and failover["new_leader"] == second["id"]
     assert 0 < failover["to_leader_s"] < 2.0 and summary["failover_median_s"]["to_leader"] == failover["to_leader_s"]
     print(f"kill -9 from outside: a new leader after {failover['to_leader_s'] * 1000:.0f} ms")
+    # Issue 20 items 5 and 6: the survivor that did not win voted for the new leader, and said so; the run's
+    # figures have its timeline.
+    rows = list(read_rows(up.run / "events.csv"))
+    voter = ({0, 1, 2} - {first["id"], second["id"]}).pop()
+    assert any(r["type"] == "vote" and r["node"] == str(voter) and r["detail"].startswith(f"granted to {second['id']}")
+               for r in rows)
+    assert (up.run / "figures" / "timeline.png").is_file()
 
 
 @pytest.mark.timeout(120)

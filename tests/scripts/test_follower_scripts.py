@@ -38,3 +38,8 @@ def test_profile_follower_times_the_learners_part_of_each_frame(tmp_path):
                   str(tmp_path / "p.prof"), timeout=120)
     assert result["frames_timed"] == 5 and result["learner_cpu_ms_per_frame"] > 0
     assert result["learner_cpu_ms_per_frame_median"] > 0 and (tmp_path / "p.prof").stat().st_size > 0
+
+
+def test_bench_raft_rows_times_a_written_and_a_held_row():
+    result = _run("scripts/bench_raft_rows.py", "--rows", "200", timeout=60)
+    assert result["written_row_cpu_us"] > 0 and result["held_row_cpu_us"] > 0 and result["burst_per_s_per_type"] > 0
