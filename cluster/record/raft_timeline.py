@@ -19,10 +19,12 @@ written by the nodes for it:
   as a follower from the first `leader` row of a term at least its own.
 - The commit index comes from the committed log (the fullest applied.csv:
   which entry made which frame) placed in time by the frames the event rows
-  name -- every row carries the frame its writer had applied.  Between two
-  rows it is drawn as if frames came at an even pace; it is only as fine as
-  the rows, and a long run without events draws a straight line.  The axis
-  says so.
+  name -- every row carries the frame its writer had applied, and those of
+  the supervisor (which polls the leader) and of the node leading at the
+  time are taken: a follower's lags, a learner that just started says 0.
+  Between two rows it is drawn as if frames came at an even pace; it is
+  only as fine as the rows, and a long run without events draws a straight
+  line.  The axis says so.
 
 A swarm of a hundred nodes gets MAX_LANES lanes: every node that ever led,
 campaigned or was hit by a fault, then the lowest ids; the title says how
@@ -229,7 +231,15 @@ def commit_curve(events: list[Event], applied: dict[int, list[AppliedRow]], orig
     if not index_of:
         return []
     anchors: list[tuple[float, int]] = []
+    leader = None  # the node leading now, by its rows: its frame is the committed one
     for e in events:
+        if e.type == "leader" and e.source is not None:
+            leader = e.source
+        taken = e.source is None or e.source == leader  # a follower's frame lags, a new learner's is 0
+        if leader is not None and _ends_lead(e, leader):
+            leader = None  # after its own last row, which still names its frame
+        if not taken:
+            continue
         if e.frame is None or e.frame not in index_of:
             continue
         t = e.wall_time - origin
@@ -247,6 +257,12 @@ def commit_curve(events: list[Event], applied: dict[int, list[AppliedRow]], orig
     if anchors:
         points.append((anchors[-1][0], index_of[anchors[-1][1]]))
     return points
+
+
+def _ends_lead(e: Event, leader: int) -> bool:
+    if e.source == leader:
+        return e.type in ("stepdown", "stop")
+    return e.source is None and e.node == leader and e.type in ("exit", "simulate failure")
 
 
 def _index_of_frame(applied: dict[int, list[AppliedRow]]) -> dict[int, int]:

@@ -99,3 +99,17 @@ def test_the_timeline_is_among_every_runs_figures(failover):
     written = {p.name: p for p in plots.draw_all(failover)}
     assert written["timeline.png"].read_bytes().startswith(PNG)
     assert written["timeline.png"].stat().st_size > 10_000
+
+
+def test_the_commit_index_is_placed_by_the_leaders_rows_not_by_a_late_starting_learners(tmp_path):
+    """A learner that starts late says frame 0 in its `start` row: that is
+    how far it had applied, not how far the swarm had committed."""
+    run, _, _ = build_run(tmp_path / "run", agents=3, frames=20)
+    write_events(run, 0, [(0.0, 0, "start", 0, 0), (0.2, 0, "leader", 0, 1), (2.0, 18, "stop", 0, 1)])
+    write_events(run, 1, [(0.0, 0, "start", 1, 0), (2.0, 18, "stop", 1, 1)])
+    write_events(run, 2, [(1.5, 0, "start", 2, 0), (2.0, 18, "stop", 2, 1)])
+    report.finish(run)
+    tl = raft_timeline.build(run)
+    at = dict(tl.commit)
+    # Frame 13 or so by 1.5 s (entry 14), not frame 0's entry 1 until the learner's row.
+    assert max(i for t, i in at.items() if t < 1.5) > 9
