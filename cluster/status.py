@@ -19,7 +19,9 @@ The leader's view of each follower -- Figure 2's nextIndex and matchIndex,
 and how it replicates to it (probe, replicate, snapshot) -- is its row's
 `followers`, and each follower's row carries its own as `next_index`,
 `match_index` and `replication` (the `next/match` column): what a student
-watches fall behind and catch up (`with_leaders_view`).
+watches fall behind and catch up (`with_leaders_view`).  A node answers
+`followers` only when asked (`{"op": "status", "followers": true}`): the
+supervisor's poll of the leader, ten times a second, does without.
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began)
         return row | {"alive": False, "state": "left", "why": "left the cluster"}
     try:
         async with AdminClient(addr, cluster_id, token, timeout=bound) as client:
-            st = await client.request({"op": "status"})
+            st = await client.request({"op": "status", "followers": True})
     except Exception as exc:  # noqa: BLE001 - every failure is a reason to show
         state = process.state(pid) if pid else None
         why = _why(exc, state, bound)

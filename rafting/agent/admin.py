@@ -1,7 +1,8 @@
 """The admin operations a node serves (rafting/net/admin.py carries them):
 `{"op": NAME, ...}` is answered by `AdminHandlers.op_NAME`.
 
-status, transfer, add_learner, promote, demote, remove (membership, thesis
+status (with `"followers": true`, a leader's nextIndex/matchIndex of each
+follower), transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
 reshape (the formation's shape, answered once applied), heal (chaos), shutdown, propose (with `wait`: answered once applied here),
 and forget_lost_tail (the operator's way out of an abstention that blocks
@@ -62,7 +63,7 @@ class AdminHandlers:
         return result
 
     def op_status(self, request: Request) -> Request:
-        return self._telemetry.status() | {"blocked": sorted(self._net.blocked)}
+        return self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")

@@ -279,7 +279,11 @@ class Telemetry:
             self._latency_cache = (now, summary)
         return self._latency_cache[1]
 
-    def status(self) -> dict[str, Any]:
+    def status(self, followers: bool = False) -> dict[str, Any]:
+        """The node's status; with `followers`, a leader's nextIndex/matchIndex
+        of each follower too (asked for by `rafting-cluster status`, not by the
+        supervisor's poll of the leader ten times a second: at 200 agents it
+        costs the leader about 0.24 ms to build and encode, 7 KB)."""
         raft, swarm = self._raft, self._machine.swarm
         status = raft.status()
         status.update(
@@ -287,12 +291,13 @@ class Telemetry:
             formation=list(swarm.formation), agents=list(swarm.agents),
             max_error=_max_error(swarm),
             progress={str(p): pr.match for p, pr in raft.progress.items()},
-            followers={str(p): {"next": pr.next, "match": pr.match, "mode": pr.mode.value}
-                       for p, pr in raft.progress.items()},
             silent=sorted(self.silent), latency_ms=self.latency_summary(),
             snapshot_index=raft.log.snapshot_index,
             membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
         )
+        if followers:
+            status["followers"] = {str(p): {"next": pr.next, "match": pr.match, "mode": pr.mode.value}
+                                   for p, pr in raft.progress.items()}
         if raft.lost_tail_term:  # `status`'s why column shows it
             status["abstains"] = abstention.describe(raft.lost_tail_term, raft.lost_tail_index)
         if self.stop_reason:

@@ -157,7 +157,8 @@ def test_a_leaders_status_carries_next_and_match_of_each_follower(tmp_path):
     leader.propose(b"x")  # node 2 gets it; node 3, cut off, does not
     net.flush()
     net.deliver_all()
-    status = tel.status()
+    status = tel.status(followers=True)
+    assert "followers" not in tel.status()  # only when asked: the supervisor polls the leader ten times a second
     tel.close()
     last = leader.log.last_index
     assert status["followers"]["2"] == {"next": last + 1, "match": last, "mode": "replicate"}
