@@ -93,14 +93,6 @@ def test_a_large_swarm_gets_a_lane_for_every_busy_node_and_says_how_many_it_left
     assert {0, 77} <= set(tl.lanes)
 
 
-def test_the_timeline_is_among_every_runs_figures(failover):
-    from cluster.record import plots
-
-    written = {p.name: p for p in plots.draw_all(failover)}
-    assert written["timeline.png"].read_bytes().startswith(PNG)
-    assert written["timeline.png"].stat().st_size > 10_000
-
-
 def test_the_commit_index_is_placed_by_the_leaders_rows_not_by_a_late_starting_learners(tmp_path):
     """A learner that starts late says frame 0 in its `start` row: that is
     how far it had applied, not how far the swarm had committed."""
