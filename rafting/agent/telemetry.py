@@ -85,6 +85,7 @@ class Telemetry:
         self._latencies: deque[float] = deque(maxlen=10000)
         # The core's votes, rounds, rejections and truncations, rate-limited (raft_rows.py).
         self._raft_rows = RaftRows(lambda kind, detail, term: self.event(kind, detail, term=term))
+        self._stopping = False
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
     def event(self, kind: str, detail: str = "", node: int | None = None, term: int | None = None) -> None:
@@ -106,6 +107,7 @@ class Telemetry:
         failure stopped it -- and then its status.json (module docstring)."""
         self.stop_reason = reason or self.stop_reason
         self._raft_rows.flush(everything=True)  # what was held back, before the node's last row
+        self._stopping = True  # and no Raft row after it: the transport still steps messages while it closes
         self.event("stop", f"exit code {exit_code}" + (f": {reason}" if reason else ""))
         if reason:
             self.save_status(exit_code=exit_code)
@@ -139,7 +141,8 @@ class Telemetry:
 
     def observed(self, observations: list[Observation]) -> None:
         """What the core saw (rafting/raft/observations.py), as rows (raft_rows.py)."""
-        self._raft_rows.observed(observations)
+        if not self._stopping:
+            self._raft_rows.observed(observations)
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "

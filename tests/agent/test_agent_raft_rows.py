@@ -176,6 +176,7 @@ def test_what_a_stopping_node_held_back_is_told_before_its_stop_row(tmp_path):
     t = _telemetry(tmp_path, net.nodes[1])
     t.observed([VoteCast(2 + n, 5, False, True) for n in range(BURST + 5)])
     t.stopping(0)
+    t.observed([VoteCast(9, 6, False, True)])  # the transport still steps messages while the node closes
     t.close()
     rows = [(e.type, e.detail) for e in read_events(tmp_path / "1" / "events.csv")]
     assert [k for k, _ in rows] == ["vote"] * (BURST + 1) + ["stop"]
