@@ -101,9 +101,9 @@ def build(run: RunDir) -> Timeline:
     if not events:
         return Timeline()
     origin = events[0].wall_time
-    settings = run.settings()
-    voters = settings.cluster.voters
-    learners = {n for n in run.node_ids() if voters and n >= voters}
+    # The founders' first voting_set() vote, the rest learn (rafting/agent/node.py); `config` rows say what follows.
+    founders = sorted(run.node_ids())[:run.settings().cluster.agents]
+    learners = set(founders[run.settings().cluster.voting_set():])
     tl = Timeline(end=events[-1].wall_time - origin)
     tl.lanes = roles(events, run.node_ids(), learners, origin)
     tl.marks = marks(events, origin)

@@ -91,6 +91,8 @@ def test_a_large_swarm_gets_a_lane_for_every_busy_node_and_says_how_many_it_left
     tl = raft_timeline.build(run)
     assert len(tl.lanes) == MAX_LANES and tl.hidden == 100 - MAX_LANES
     assert {0, 77} <= set(tl.lanes)
+    # Without a voters setting the first five founders vote (Settings.voting_set), the rest learn.
+    assert [tl.lanes[n][0].role for n in (1, 4, 5, 77)] == ["follower", "follower", "learner", "learner"]
 
 
 def test_the_commit_index_is_placed_by_the_leaders_rows_not_by_a_late_starting_learners(tmp_path):
