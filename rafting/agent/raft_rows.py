@@ -11,8 +11,9 @@ this turns them into rows:
     append-rejected  from leader 2 at index 12 (term 4): our log ends at 10
     truncate         discarding log entries 101..126: entry 101 is of term 3 here, of term 4 at leader 2
 
-An election that is won is the `leader` row, and one that begins is the
-`candidate` row (Telemetry writes both): neither is written twice.  The row's
+An election that is won is the `leader` row, one that begins is the
+`candidate` row, and why a leader stepped down is its `stepdown` row's
+detail (Telemetry writes those): none is written twice.  The row's
 node is the writer; the term is the one asked for (votes, rounds), else the
 writer's.  None of them is a `failure` row: the paper's failure table and
 the run's checks count those alone.
@@ -35,7 +36,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 
-from rafting.raft.observations import AppendRejected, LogTruncated, Observation, RoundEnded, RoundStarted, VoteCast
+from rafting.raft.observations import (
+    AppendRejected, LogTruncated, Observation, RoundEnded, RoundStarted, SteppedDown, VoteCast,
+)
 
 BURST = 10
 """Rows of one type a node writes one by one within a window..."""
@@ -130,6 +133,8 @@ def describe(obs: Observation) -> tuple[str, str, int | None] | None:
         return "election", f"lost term {obs.term}: {votes}", obs.term
     if isinstance(obs, AppendRejected):
         return "append-rejected", _rejection(obs), None
+    if isinstance(obs, SteppedDown):
+        return None  # the `stepdown` row's detail (Telemetry.observe)
     if isinstance(obs, LogTruncated):
         return "truncate", (f"discarding log entries {obs.first}..{obs.last}: entry {obs.first} is of term "
                             f"{obs.ours} here, of term {obs.theirs} at leader {obs.leader}"), None

@@ -37,7 +37,7 @@ from rafting.agent.raft_rows import RaftRows
 from rafting.agent.peers import Peers
 from rafting.formation import Swarm
 from rafting.raft import ClusterConfig, HardState, RaftNode, Role
-from rafting.raft.observations import Observation
+from rafting.raft.observations import Observation, SteppedDown
 from rafting.records import EventLog, RecordError, write_whole_or_over
 from rafting.settings import Settings
 
@@ -86,6 +86,7 @@ class Telemetry:
         # The core's votes, rounds, rejections and truncations, rate-limited (raft_rows.py).
         self._raft_rows = RaftRows(lambda kind, detail, term: self.event(kind, detail, term=term))
         self._stopping = False
+        self._stepped_down = ""  # why the core last stepped down from leading: the `stepdown` row's detail
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
     def event(self, kind: str, detail: str = "", node: int | None = None, term: int | None = None) -> None:
@@ -141,8 +142,12 @@ class Telemetry:
 
     def observed(self, observations: list[Observation]) -> None:
         """What the core saw (rafting/raft/observations.py), as rows (raft_rows.py)."""
-        if not self._stopping:
-            self._raft_rows.observed(observations)
+        if self._stopping:
+            return
+        for obs in observations:
+            if isinstance(obs, SteppedDown):
+                self._stepped_down = obs.why
+        self._raft_rows.observed(observations)
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
@@ -207,7 +212,8 @@ class Telemetry:
         role = (raft.role, raft.term)
         if role != self._role:
             if raft.role is not Role.LEADER and self._led is not None:
-                self.event("stepdown")  # also from a term it led without being seen to
+                self.event("stepdown", self._stepped_down)  # also from a term it led without being seen to
+                self._stepped_down = ""
                 self._led = None
             if raft.role is Role.CANDIDATE:
                 self.event("candidate")

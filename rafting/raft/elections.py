@@ -28,7 +28,7 @@ from rafting.raft.messages import (
     RequestVoteResponse,
     TimeoutNow,
 )
-from rafting.raft.observations import AppendRejected, Refusal, RoundEnded, RoundStarted, VoteCast
+from rafting.raft.observations import AppendRejected, Refusal, RoundEnded, RoundStarted, SteppedDown, VoteCast
 from rafting.raft.progress import Progress
 from rafting.raft.state import NodeState, Role
 
@@ -87,6 +87,8 @@ class Elections(NodeState):
         if isinstance(message, RequestVoteResponse) and message.pre_vote and message.vote_granted:
             return True
         leader = sender if isinstance(message, (AppendEntries, InstallSnapshot, TimeoutNow)) else None
+        if self.role is Role.LEADER:
+            self._observe(SteppedDown(self.term, f"node {sender} is in a later term, {message.term}"))
         self._become_follower(message.term, leader)
         return True
 
@@ -165,12 +167,18 @@ class Elections(NodeState):
         self._append(EntryKind.NOOP, b"")
 
     def _quorum_active(self) -> bool:
+        """Check-Quorum (thesis §6.2): did a majority of the voters answer
+        within this election timeout?  Starts the next period."""
         voters = self.config.voters
         active = sum(1 for p, pr in self.progress.items() if p in voters and pr.recent_active)
         active += self.id in voters
         for pr in self.progress.values():
             pr.recent_active = False
-        return active >= self.config.quorum()
+        if active >= self.config.quorum():
+            return True
+        self._observe(SteppedDown(self.term, f"Check-Quorum: heard from {active} of {len(voters)} voters "
+                                  "(ourselves included) within an election timeout"))
+        return False
 
     def _on_request_vote(self, sender: int, msg: RequestVote) -> None:
         """Figure 2 RequestVote receiver: grant if we have not voted for

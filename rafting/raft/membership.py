@@ -17,6 +17,7 @@ from __future__ import annotations
 from rafting.raft import codec
 from rafting.raft.errors import ConfigChangeRefused, NotLeader
 from rafting.raft.messages import ClusterConfig, EntryKind, TimeoutNow
+from rafting.raft.observations import SteppedDown
 from rafting.raft.progress import Progress
 from rafting.raft.state import NodeState, Role
 
@@ -81,4 +82,6 @@ class Membership(NodeState):
             target = max(self.progress, key=lambda p: self.progress[p].match if p in voters else -1, default=None)
             if target in voters:
                 self._send(target, TimeoutNow(self.term, self.id))
+            self._observe(SteppedDown(self.term, "its own removal is committed"
+                                      + (f"; handing over to {target}" if target in voters else "")))
             self._become_follower(self.term, None)

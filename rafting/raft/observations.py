@@ -97,4 +97,14 @@ class LogTruncated:
     leader: int
 
 
-Observation = VoteCast | RoundStarted | RoundEnded | AppendRejected | LogTruncated
+@dataclass(frozen=True, slots=True)
+class SteppedDown:
+    """This node stopped leading `term`, and `why` in words: Check-Quorum
+    (thesis §6.2) heard from too few voters, or a message of a later term
+    came (Figure 2: "convert to follower"), or its own removal committed."""
+
+    term: int
+    why: str
+
+
+Observation = VoteCast | RoundStarted | RoundEnded | AppendRejected | LogTruncated | SteppedDown

@@ -181,3 +181,18 @@ def test_what_a_stopping_node_held_back_is_told_before_its_stop_row(tmp_path):
     rows = [(e.type, e.detail) for e in read_events(tmp_path / "1" / "events.csv")]
     assert [k for k, _ in rows] == ["vote"] * (BURST + 1) + ["stop"]
     assert rows[BURST][1].startswith("5 more vote rows within")
+
+
+def test_the_stepdown_row_says_why_the_leader_stepped_down(tmp_path):
+    from rafting.raft import AppendEntries
+
+    net = Network()
+    net.elect(1)
+    t = _telemetry(tmp_path, net.nodes[1])
+    net.drivers[1].events = t
+    t.observe()  # it leads
+    net.step(1, 3, AppendEntries(5, 3, 1, 0, (), 0))  # a leader of term 5 deposes it
+    t.observe()
+    t.close()
+    [row] = [e for e in read_events(tmp_path / "1" / "events.csv") if e.type == "stepdown"]
+    assert (row.detail, row.term) == ("node 3 is in a later term, 5", 5)

@@ -8,9 +8,11 @@ and no I/O -- and nothing at all on the path of a message that succeeds.
 
 import random
 
-from rafting.raft import AppendEntries, Entry, HardState, RaftNode, RaftSettings, RequestVote, RequestVoteResponse
+from rafting.raft import (
+    AppendEntries, Entry, HardState, RaftNode, RaftSettings, RequestVote, RequestVoteResponse, Role,
+)
 from rafting.raft.observations import (
-    AppendRejected, LogTruncated, Refusal, RoundEnded, RoundStarted, VoteCast,
+    AppendRejected, LogTruncated, Refusal, RoundEnded, RoundStarted, SteppedDown, VoteCast,
 )
 from tests.raft.harness import CONFIG, SETTINGS, Network, entries_of
 
@@ -178,3 +180,35 @@ def test_steady_state_replication_observes_nothing():
         net.heartbeat(1)
     assert leader.commit_index >= leader_index
     assert {n: len(observed(net, n)) for n in net.nodes} == seen
+
+
+# --- stepping down -----------------------------------------------------------
+
+
+def test_a_leader_cut_off_steps_down_by_check_quorum_and_says_how_many_it_heard():
+    """Thesis §6.2: cut off as it is elected, the leader hears from no one
+    in its first Check-Quorum period."""
+    net = Network()
+    leader = net.elect(1, replicate=False)
+    net.isolate(1)
+    for _ in range(SETTINGS.election_ticks_min):
+        net.tick(1)
+    assert leader.role is not Role.LEADER
+    [down] = observed(net, 1, SteppedDown)
+    assert down == SteppedDown(1, "Check-Quorum: heard from 1 of 3 voters (ourselves included) within an election "
+                                  "timeout")
+
+
+def test_a_leader_that_hears_a_later_term_steps_down_naming_it():
+    net = Network()
+    net.elect(1)
+    net.step(1, 3, append(7, 1, 0, leader=3))
+    [down] = observed(net, 1, SteppedDown)
+    assert down == SteppedDown(1, "node 3 is in a later term, 7")
+
+
+def test_a_follower_that_moves_to_a_later_term_observes_no_step_down():
+    net = Network()
+    net.elect(1)
+    net.step(2, 3, append(7, 1, 0, leader=3))
+    assert observed(net, 2, SteppedDown) == []
