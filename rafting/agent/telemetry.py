@@ -1,8 +1,10 @@
 """What a node tells of itself: `events.csv` (its roles and terms, the
 peers it finds silent -- the paper's Table III `failure` and `recovery` --,
-snapshots, lost tails, its own abstention from elections, partitions), the
-status the admin protocol answers, and the commit latencies of the frames it
-led.
+snapshots, lost tails, its own abstention from elections, partitions, and
+what its core observed: votes, Pre-Vote rounds, rejected appends, discarded
+entries -- raft_rows.py), the status the admin protocol answers (a leader's
+with Figure 2's nextIndex and matchIndex per follower, `followers`), and the
+commit latencies of the frames it led.
 
 It also implements the driver's `ReadyEvents` (rafting/driver.py): what a
 Ready carries that is worth a row.
@@ -31,9 +33,11 @@ from typing import Any, NamedTuple
 
 from rafting import abstention
 from rafting.agent.machine import FormationMachine
+from rafting.agent.raft_rows import RaftRows
 from rafting.agent.peers import Peers
 from rafting.formation import Swarm
 from rafting.raft import ClusterConfig, HardState, RaftNode, Role
+from rafting.raft.observations import Observation, SteppedDown
 from rafting.records import EventLog, RecordError, write_whole_or_over
 from rafting.settings import Settings
 
@@ -79,6 +83,10 @@ class Telemetry:
         # Ready's hard state is compared with it, nothing else is.
         self._lost_tail = (raft.lost_tail_term, raft.lost_tail_index)
         self._latencies: deque[float] = deque(maxlen=10000)
+        # The core's votes, rounds, rejections and truncations, rate-limited (raft_rows.py).
+        self._raft_rows = RaftRows(lambda kind, detail, term: self.event(kind, detail, term=term))
+        self._stopping = False
+        self._stepped_down = ""  # why the core last stepped down from leading: the `stepdown` row's detail
         self._latency_cache: tuple[float, dict[str, Any]] = (0.0, {})
 
     def event(self, kind: str, detail: str = "", node: int | None = None, term: int | None = None) -> None:
@@ -99,6 +107,8 @@ class Telemetry:
         """The node's last words: its `stop` row, with the reason when a
         failure stopped it -- and then its status.json (module docstring)."""
         self.stop_reason = reason or self.stop_reason
+        self._raft_rows.flush(everything=True)  # what was held back, before the node's last row
+        self._stopping = True  # and no Raft row after it: the transport still steps messages while it closes
         self.event("stop", f"exit code {exit_code}" + (f": {reason}" if reason else ""))
         if reason:
             self.save_status(exit_code=exit_code)
@@ -129,6 +139,15 @@ class Telemetry:
         if term != self._led:
             self._led = term
             self.event("leader", term=term)
+
+    def observed(self, observations: list[Observation]) -> None:
+        """What the core saw (rafting/raft/observations.py), as rows (raft_rows.py)."""
+        if self._stopping:
+            return
+        for obs in observations:
+            if isinstance(obs, SteppedDown):
+                self._stepped_down = obs.why
+        self._raft_rows.observed(observations)
 
     def lost_tail(self, peer: int, believed: int, last: int) -> None:
         self.event("lost-tail", f"acknowledged index {believed} but holds only {last}; "
@@ -187,12 +206,14 @@ class Telemetry:
         self._last_heard = {p: now for p in self._last_heard}
 
     def observe(self) -> Changes:
+        self._raft_rows.flush()  # rows held back in a window that ended (one test when there are none)
         raft = self._raft
         leader = config = False
         role = (raft.role, raft.term)
         if role != self._role:
             if raft.role is not Role.LEADER and self._led is not None:
-                self.event("stepdown")  # also from a term it led without being seen to
+                self.event("stepdown", self._stepped_down)  # also from a term it led without being seen to
+                self._stepped_down = ""
                 self._led = None
             if raft.role is Role.CANDIDATE:
                 self.event("candidate")
@@ -267,7 +288,11 @@ class Telemetry:
             self._latency_cache = (now, summary)
         return self._latency_cache[1]
 
-    def status(self) -> dict[str, Any]:
+    def status(self, followers: bool = False) -> dict[str, Any]:
+        """The node's status; with `followers`, a leader's nextIndex/matchIndex
+        of each follower too (asked for by `rafting-cluster status`, not by the
+        supervisor's poll of the leader ten times a second: at 200 agents it
+        costs the leader about 0.24 ms to build and encode, 7 KB)."""
         raft, swarm = self._raft, self._machine.swarm
         status = raft.status()
         status.update(
@@ -279,6 +304,9 @@ class Telemetry:
             snapshot_index=raft.log.snapshot_index,
             membership=_membership(raft.config, self.id), config_index=raft.log.config_index,
         )
+        if followers:
+            status["followers"] = {str(p): {"next": pr.next, "match": pr.match, "mode": pr.mode.value}
+                                   for p, pr in raft.progress.items()}
         if raft.lost_tail_term:  # `status`'s why column shows it
             status["abstains"] = abstention.describe(raft.lost_tail_term, raft.lost_tail_index)
         if self.stop_reason:
