@@ -3,8 +3,10 @@
 
 status, transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
-reshape (the formation's shape, answered once applied), heal (chaos), shutdown, propose (with `wait`: answered once applied here),
-and forget_lost_tail (the operator's way out of an abstention that blocks
+reshape (the formation's shape, answered once applied), heal (chaos),
+ending (the run ends: a peer that falls silent now was stopped, not
+failed), shutdown, propose (with `wait`: answered once applied here), and
+forget_lost_tail (the operator's way out of an abstention that blocks
 elections, answered once it is durable).  A refusal is an answer
 `{"error": ...}` -- with `leader` when this node is not the leader -- never
 a broken connection.
@@ -187,6 +189,10 @@ class AdminHandlers:
                              "(see its log)"}
         return {"ok": True, "done": f"node {raft.id} no longer abstains: it votes and campaigns again",
                 "detail": detail}
+
+    def op_ending(self, request: Request) -> Request:
+        self._telemetry.run_ending()
+        return {"ok": True}
 
     def op_shutdown(self, request: Request) -> Request:
         asyncio.get_running_loop().call_later(0.05, self._stop)

@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 from rafting import abstention
 from rafting.agent.machine import FormationMachine
 from rafting.agent.peers import Peers
+from rafting.agent.silence import SilenceWatch
 from rafting.formation import Swarm
 from rafting.raft import ClusterConfig, HardState, RaftNode, Role
 from rafting.records import EventLog, RecordError, write_whole_or_over
@@ -46,8 +47,6 @@ SHORT_STATUS = ("id", "pid", "address", "role", "term", "leader", "commit", "app
 
 DISK_ERRORS = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded", errno.EIO: "disk I/O error",
                errno.EROFS: "disk read-only"}
-
-LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure` (Telemetry.watch_followers)
 
 
 class Changes(NamedTuple):
@@ -70,8 +69,8 @@ class Telemetry:
         self.stop_reason = ""  # why a failure stops the node ("disk full: ..."), once one does
         self.on_record_error: Callable[[RecordError], None] = lambda exc: None  # the node stops (node.py)
         self._started = started  # time.monotonic() when the process began
-        self._last_heard: dict[int, float] = {}
-        self.silent: set[int] = set()
+        self._silence = SilenceWatch(settings.raft.election_min_ms / 1000, settings.raft.election_max_ms / 1000)
+        self.silent = self._silence.silent  # the peers named failed and not heard since
         self._role: tuple[Role | None, int | None] = (None, None)
         self._led: int | None = None  # the term whose `leader` row is written, while this node may lead it
         self._config: ClusterConfig | None = None
@@ -179,21 +178,26 @@ class Telemetry:
     # --- roles, terms and silent peers ------------------------------------------
 
     def heard_from(self, peer: int) -> None:
-        self._last_heard[peer] = time.monotonic()
+        self._silence.heard(peer, time.monotonic())
 
     def forget_silence(self) -> None:
         """We were stopped (SIGSTOP) or starved: our silence, not theirs."""
-        now = time.monotonic()
-        self._last_heard = {p: now for p in self._last_heard}
+        self._silence.our_lateness(time.monotonic())
+
+    def run_ending(self) -> None:
+        """The supervisor stops the run: a follower that falls silent now was stopped, not failed."""
+        self._silence.ending()
 
     def observe(self) -> Changes:
         raft = self._raft
         leader = config = False
         role = (raft.role, raft.term)
         if role != self._role:
-            if raft.role is not Role.LEADER and self._led is not None:
-                self.event("stepdown")  # also from a term it led without being seen to
-                self._led = None
+            if raft.role is not Role.LEADER:
+                self._silence.lead_ended()
+                if self._led is not None:
+                    self.event("stepdown")  # also from a term it led without being seen to
+                    self._led = None
             if raft.role is Role.CANDIDATE:
                 self.event("candidate")
             elif raft.role is Role.LEADER:
@@ -201,9 +205,7 @@ class Telemetry:
                     self.event("leader")
                 self._led = raft.term
                 leader = True
-                self.silent.clear()
-                now = time.monotonic()
-                self._last_heard.update({p: now for p in raft.config.members})
+                self._silence.lead_began(time.monotonic())
             self._role = role
         if raft.config is not self._config:  # the same object most of the time: no need to compare its sets
             if raft.config != self._config:
@@ -215,37 +217,15 @@ class Telemetry:
         return Changes(leader, config)
 
     def watch_followers(self, on_failure: Callable[[int], None] | None = None) -> None:
-        """As leader, name a voter silent for an election timeout a `failure`,
-        and its return a `recovery` (the paper's Table III).  A learner is
-        given LEARNER_SILENCE_S, or an election timeout's two bounds together
-        if that is longer: it is sent a heartbeat only once an election
-        timeout when it has nothing else coming (rafting/raft/replication.py),
-        and it runs at the lowest priority, so on a loaded machine its answer
-        may be a few hundred milliseconds late without anything having failed
-        -- at 100 agents the election-timeout rule named thousands of such
-        "failures" a run."""
+        """As leader, name a peer found silent a `failure`, and its return a
+        `recovery` (the paper's Table III; the rules: rafting/agent/silence.py)."""
         raft = self._raft
         if raft.role is not Role.LEADER:
             return
-        now = time.monotonic()
-        timing = self._settings.raft
-        voter_limit = timing.election_min_ms / 1000
-        # An idle learner hears from us about once an election timeout (the
-        # longest), so it is given that and one more, and LEARNER_SILENCE_S at least.
-        learner_limit = max(LEARNER_SILENCE_S, (timing.election_max_ms + timing.election_min_ms) / 1000)
-        learners = raft.config.learners
-        for peer in raft.config.members - {self.id}:
-            limit = learner_limit if peer in learners else voter_limit
-            quiet = now - self._last_heard.get(peer, now) > limit
-            if quiet and peer not in self.silent:
-                self.silent.add(peer)
-                self.event("failure", "silent for an election timeout" if peer not in learners
-                           else f"silent for {learner_limit:g} s (a learner)", node=peer)
-                if on_failure is not None:
-                    on_failure(peer)
-            elif not quiet and peer in self.silent:
-                self.silent.discard(peer)
-                self.event("recovery", "heard from again", node=peer)
+        for verdict in self._silence.judge(time.monotonic(), raft.config.members - {self.id}, raft.config.learners):
+            self.event(verdict.kind, verdict.detail, node=verdict.peer)
+            if verdict.kind == "failure" and on_failure is not None:
+                on_failure(verdict.peer)
 
     # --- latency and status -------------------------------------------------------
 

@@ -1,0 +1,125 @@
+"""The leader's judgement of its followers' silence: the paper's Table III
+`failure` (a node found unresponsive) and `recovery` rows.
+
+A `failure` row must mean a failure, at any size of swarm.  So a peer is
+named failed only on evidence:
+
+- heard, then silent.  A peer this node has heard from (any message, in any
+  role: a vote, the old leader's heartbeats) and that has then been silent
+  for its bound since the later of its last message and the start of the
+  watch.  A voter's bound is an election timeout (the shortest); a learner
+  is sent a heartbeat only once an election timeout when it has nothing else
+  coming (rafting/raft/replication.py) and runs at the lowest priority, so
+  it is given LEARNER_SILENCE_S, or both election bounds together if that is
+  longer.  A killed agent is caught by this rule, as fast as before.
+- never heard.  A peer this node has never heard from is, at start-up, most
+  often one still connecting: a hundred processes dial each other at once,
+  and a learner at the lowest priority may need seconds to open the
+  connection its answers travel on (rafting/net/transport.py: every node
+  answers on a connection of its own).  It is named failed only once the
+  watch has lasted longer than FIRST_CONTACT_S, and than FIRST_CONTACT_FACTOR
+  times the longest any peer took to be first heard in this leadership --
+  a bound that grows with the start-up it watches.
+- our silence is not theirs.  When this node was itself stopped or starved
+  (`our_lateness`), the watch starts again: nobody's silence counts from
+  before it.  And it is only a message that ends a failure: a `recovery`
+  row means the peer was heard again, never that the watch started over.
+- the run's end.  Told that the run ends (`ending`: the supervisor stops
+  every follower before the leader), the node names no more failures.
+
+The watch starts when this node becomes leader: as a follower it hears only
+the leader, so the others' silence means nothing until then.
+
+Pure bookkeeping: time comes in as `now` (time.monotonic()), the rows go out
+as `Verdict`s for telemetry.py to write.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Set
+from typing import NamedTuple
+
+LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure`
+FIRST_CONTACT_S = 10.0  # a peer never heard is given this long from the watch's start, at least
+FIRST_CONTACT_FACTOR = 2.0  # ... and this many times the slowest first contact of the watch
+
+
+class Verdict(NamedTuple):
+    kind: str  # "failure" or "recovery"
+    peer: int
+    detail: str
+
+
+class SilenceWatch:
+    """One node's view of its peers' silence (module docstring)."""
+
+    def __init__(self, election_min_s: float, election_max_s: float) -> None:
+        self.voter_limit = election_min_s
+        # An idle learner hears from the leader about once an election timeout
+        # (the longest), so it is given that and one more, LEARNER_SILENCE_S at least.
+        self.learner_limit = max(LEARNER_SILENCE_S, election_min_s + election_max_s)
+        self.silent: set[int] = set()
+        self._silent_at: dict[int, float] = {}  # when each silent peer was named failed
+        self._last_heard: dict[int, float] = {}  # real messages only
+        self._watching = False  # this node leads (and the run is not ending)
+        self._ending = False
+        self._lead_began = 0.0
+        self._watch_from = 0.0  # the lead's start, or this node's own lateness since
+        self._answered: set[int] = set()  # peers heard since the lead began
+        self._slowest_first = 0.0  # s from the lead's start to the latest first contact
+
+    def heard(self, peer: int, now: float) -> None:
+        self._last_heard[peer] = now
+        if self._watching and peer not in self._answered:
+            self._answered.add(peer)
+            self._slowest_first = max(self._slowest_first, now - self._lead_began)
+
+    def lead_began(self, now: float) -> None:
+        """This node just became leader: a new watch, nobody silent yet."""
+        self._watching = not self._ending
+        self.silent.clear()
+        self._silent_at.clear()
+        self._lead_began = self._watch_from = now
+        self._answered = set()
+        self._slowest_first = 0.0
+
+    def lead_ended(self) -> None:
+        self._watching = False
+
+    def our_lateness(self, now: float) -> None:
+        """We were stopped (SIGSTOP) or starved: nobody's silence counts from before now."""
+        self._watch_from = now
+
+    def ending(self) -> None:
+        """The run ends: the followers are being stopped, not failing."""
+        self._ending = True
+        self._watching = False
+
+    def never_heard_limit(self) -> float:
+        return max(FIRST_CONTACT_S, FIRST_CONTACT_FACTOR * self._slowest_first)
+
+    def judge(self, now: float, peers: Iterable[int], learners: Set[int]) -> list[Verdict]:
+        """The rows due now for `peers` (the members but this node)."""
+        if not self._watching:
+            return []
+        out = []
+        for peer in peers:
+            heard = self._last_heard.get(peer)
+            if peer in self.silent:
+                if heard is not None and heard >= self._silent_at[peer]:
+                    self.silent.discard(peer)
+                    del self._silent_at[peer]
+                    out.append(Verdict("recovery", peer, "heard from again"))
+                continue
+            learner = peer in learners
+            if heard is None:
+                limit = self.never_heard_limit()
+                detail = f"never heard from in {now - self._watch_from:.1f} s"
+            else:
+                limit = self.learner_limit if learner else self.voter_limit
+                detail = f"silent for {self.learner_limit:g} s" if learner else "silent for an election timeout"
+            if now - max(heard or 0.0, self._watch_from) > limit:
+                self.silent.add(peer)
+                self._silent_at[peer] = now
+                out.append(Verdict("failure", peer, detail + (" (a learner)" if learner else "")))
+        return out
