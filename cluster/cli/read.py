@@ -114,7 +114,8 @@ def add_verbs(verbs: Verbs) -> None:
         reader.add_argument("run", type=Path, nargs="?", default=None, metavar="RUN",
                             help="the run directory (or --run-dir; default: runs/latest)")
         if name == "events":
-            reader.add_argument("--all", action="store_true", help="also the routine rows (start, stop, first-append)")
+            reader.add_argument("--all", action="store_true", help="also the routine rows (up, start, stop, "
+                                "first-append, first-frame, last-frame)")
             reader.add_argument("--latex", action="store_true", help="print a LaTeX table")
         if name in ("events", "check", "summary"):
             reader.add_argument("--json", action="store_true", help="print JSON")

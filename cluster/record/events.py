@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 FAULT_TYPES = ("simulate failure", "simulate recovery", "failure", "recovery")
 """Rows about another process, whose node column the paper prints as its address."""
 
-ROUTINE_TYPES = frozenset({"start", "stop", "first-append"})
+ROUTINE_TYPES = frozenset({"up", "start", "stop", "first-append", "first-frame", "last-frame"})
 """Left out of the table unless asked for."""
 
 

@@ -22,7 +22,7 @@ from cluster.record import events as _events
 from cluster.record.events import FAULT_TYPES, ROUTINE_TYPES, leaders_by_term
 from cluster.record.run import Run
 from cluster.rundir import SUPERVISOR_EVENTS, RunDir
-from cluster.record.summary import commit_latency, failovers, finite, frame_rate, summary
+from cluster.record.summary import commit_latency, failovers, finite, framing, summary
 from cluster.record.trajectory import TOLERANCE, NodeView, Trajectory, convergence_frame, final_state, max_error
 from rafting.records import EVENT_FIELDS, POSITION_FIELDS, Event, read_events, write_table
 
@@ -90,6 +90,6 @@ def load_trajectory(run: RunDir) -> Trajectory:
 __all__ = [
     "EVENT_FIELDS", "FAULT_TYPES", "ROUTINE_TYPES", "SUPERVISOR_EVENTS", "TOLERANCE",
     "Event", "NodeView", "Run", "Trajectory", "collect_events", "commit_latency", "committed_trajectory",
-    "convergence_frame", "events_table", "failovers", "final_state", "finish", "finite", "frame_rate",
+    "convergence_frame", "events_table", "failovers", "final_state", "finish", "finite", "framing",
     "leaders_by_term", "load_trajectory", "max_error", "merge_events", "read_events", "summary",
 ]

@@ -50,7 +50,7 @@ def summary(run: RunDir, write: bool = True) -> dict:
     new_term, to_leader_s, next_frame, to_next_frame_s, to_next_frame_bound_s,
     evidence) and failover_median_s ({to_leader, to_next_frame});
     commit_latency_ms ({count, p50, p90, p99, ...} or null); frames_per_second,
-    wall_time_s; polygon_order (agents with finite goals at the end),
+    framing_s, startup_s and wall_time_s (`framing`); polygon_order (agents with finite goals at the end),
     final_agents, final_formation; event_counts ({type: n}); disagreements
     (how many) and disagreement_list (the first MAX_LISTED).
     Agents outside the formation (NaN goal and error) are left out of every error.
@@ -66,7 +66,8 @@ def summary(run: RunDir, write: bool = True) -> dict:
     final_error = max_error(traj.frames[last]) if last is not None else None
     converged = final_error is not None and final_error < tol
     leaders = leaders_by_term(events)
-    rate, wall = frame_rate(events)
+    timing = framing(events)
+    rate = timing["frames_per_second"]
     fails = failovers(events, traj, rate)
 
     out = {
@@ -91,8 +92,7 @@ def summary(run: RunDir, write: bool = True) -> dict:
         "failovers": fails,
         "failover_median_s": {key: _median(f[f"{key}_s"] for f in fails) for key in ("to_leader", "to_next_frame")},
         "commit_latency_ms": commit_latency(run),
-        "frames_per_second": rate,
-        "wall_time_s": wall,
+        **timing,
         "polygon_order": len(members),
         "final_agents": list(final),
         "final_formation": members,
@@ -106,17 +106,42 @@ def summary(run: RunDir, write: bool = True) -> dict:
     return out
 
 
-def frame_rate(events: list[Event]) -> tuple[float | None, float | None]:
-    """Frames per second between the first and the last row that names a frame
-    (a node's start, at frame 0, to its stop at the last frame), and that wall time."""
-    stamped = [(e.wall_time, e.frame) for e in events if e.frame is not None]
-    if len(stamped) < 2:
-        return None, None
-    (t0, f0), (t1, f1) = min(stamped), max(stamped)
-    wall = t1 - t0
-    if wall <= 0 or f1 <= f0:
-        return None, wall if wall > 0 else None
-    return (f1 - f0) / wall, wall
+def framing(events: list[Event]) -> dict[str, float | None]:
+    """When the run framed, read off its rows:
+
+    frames_per_second  the framing rate: frames from the first committed
+                       frame to the last, over their time -- the first is the
+                       earliest `first-frame` row (the first frame a node
+                       applied), the last the earliest row at the run's last
+                       frame (a node's `last-frame` when the run had a frame
+                       limit); null without a `first-frame` row (a run
+                       recorded before nodes wrote them), as is every figure
+                       below that needs it
+    framing_s          that time
+    startup_s          from `up` (the supervisor's `up` row, else the run's
+                       first row) to the first committed frame
+    wall_time_s        from the run's first row to its last
+
+    scripts/bench_scale.py times frames the same way, from outside (node 0's
+    positions.csv), and the README and BENCHMARKS.md use these definitions."""
+    out: dict[str, float | None] = dict(frames_per_second=None, framing_s=None, startup_s=None, wall_time_s=None)
+    if not events:
+        return out
+    began = min(e.wall_time for e in events)
+    out["wall_time_s"] = max(e.wall_time for e in events) - began
+    up = min((e.wall_time for e in events if e.type == "up" and e.source is None), default=began)
+    first = min(((e.wall_time, e.frame) for e in events if e.type == "first-frame" and e.frame is not None),
+                default=None)
+    if first is None:
+        return out
+    t0, f0 = first
+    out["startup_s"] = t0 - up
+    f1 = max(e.frame for e in events if e.frame is not None)
+    t1 = min(e.wall_time for e in events if e.frame == f1)
+    if t1 > t0 and f1 > f0:
+        out["framing_s"] = t1 - t0
+        out["frames_per_second"] = (f1 - f0) / (t1 - t0)
+    return out
 
 
 def failovers(events: list[Event], traj: Trajectory, rate: float | None) -> list[dict]:

@@ -46,6 +46,7 @@ class FramePacer:
         self._frame_started = 0.0
         self._init_proposed_term = -1
         self._law_error_at: tuple[int, int] | None = None
+        self._framed = False  # this process has applied a frame
 
     async def run(self) -> None:
         """The leader sleeps until the next frame is due, or until the frame
@@ -133,7 +134,15 @@ class FramePacer:
         return self._settings.formation.control == "agents" and swarm.initialized and self.id in swarm.agents
 
     def frame_written(self, frame: int) -> None:
-        """The state machine applied (and wrote) `frame`."""
+        """The state machine applied (and wrote) `frame`.  The first frame
+        this process applies and the run's last are rows: they time the
+        run's framing rate (cluster/summary.py)."""
+        if not self._framed:
+            self._framed = True
+            self._telemetry.framed("first-frame")
+        limit = self._settings.cluster.frames
+        if limit and frame == limit:
+            self._telemetry.framed("last-frame")
         if self._settings.formation.control == "agents":
             self.wake.set()  # our input for the next frame is due
         if self._proposed_frame == frame and self._raft.role is Role.LEADER:

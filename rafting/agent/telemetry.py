@@ -175,6 +175,10 @@ class Telemetry:
         """We accepted a leader's AppendEntries for the first time."""
         self.event("first-append", f"{(time.monotonic() - self._started) * 1000:.1f} ms after start")
 
+    def framed(self, which: str) -> None:
+        """`first-frame` (the first this process applied) or `last-frame` (the run's last)."""
+        self.event(which, f"{(time.monotonic() - self._started) * 1000:.1f} ms after start")
+
     # --- roles, terms and silent peers ------------------------------------------
 
     def heard_from(self, peer: int) -> None:

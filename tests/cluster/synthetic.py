@@ -74,8 +74,11 @@ def failover_events(run: RunDir) -> None:
     frame 0, is SIGKILLed at frame 35 (t = 4.5 s), node 1 leads term 2 from
     0.25 s later, finds node 0 silent at frame 37, hands over to node 2 (term
     3), which finds node 0 silent again; node 0 restarts at frame 50 and node
-    2 hears from it at frame 51; every node stops when `down` asks, at 9 s."""
+    2 hears from it at frame 51; the run's last frame, 80, is applied at 8.5
+    s, and every node stops when `down` asks, at 9 s.  The first frame was
+    applied at 0.5 s, after the supervisor's `up` row at 0."""
     write_events(run, None, [
+        (0.0, None, "up", None, None, "3 agents"),
         (4.5, 35, "simulate failure", 0, 1, "SIGKILL"),
         (4.51, 35, "exit", 0, None, "killed by SIGKILL"),
         (6.0, 50, "simulate recovery", 0, None, "restart"),
@@ -85,12 +88,16 @@ def failover_events(run: RunDir) -> None:
         (0.3, 0, "candidate", 0, 1),
         (0.35, 0, "leader", 0, 1),
         (0.36, 0, "config", 0, 1, "voters [0, 1, 2] learners []"),
+        (0.5, 0, "first-frame", 0, 1, "500.0 ms after start"),
         (6.05, 35, "start", 0, 3, "pid 200"),
+        (6.1, 50, "first-frame", 0, 3, "50.0 ms after start"),
+        (8.52, 80, "last-frame", 0, 3, "2470.0 ms after start"),
         (9.0, 80, "stop", 0, 3, "exit code 0"),
     ])
     write_events(run, 1, [
         (0.0, 0, "start", 1, 0, "pid 101"),
         (0.36, 0, "config", 1, 1, "voters [0, 1, 2] learners []"),
+        (0.51, 0, "first-frame", 1, 1, "510.0 ms after start"),
         (4.7, 35, "candidate", 1, 2),
         (4.75, 35, "leader", 1, 2),
         (4.95, 37, "failure", 0, 2, "silent for an election timeout"),
@@ -106,6 +113,7 @@ def failover_events(run: RunDir) -> None:
         (5.45, 41, "failure", 0, 3, "silent for an election timeout"),
         (6.15, 51, "recovery", 0, 3, "heard from again"),
         (6.2, 51, "recovery", 0, 3, "heard from again"),
+        (8.5, 80, "last-frame", 2, 3, "8500.0 ms after start"),
         (9.0, 80, "stop", 2, 3, "exit code 0"),
     ])
 

@@ -51,7 +51,8 @@ def test_merged_rows_are_time_ordered_with_every_writer(run):
     assert {e.source for e in events} == {None, 0, 1, 2}
     rows = list(read_rows(run.events_file))
     assert len(rows) == len(events)
-    assert rows[0]["type"] == "start" and float(rows[0]["wall_time"]) == pytest.approx(T0)
+    assert rows[0]["type"] == "up" and float(rows[0]["wall_time"]) == pytest.approx(T0)  # the supervisor's first
+    assert rows[1]["type"] == "start" and float(rows[1]["wall_time"]) == pytest.approx(T0)
 
 
 def test_a_failure_reported_again_by_the_next_leader_is_kept_once(run):
@@ -127,7 +128,9 @@ def test_summary_of_a_converged_run(run):
     assert abs(s["frame_of_convergence"] - expected) <= 1
     assert s["elections"] == 3 and s["leaders"] == {"1": [0], "2": [1], "3": [2]}
     assert s["terms_with_two_leaders"] == [] and s["disagreements"] == 0
-    assert s["frames_per_second"] == pytest.approx(80 / 9.0)
+    # The framing rate: frame 0 first applied at 0.5 s, frame 80 at 8.5 s; `up` began at 0.
+    assert s["frames_per_second"] == pytest.approx(80 / 8.0) and s["framing_s"] == pytest.approx(8.0)
+    assert s["startup_s"] == pytest.approx(0.5) and s["wall_time_s"] == pytest.approx(9.0)
     assert s["commit_latency_ms"] is None
     assert set(s) >= {"converged", "frame_of_convergence", "frames", "elections", "leaders", "failovers",
                       "commit_latency_ms", "frames_per_second", "polygon_order", "disagreements"}
@@ -140,9 +143,9 @@ def test_summary_measures_the_failover_of_the_killed_leader(run):
     assert failover["to_leader_s"] == pytest.approx(0.25, abs=1e-5)
     assert failover["next_frame"] == 36
     # First evidence of frame >= 36: node 1's failure row at frame 37, 0.45 s after the kill,
-    # one frame (at 80/9 frames a second) past the one sought.
+    # one frame (at the framing rate, 80 frames in 8 s) past the one sought.
     assert failover["to_next_frame_bound_s"] == pytest.approx(0.45, abs=1e-5)
-    assert failover["to_next_frame_s"] == pytest.approx(0.45 - 9 / 80, abs=1e-5)
+    assert failover["to_next_frame_s"] == pytest.approx(0.45 - 8 / 80, abs=1e-5)
     assert "failure by node 1" in failover["evidence"]
     assert report.summary(run, write=False)["failover_median_s"]["to_leader"] == pytest.approx(0.25, abs=1e-5)
 
