@@ -120,6 +120,7 @@ class Supervisor(Watch, Faults, Membership):
             loop.add_signal_handler(sig, self._on_signal, sig)
         log.info("supervisor pid %d: starting %d agents on %s:%d.. in %s", os.getpid(), s.agents, s.host,
                  s.base_port, self.run_dir.path)
+        self._record("up", None, f"{s.agents} agents, supervisor pid {os.getpid()}")  # start-up is timed from it
         try:
             if s.netns:
                 self._make_network()
@@ -193,6 +194,7 @@ class Supervisor(Watch, Faults, Membership):
         # to elect a successor that only sees the end -- an election the run
         # never needed, counted in its summary.
         leaders = [n for n in self.nodes.values() if n is leader or (n.status or {}).get("role") == "leader"]
+        await self._run_ends(leaders)
         deadline = time.monotonic() + 5.0
         for wave in ([n for n in self.nodes.values() if n not in leaders], leaders):
             for node in wave:

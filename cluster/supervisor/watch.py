@@ -268,6 +268,21 @@ class Watch:
 
         await asyncio.gather(*(last_word(n) for n in self.nodes.values() if n.running))
 
+    async def _run_ends(self, leaders: list[NodeProc]) -> None:
+        """Tell the leaders the run ends, before the followers are stopped:
+        a follower silent from then on was stopped, not failed, and a
+        leader told so names no `failure` (rafting/agent/silence.py).  One
+        that is not told names them: a row too many, never one too few."""
+
+        async def tell(node: NodeProc) -> None:
+            try:
+                await admin_request(self._addr(node.id), self.settings.cluster.cluster_id, self.token,
+                                    {"op": "ending"}, timeout=LAST_WORD_S)
+            except (NetError, OSError) as exc:
+                log.info("node %d was not told that the run ends: %s", node.id, exc)
+
+        await asyncio.gather(*(tell(n) for n in leaders if n.running))
+
     def _addr(self, node_id: int) -> tuple[str, int]:
         if self.network is not None:
             return self.network.address(node_id)
