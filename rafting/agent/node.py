@@ -147,6 +147,7 @@ class AgentNode:
         return self.admin.handle(request)
 
     def _on_peer_down(self, peer: int) -> None:
+        self.telemetry.connection_lost(peer)  # evidence for the failure table (rafting/agent/silence.py)
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
             early = self.raft.leader_unreachable()
             # A learner, or a node that abstains, never campaigns: say so.

@@ -1,34 +1,40 @@
 """The leader's judgement of its followers' silence: the paper's Table III
 `failure` (a node found unresponsive) and `recovery` rows.
 
-A `failure` row must mean a failure, at any size of swarm.  So a peer is
-named failed only on evidence:
+A `failure` row must mean a failure, at any size of swarm and on a loaded
+machine, where a hundred processes share two cores and a learner runs at
+the lowest priority.  So a peer is named failed only on evidence:
 
-- heard, then silent.  A peer this node has heard from (any message, in any
-  role: a vote, the old leader's heartbeats) and that has then been silent
-  for its bound since the later of its last message and the start of the
-  watch.  A voter's bound is an election timeout (the shortest); a learner
-  is sent a heartbeat only once an election timeout when it has nothing else
-  coming (rafting/raft/replication.py) and runs at the lowest priority, so
-  it is given LEARNER_SILENCE_S, or both election bounds together if that is
-  longer.  A killed agent is caught by this rule, as fast as before.
+- gone.  The peer's process is gone: this node's connection to it, once
+  open, was closed by its kernel (rafting/net/peer_link.py `on_peer_down`;
+  a SIGKILL or a crash closes every socket at once) and nothing has been
+  heard from it since.  It is named once it has also been silent for its
+  bound: a voter for an election timeout (the shortest); a learner -- sent a
+  heartbeat only once an election timeout when it has nothing else coming
+  (rafting/raft/replication.py) -- for LEARNER_SILENCE_S, or both election
+  bounds together if that is longer.  A killed agent is caught so, as fast
+  as before.
+- silent with its connection open: stopped (SIGSTOP), cut off by a
+  partition, or only starved -- a learner at nice 19 on a loaded machine
+  answers seconds late without anything having failed.  A peer heard from
+  and then silent is named after HANG_SILENCE_S.
 - never heard.  A peer this node has never heard from is, at start-up, most
   often one still connecting: a hundred processes dial each other at once,
-  and a learner at the lowest priority may need seconds to open the
-  connection its answers travel on (rafting/net/transport.py: every node
-  answers on a connection of its own).  It is named failed only once the
-  watch has lasted longer than FIRST_CONTACT_S, and than FIRST_CONTACT_FACTOR
-  times the longest any peer took to be first heard in this leadership --
-  a bound that grows with the start-up it watches.
-- our silence is not theirs.  When this node was itself stopped or starved
-  (`our_lateness`), the watch starts again: nobody's silence counts from
-  before it.  And it is only a message that ends a failure: a `recovery`
-  row means the peer was heard again, never that the watch started over.
-- the run's end.  Told that the run ends (`ending`: the supervisor stops
-  every follower before the leader), the node names no more failures.
+  and a learner may need seconds to open the connection its answers travel
+  on (rafting/net/transport.py: every node answers on a connection of its
+  own).  It is named once the watch has lasted longer than FIRST_CONTACT_S,
+  and than FIRST_CONTACT_FACTOR times the longest any peer took to be first
+  heard in this leadership -- a bound that grows with the start-up it
+  watches -- unless it is gone first (above).
 
-The watch starts when this node becomes leader: as a follower it hears only
-the leader, so the others' silence means nothing until then.
+Silence counts from the later of the peer's last message and the start of
+the watch, which starts when this node becomes leader (as a follower it
+hears only the leader, so the others' silence means nothing until then)
+and again when this node was itself stopped or starved (`our_lateness`):
+its silence is not theirs.  Only a message ends a failure: a `recovery` row
+means the peer was heard again.  Told that the run ends (`ending`: the
+supervisor stops every follower before the leader), the node names no more
+failures.
 
 Pure bookkeeping: time comes in as `now` (time.monotonic()), the rows go out
 as `Verdict`s for telemetry.py to write.
@@ -39,7 +45,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Set
 from typing import NamedTuple
 
-LEARNER_SILENCE_S = 1.0  # a learner silent this long (at least) is a `failure`
+LEARNER_SILENCE_S = 1.0  # a learner gone and silent this long (at least) is a `failure`
+HANG_SILENCE_S = 5.0  # a peer silent this long with its connection open is a `failure`
 FIRST_CONTACT_S = 10.0  # a peer never heard is given this long from the watch's start, at least
 FIRST_CONTACT_FACTOR = 2.0  # ... and this many times the slowest first contact of the watch
 
@@ -58,9 +65,11 @@ class SilenceWatch:
         # An idle learner hears from the leader about once an election timeout
         # (the longest), so it is given that and one more, LEARNER_SILENCE_S at least.
         self.learner_limit = max(LEARNER_SILENCE_S, election_min_s + election_max_s)
+        self.hang_limit = max(HANG_SILENCE_S, self.learner_limit)
         self.silent: set[int] = set()
         self._silent_at: dict[int, float] = {}  # when each silent peer was named failed
         self._last_heard: dict[int, float] = {}  # real messages only
+        self._gone: dict[int, float] = {}  # when our open connection to each peer was closed
         self._watching = False  # this node leads (and the run is not ending)
         self._ending = False
         self._lead_began = 0.0
@@ -73,6 +82,10 @@ class SilenceWatch:
         if self._watching and peer not in self._answered:
             self._answered.add(peer)
             self._slowest_first = max(self._slowest_first, now - self._lead_began)
+
+    def connection_lost(self, peer: int, now: float) -> None:
+        """Our open connection to `peer` was closed: its process is gone (module docstring)."""
+        self._gone[peer] = now
 
     def lead_began(self, now: float) -> None:
         """This node just became leader: a new watch, nobody silent yet."""
@@ -111,15 +124,20 @@ class SilenceWatch:
                     del self._silent_at[peer]
                     out.append(Verdict("recovery", peer, "heard from again"))
                 continue
-            learner = peer in learners
-            if heard is None:
-                limit = self.never_heard_limit()
-                detail = f"never heard from in {now - self._watch_from:.1f} s"
-            else:
-                limit = self.learner_limit if learner else self.voter_limit
-                detail = f"silent for {self.learner_limit:g} s" if learner else "silent for an election timeout"
+            limit, detail = self._bound(peer, heard, peer in learners)
             if now - max(heard or 0.0, self._watch_from) > limit:
                 self.silent.add(peer)
                 self._silent_at[peer] = now
-                out.append(Verdict("failure", peer, detail + (" (a learner)" if learner else "")))
+                out.append(Verdict("failure", peer, detail if peer not in learners else f"{detail} (a learner)"))
         return out
+
+    def _bound(self, peer: int, heard: float | None, learner: bool) -> tuple[float, str]:
+        """How long `peer` may be silent, and the words of its row (module docstring)."""
+        gone = self._gone.get(peer)
+        if gone is not None and (heard is None or gone >= heard):
+            if learner:
+                return self.learner_limit, f"silent for {self.learner_limit:g} s, its connection lost"
+            return self.voter_limit, "silent for an election timeout, its connection lost"
+        if heard is not None:
+            return self.hang_limit, f"silent for {self.hang_limit:g} s, its connection open"
+        return self.never_heard_limit(), f"never heard from in {self.never_heard_limit():g} s"

@@ -184,6 +184,10 @@ class Telemetry:
     def heard_from(self, peer: int) -> None:
         self._silence.heard(peer, time.monotonic())
 
+    def connection_lost(self, peer: int) -> None:
+        """Our open connection to `peer` was closed by its end: its process is gone."""
+        self._silence.connection_lost(peer, time.monotonic())
+
     def forget_silence(self) -> None:
         """We were stopped (SIGSTOP) or starved: our silence, not theirs."""
         self._silence.our_lateness(time.monotonic())

@@ -1,12 +1,12 @@
 """The leader's failure detector (the paper's Table III; the rules are
-rafting/agent/silence.py's): a peer is named failed only once it was heard
-from and then fell silent -- a voter for an election timeout, a learner
-(sent a heartbeat only once an election timeout, and run at the lowest
-priority) for LEARNER_SILENCE_S -- or, never heard, after a bound that
-grows with the start-up.  At 100 agents the old rules named 75 `failure`
-rows in a run where nothing failed (issue 22): learners still connecting,
-and a leader's own lateness turned into every learner's "recovery" and,
-a second later, its "failure"."""
+rafting/agent/silence.py's): a peer is named failed only on evidence -- its
+process gone (our connection to it closed) and silent since for its bound
+(a voter an election timeout, a learner LEARNER_SILENCE_S), or silent for
+HANG_SILENCE_S with its connection open, or, never heard, once a bound that
+grows with the start-up is over.  At 100 agents the old rules named 75
+`failure` rows in a run where nothing failed (issue 22): learners still
+connecting or only starved, and a leader's own lateness turned into every
+learner's "recovery" and, a second later, its "failure"."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import pytest
 
 from rafting.agent import telemetry as telemetry_module
-from rafting.agent.silence import FIRST_CONTACT_FACTOR, FIRST_CONTACT_S, LEARNER_SILENCE_S
+from rafting.agent.silence import FIRST_CONTACT_FACTOR, FIRST_CONTACT_S, HANG_SILENCE_S, LEARNER_SILENCE_S
 from rafting.agent.telemetry import Telemetry
 from rafting.raft import ClusterConfig, Role
 from rafting.records import read_events
@@ -33,10 +33,12 @@ def clock(monkeypatch):
     return now
 
 
-def leader_telemetry(tmp_path, settings: Settings = Settings(), voters=VOTERS, learners=LEARNERS) -> Telemetry:
+def leader_telemetry(tmp_path, settings: Settings = Settings(), voters=VOTERS, learners=LEARNERS,
+                     raft=None) -> Telemetry:
     """Node 1's telemetry, once it has become the leader of term 1 (its `observe` saw it)."""
-    raft = SimpleNamespace(role=Role.FOLLOWER, term=1, config=ClusterConfig(voters, learners),
-                           lost_tail_term=0, lost_tail_index=0)
+    if raft is None:
+        raft = SimpleNamespace(role=Role.FOLLOWER, term=1, config=ClusterConfig(voters, learners),
+                               lost_tail_term=0, lost_tail_index=0)
     machine = SimpleNamespace(swarm=SimpleNamespace(frame=0))
     peers = SimpleNamespace(address_of=lambda node: ("127.0.0.1", 4320 + node))
     t = Telemetry(1, settings, tmp_path, raft, machine, peers, started=telemetry_module.time.monotonic())
@@ -51,10 +53,13 @@ def rows(t: Telemetry, tmp_path) -> list[tuple[str, int]]:
     return [(e.type, e.node) for e in read_events(tmp_path / "events.csv") if e.type in ("failure", "recovery")]
 
 
-def test_a_learner_is_a_failure_only_after_learner_silence_a_voter_after_an_election_timeout(tmp_path, clock):
+def test_a_killed_learner_is_a_failure_after_learner_silence_a_killed_voter_after_an_election_timeout(
+        tmp_path, clock):
     t = leader_telemetry(tmp_path, learners=frozenset({3}))
     t.heard_from(2)
     t.heard_from(3)
+    t.connection_lost(2)  # SIGKILL: their kernels close our connections to them
+    t.connection_lost(3)
     election = Settings().raft.election_min_ms / 1000
     assert election < LEARNER_SILENCE_S
     clock[0] += (election + LEARNER_SILENCE_S) / 2
@@ -63,13 +68,16 @@ def test_a_learner_is_a_failure_only_after_learner_silence_a_voter_after_an_elec
     clock[0] += LEARNER_SILENCE_S
     t.watch_followers()
     assert t.silent == {2, 3}
-    t.heard_from(3)
+    t.heard_from(3)  # restarted
     t.watch_followers()
     assert t.silent == {2}
     assert rows(t, tmp_path) == [("failure", 2), ("failure", 3), ("recovery", 3)]
+    details = [e.detail for e in read_events(tmp_path / "events.csv") if e.type == "failure"]
+    assert details == ["silent for an election timeout, its connection lost",
+                       f"silent for {LEARNER_SILENCE_S:g} s, its connection lost (a learner)"]
 
 
-def test_a_learner_is_given_both_election_bounds_when_they_are_longer_than_learner_silence(tmp_path, clock):
+def test_a_killed_learner_is_given_both_election_bounds_when_they_are_longer_than_learner_silence(tmp_path, clock):
     """An idle learner is sent a heartbeat once an election timeout (the
     longest), so with slow timing its silence bound follows the timing."""
     base = Settings()
@@ -77,12 +85,45 @@ def test_a_learner_is_given_both_election_bounds_when_they_are_longer_than_learn
                                                                    election_max_ms=2000.0))
     t = leader_telemetry(tmp_path, settings, voters=frozenset({1}), learners=frozenset({3}))
     t.heard_from(3)
+    t.connection_lost(3)
     clock[0] += 2.5  # past LEARNER_SILENCE_S and the longest election timeout, within both bounds
     t.watch_followers()
     assert t.silent == set()
     clock[0] += 1.0
     t.watch_followers()
     assert t.silent == {3}
+
+
+def test_a_peer_silent_with_its_connection_open_is_a_failure_only_after_hang_silence(tmp_path, clock):
+    """Stopped, cut off, or only starved -- a learner at nice 19 on a loaded
+    machine answers seconds late: without its connection closed, silence
+    alone names it only after HANG_SILENCE_S."""
+    t = leader_telemetry(tmp_path)
+    t.heard_from(2)
+    t.heard_from(3)
+    t.heard_from(4)
+    clock[0] += HANG_SILENCE_S * 0.9
+    t.heard_from(4)
+    t.watch_followers()
+    assert t.silent == set()
+    clock[0] += HANG_SILENCE_S * 0.2
+    t.watch_followers()
+    assert t.silent == {2, 3}
+    details = [e.detail for e in read_events(tmp_path / "events.csv") if e.type == "failure"]
+    assert details == [f"silent for {HANG_SILENCE_S:g} s, its connection open",
+                       f"silent for {HANG_SILENCE_S:g} s, its connection open (a learner)"]
+
+
+def test_a_peer_heard_again_after_its_connection_was_lost_is_judged_as_connected(tmp_path, clock):
+    """Killed and restarted: its new process answers, so the old loss is no evidence any more."""
+    t = leader_telemetry(tmp_path, learners=frozenset())
+    t.heard_from(2)
+    t.connection_lost(2)
+    clock[0] += 0.05
+    t.heard_from(2)
+    clock[0] += 1.0
+    t.watch_followers()
+    assert t.silent == set()
 
 
 def test_a_peer_never_heard_from_is_still_connecting_until_the_start_up_bound(tmp_path, clock):
@@ -100,11 +141,21 @@ def test_a_peer_never_heard_from_is_still_connecting_until_the_start_up_bound(tm
     t.heard_from(3)
     t.watch_followers()
     assert t.silent == {2, 4}
-    events = list(read_events(tmp_path / "events.csv"))
-    assert [e.detail for e in events if e.type == "failure"] == [
-        f"never heard from in {FIRST_CONTACT_S + 0.1:.1f} s", f"never heard from in {FIRST_CONTACT_S + 0.1:.1f} s"
-        " (a learner)"]
+    details = [e.detail for e in read_events(tmp_path / "events.csv") if e.type == "failure"]
+    assert details == [f"never heard from in {FIRST_CONTACT_S:g} s", f"never heard from in {FIRST_CONTACT_S:g} s"
+                       " (a learner)"]
 
+
+def test_a_peer_never_heard_whose_connection_was_lost_is_gone(tmp_path, clock):
+    """Killed before it answered anything: its process took our connection
+    and is gone -- no start-up bound to wait out."""
+    t = leader_telemetry(tmp_path)
+    t.connection_lost(4)
+    clock[0] += LEARNER_SILENCE_S + 0.05
+    t.heard_from(2)
+    t.heard_from(3)
+    t.watch_followers()
+    assert t.silent == {4}
 
 def test_the_never_heard_bound_grows_with_the_slowest_first_contact(tmp_path, clock):
     """A start-up that is still bringing peers in (the last one first heard
@@ -133,6 +184,7 @@ def test_the_old_leader_heard_as_a_follower_is_a_failure_an_election_timeout_int
     t = leader_telemetry(tmp_path, voters=frozenset({1, 2, 5}), learners=frozenset())
     t.heard_from(2)
     t.heard_from(5)  # heard only before the lead began, as node 1's leader
+    t.connection_lost(5)  # killed
     election = Settings().raft.election_min_ms / 1000
     t.heard_from(2)
     clock[0] += election * 0.9
@@ -150,6 +202,8 @@ def test_the_leaders_own_lateness_restarts_the_watch_but_recovers_nobody(tmp_pat
     t = leader_telemetry(tmp_path, learners=frozenset({3}))
     t.heard_from(2)
     t.heard_from(3)
+    t.connection_lost(2)
+    t.connection_lost(3)
     clock[0] += LEARNER_SILENCE_S + 0.1
     t.watch_followers()
     assert t.silent == {2, 3}
@@ -167,6 +221,7 @@ def test_the_leaders_own_lateness_restarts_the_watch_but_recovers_nobody(tmp_pat
 def test_a_lateness_of_the_leader_does_not_count_against_a_peer_heard_before_it(tmp_path, clock):
     t = leader_telemetry(tmp_path, learners=frozenset())
     t.heard_from(2)
+    t.connection_lost(2)
     election = Settings().raft.election_min_ms / 1000
     clock[0] += election * 5  # the leader's loop did not run (SIGSTOP)
     t.forget_silence()
@@ -193,14 +248,17 @@ def test_once_the_run_ends_no_peer_is_named_failed(tmp_path, clock):
 def test_a_new_lead_starts_a_new_watch(tmp_path, clock):
     """Deposed and elected again: the silent set and the first contacts of
     the old lead are gone; a peer named failed then is judged anew."""
-    t = leader_telemetry(tmp_path, learners=frozenset())
+    raft = SimpleNamespace(role=Role.FOLLOWER, term=1, config=ClusterConfig(VOTERS, frozenset()),
+                           lost_tail_term=0, lost_tail_index=0)
+    t = leader_telemetry(tmp_path, raft=raft)
     t.heard_from(2)
+    t.connection_lost(2)
     clock[0] += 1.0
     t.watch_followers()
     assert t.silent == {2}
-    t._raft.role, t._raft.term = Role.FOLLOWER, 2
+    raft.role, raft.term = Role.FOLLOWER, 2
     t.observe()
-    t._raft.role, t._raft.term = Role.LEADER, 3
+    raft.role, raft.term = Role.LEADER, 3
     t.observe()
     assert t.silent == set()
     clock[0] += 0.05
