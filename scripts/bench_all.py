@@ -247,6 +247,11 @@ def targets(restart, peer, commit, scale) -> list[str]:
         rows.append((label, text, "", ok))
     text, ok = at_100("commit_p50_ms", 5, "ms")
     rows.append(("commit p50 <= 5 ms at 100 agents", text, "", ok))
+    for n, r in ((100, r100), (200, r200)):
+        false_rows = None if r is None else r.get("failure_rows")
+        rows.append((f"{n} agents, no fault injected: 0 `failure` rows in events.csv",
+                     "not measured" if r is None else "not recorded" if false_rows is None else f"{false_rows}",
+                     "", None if false_rows is None else false_rows == 0))
     text, ok = at_100("startup_to_first_frame_s", 10, "s")
     rows.append(("`up --agents 100` reaches its first committed frame within 10 s", text, "", ok))
     text, ok = at_100("rss_mib_max", 40, "MiB", lambda v: f"peak {ms(v)} MiB, mean {ms(r100['rss_mib_mean'])} MiB")
@@ -357,11 +362,15 @@ def scale_section(scale, results: Path, meta: dict) -> list[str]:
     if png.exists():
         link = os.path.relpath(png.resolve(), Path(meta.get("out_dir", ROOT)).resolve())
         out += [f"![frames/s and commit latency against agents]({link})", "", f"Plot: `{link}`."]
-    out += ["", "frames/s: node 0's frames over their own time (start-up excluded); interval: the gaps between "
-                "frames as node 0's positions.csv shows them (sampled every 5 ms); commit: propose -> applied at "
-                "the leader (summary.json); start-up: from `up` to node 0's first committed frame / the first "
-                "`leader` row; CPU: % of one core over each node's life; RSS: VmRSS mean of samples / VmHWM peak.",
-            ""]
+    out += ["", "frames/s: the framing rate, node 0's frames from its first committed frame to its last over their "
+                "time (start-up excluded) -- summary.json's frames_per_second has the same definition, timed by "
+                "the nodes' first-frame and last-frame rows; interval: the gaps between frames as node 0's "
+                "positions.csv shows them (sampled every 5 ms); commit: propose -> applied at the leader "
+                "(summary.json); start-up: from the Popen of `up` to node 0's first committed frame / the first "
+                "`leader` row (summary.json's startup_s counts from the supervisor's `up` row instead, so it "
+                "leaves out the CLI's own start); CPU: % of one core over each node's life; RSS: VmRSS mean of "
+                "samples / VmHWM peak; failure rows: `failure` rows in the run's merged events.csv, every one "
+                "false since no fault is injected.", ""]
     return out
 
 

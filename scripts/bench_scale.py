@@ -11,8 +11,11 @@ and while it runs this script samples, without talking to any node:
 
   frames      node 0's positions.csv, stat'ed every 5 ms: the time each new
               frame first shows there.  frames/s is (last - first frame) /
-              (their times) -- start-up excluded; the frame interval
-              percentiles are the gaps between frames (resolution ~5 ms);
+              (their times) -- the framing rate, start-up excluded, as
+              summary.json's frames_per_second (first committed frame to
+              the last, from the nodes' own rows: `frames_per_s_summary`
+              beside it); the frame interval percentiles are the gaps
+              between frames (resolution ~5 ms);
   start-up    from the Popen of `up` to node 0's first committed frame
               (the init entry, frame 0) in its positions.csv, and to the
               first `leader` row of events.csv;
@@ -21,8 +24,11 @@ and while it runs this script samples, without talking to any node:
               node's life, VmRSS per sample (mean) and VmHWM (peak).
 
 The rest comes from what the run directory records once `up` has finished
-(summary.json, written by cluster/record/summary.py): elections, candidate events,
-commit latency p50/p99 (propose -> applied at the leader), frames reached.
+(summary.json, written by cluster/record/summary.py): elections, candidate
+events, commit latency p50/p99 (propose -> applied at the leader), frames
+reached, its startup_s (from the supervisor's `up` row, not from the Popen),
+and the `failure` rows of the merged events.csv -- with no fault injected,
+every one of them is false (issue 22).
 Once summary.json is there `up` is stopped before it draws the run's figures
 (they take longer than the run at 3 agents), unless --figures.
 
@@ -268,6 +274,8 @@ def describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began,
         "elections": summary.get("elections"), "candidate_events": counts.get("candidate", 0) if summary else None,
         "two_leaders_terms": summary.get("terms_with_two_leaders"),
         "startup_to_first_frame_s": seen[0][0] - began if seen else None,
+        "startup_s_summary": summary.get("startup_s"),
+        "failure_rows": counts.get("failure", 0) if summary else None,
         "startup_to_leader_s": first_leader,
         "cpu_pct_mean": statistics.mean(cpu) if cpu else None, "cpu_pct_max": max(cpu) if cpu else None,
         "rss_mib_mean": statistics.mean(rss) if rss else None, "rss_mib_max": max(hwm) if hwm else None,
@@ -293,7 +301,7 @@ def fmt(value, spec: str = ".1f", none: str = "–") -> str:
 def table(rows: list[dict]) -> str:
     head = ("| agents | voters | frames | frames/s | interval p50 / p99 ms | commit p50 / p99 ms | elections "
             "| candidate events | start-up s (frame 0 / leader) | CPU % per node mean / max "
-            "| RSS MiB per node mean / peak | outcome |")
+            "| RSS MiB per node mean / peak | failure rows | outcome |")
     out = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         out.append(f"| {r['agents']} | {r['voters']}{'' if r['voters_setting'] else ' (all)'} "
@@ -303,7 +311,8 @@ def table(rows: list[dict]) -> str:
                    f"| {fmt(r['elections'], 'd')} | {fmt(r['candidate_events'], 'd')} "
                    f"| {fmt(r['startup_to_first_frame_s'])} / {fmt(r['startup_to_leader_s'])} "
                    f"| {fmt(r['cpu_pct_mean'])} / {fmt(r['cpu_pct_max'])} "
-                   f"| {fmt(r['rss_mib_mean'])} / {fmt(r['rss_mib_max'])} | {r['outcome']} |")
+                   f"| {fmt(r['rss_mib_mean'])} / {fmt(r['rss_mib_max'])} | {fmt(r.get('failure_rows'), 'd')} "
+                   f"| {r['outcome']} |")
     return "\n".join(out) + "\n"
 
 
@@ -382,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(row)
                 print(f"  {row['outcome']}: {fmt(row['frames_per_s'], '.2f')} frames/s, commit p50 "
                       f"{fmt(row['commit_p50_ms'], '.2f')} ms, {row['elections']} election(s), "
-                      f"start-up {fmt(row['startup_to_first_frame_s'])} s, {row['wall_s']:.0f} s", flush=True)
+                      f"start-up {fmt(row['startup_to_first_frame_s'])} s, {fmt(row['failure_rows'], 'd')} failure "
+                      f"row(s), {row['wall_s']:.0f} s", flush=True)
     finally:
         left = stop_pids(started, marker=str(workdir)) if workdir else []
         if left:

@@ -28,6 +28,7 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_crash_liveness.py",
     "tests/e2e/test_e2e_chaos.py",
     "tests/e2e/test_e2e_voters.py",
+    "tests/e2e/test_e2e_failure_table.py",
     "tests/e2e/test_e2e_leave.py",
     "tests/e2e/test_e2e_cluster.py::test_a_join_grows_the_polygon",
     "tests/e2e/test_e2e_cluster.py::test_up_converges_to_a_pentagon_and_writes_the_run_directory",

@@ -74,7 +74,7 @@ def test_bench_scale_reports_every_column_and_draws_the_plot(smoke):
     assert not row["collapsed"] and row["frames"] == 10, row
     for key in ("frames_per_s", "interval_p50_ms", "interval_p99_ms", "commit_p50_ms", "commit_p99_ms",
                 "elections", "startup_to_first_frame_s", "cpu_pct_mean", "cpu_pct_max", "rss_mib_mean",
-                "rss_mib_max"):
+                "rss_mib_max", "frames_per_s_summary", "startup_s_summary", "failure_rows"):
         assert row[key] is not None, key
     assert (results / "scale.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
