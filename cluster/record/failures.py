@@ -7,7 +7,7 @@ A node X is down from a fault until it shows signs of life again:
 
 - the fault: the supervisor's `simulate failure` of X (a kill, or SIGSTOP),
   or its `exit` row for a process of X that ended without being stopped by
-  the supervisor (a crash);
+  the supervisor or a test harness (a crash);
 - signs of life: a row X wrote itself (but its `stop`, the last words of a
   process ending, as one a SIGTERM kill ends does), or the supervisor's
   `simulate recovery` or `join` of X.
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from rafting.records import Event
 
-STOPPED_BY_SUPERVISOR = "stopped by the supervisor"  # an `exit` row's words for a process it stopped
+ASKED = "(stopped by the "  # an `exit` row's words for a process the supervisor (or a test harness) stopped
 
 
 @dataclass
@@ -61,7 +61,7 @@ def judge(events: list[Event]) -> FailureTable:
             down.pop(e.node, None)
         elif e.source is None and e.node not in down and (
                 (e.type == "simulate failure" and e.detail != "SIGCONT")
-                or (e.type == "exit" and STOPPED_BY_SUPERVISOR not in e.detail)):
+                or (e.type == "exit" and ASKED not in e.detail)):
             down[e.node] = Detection(e)
             table.detections.append(down[e.node])
         elif e.type == "failure":

@@ -147,7 +147,8 @@ class AgentNode:
         return self.admin.handle(request)
 
     def _on_peer_down(self, peer: int) -> None:
-        self.telemetry.connection_lost(peer)  # evidence for the failure table (rafting/agent/silence.py)
+        if self.net.closed_by_peer(peer):  # its process is gone: evidence for the failure table (silence.py)
+            self.telemetry.connection_lost(peer)
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
             early = self.raft.leader_unreachable()
             # A learner, or a node that abstains, never campaigns: say so.

@@ -73,6 +73,7 @@ class PeerLink:
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
+        self.closed_by_peer = False  # the last connection ended by its end closing it (_watch)
         self._refusal: str | None = None
         self._poked = asyncio.Event()
         self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
@@ -215,6 +216,7 @@ class PeerLink:
                 await conn.drain()
         except OSError as e:
             if not watch.done():
+                self.closed_by_peer = isinstance(e, (ConnectionResetError, BrokenPipeError))
                 return f"write failed: {e or type(e).__name__}"
         finally:
             watch.remove_done_callback(lost)
@@ -226,13 +228,18 @@ class PeerLink:
 
     async def _watch(self, conn: Connection) -> str:
         """Nothing is ever sent back on an outgoing connection after the
-        handshake, so a read returns only at EOF -- the peer is gone."""
+        handshake, so a read returns only at EOF -- the peer is gone.
+        `closed_by_peer` says whether its end closed it (EOF, reset) rather
+        than it stalling here (Transport.closed_by_peer)."""
+        self.closed_by_peer = False
         try:
             frame = await conn.read_frame()
         except FrameError as e:
             return f"bad frame from peer: {e}"
         except OSError as e:
+            self.closed_by_peer = isinstance(e, ConnectionResetError)
             return f"{e or type(e).__name__}"
         if frame is None:
+            self.closed_by_peer = True
             return "closed by peer"
         return "peer sent data on a send-only connection"

@@ -241,6 +241,14 @@ class Transport:
         link = self._links.get(peer_id)
         return link is not None and link.conn is not None
 
+    def closed_by_peer(self, peer_id: int) -> bool:
+        """Whether the outgoing connection to `peer_id` last ended because
+        its end closed it (EOF or reset: its process is gone, as a SIGKILL
+        or a crash leaves it) -- not because it stalled (TCP_USER_TIMEOUT:
+        a stopped or starved peer) or was cut here.  For `on_peer_down`."""
+        link = self._links.get(peer_id)
+        return link is not None and link.closed_by_peer
+
     def stats(self) -> dict[str, Any]:
         peers = {}
         for pid, link in self._links.items():

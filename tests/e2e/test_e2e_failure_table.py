@@ -1,68 +1,56 @@
-"""The failure table tells the truth at 30 agents (issue 22): a run of 30
-agent processes, 5 of them voters, logs a `failure` row for each node that
-is killed -- a learner, a follower voter, the leader -- and for no other
-node, neither while 25 learners connect at start-up nor while the
-supervisor stops them all at the end (cluster/record/failures.py holds
-each row against the faults).  The learner killed is the first started
-(node 5), long after the leader has heard it: a node killed before it was
-ever heard is named only once the start-up bound is over
-(rafting/agent/silence.py)."""
+"""The failure table tells the truth at 30 agents (issue 22): 30 agent
+processes, 5 of them voters, log no `failure` row while 25 learners connect
+at start-up and the swarm frames, and then one for each node killed -- a
+learner, a follower voter, the leader -- and for no other node, up to the
+stop at the end (cluster/record/failures.py holds each row against the
+faults).  Each is killed once the leader has heard it (its progress shows
+it): a node killed before it was ever heard is named only once the
+start-up bound is over, or its connection closed (rafting/agent/silence.py).
+No time is asserted: each wait is a deadline on a loaded machine."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 
-from cluster.ports import free_base_port
 from cluster.record.failures import judge
 from cluster.record.run import Run
-from cluster.rundir import RunDir
 
-REPO = Path(__file__).resolve().parents[2]
-
-SCENARIO = """
-[scenario]
-name = "failure-table"
-description = "30 agents, 5 voters: a learner, a follower voter and the leader are killed for good"
-frames = 90
-
-[cluster]
-agents = 30
-voters = 5
-base_port = {port}
-
-[[action]]
-frame = 30
-do = "kill"
-node = 5
-
-[[action]]
-frame = 50
-do = "kill"
-node = "follower"
-
-[[action]]
-frame = 70
-do = "kill"
-node = "leader"
-"""
+AGENTS, VOTERS = 30, 5
+WAIT_S = 120.0  # a generous deadline for each step: the machine may be loaded
 
 
-@pytest.mark.timeout(400)
-def test_thirty_agents_log_a_failure_row_for_each_killed_node_and_for_no_other(tmp_path):
-    path = tmp_path / "failure-table.toml"
-    path.write_text(SCENARIO.format(port=free_base_port("127.0.0.1", 32)))
-    run_dir = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-m", "cluster.cli", "run", str(path), "--run-dir", str(run_dir),
-                           "--quiet", "--timeout", "330"], capture_output=True, text=True, timeout=380, cwd=REPO)
-    table = judge(Run.of(RunDir(run_dir)).events)
-    assert [(e.node, e.detail, e.frame) for e in table.unexplained] == []
-    kills = [d for d in table.detections if d.fault.type == "simulate failure"]
-    killed = [d.fault.node for d in kills]
-    assert len(killed) == 3 and killed[0] == 5 and all(0 <= n < 5 for n in killed[1:]), killed
-    missing = [d.fault.node for d in kills if d.row is None]
-    assert missing == [], f"killed and never named failed: {missing}"
-    assert done.returncode == 0, done.stdout + done.stderr  # and the run held to its checks
+def failure_rows(c, writer: int, node: int) -> list[dict]:
+    return [r for r in c.rows(writer, "events.csv") if r["type"] == "failure" and r["node"] == str(node)]
+
+
+@pytest.mark.timeout(600)
+def test_thirty_agents_log_a_failure_row_for_each_killed_node_and_for_no_other(cluster):
+    c = cluster(AGENTS, cluster={"voters": VOTERS})
+    c.start()
+    leader = c.wait_leader(timeout=WAIT_S)
+
+    def heard_all() -> bool:
+        progress = c.status(leader, timeout=2.0).get("progress", {})
+        return all(progress.get(str(n), 0) > 0 for n in range(AGENTS) if n != leader)
+
+    c.wait_until(heard_all, "the leader has heard from every node", timeout=WAIT_S)
+    frame = c.status(leader)["frame"]
+    c.wait_until(lambda: c.status(leader)["frame"] >= frame + 20, "20 healthy frames more", timeout=WAIT_S)
+
+    learner = AGENTS - 1
+    voter = min(v for v in range(VOTERS) if v != leader)
+    for victim in (learner, voter):
+        c.kill(victim)
+        c.wait_until(lambda: failure_rows(c, leader, victim), f"the failure row of node {victim}", timeout=WAIT_S)
+    c.kill(leader)
+    live = [n for n in range(VOTERS) if n not in (voter, leader)]
+    successor = c.wait_leader(ids=live, timeout=WAIT_S)
+    c.wait_until(lambda: failure_rows(c, successor, leader), f"the failure row of node {leader}", timeout=WAIT_S)
+    c.request(successor, {"op": "ending"})  # as the supervisor does before it stops the followers
+    c.stop()
+
+    table = judge(Run.of(c.run).events)
+    assert [(e.node, e.detail, e.frame, e.source) for e in table.unexplained] == []
+    detected = {d.fault.node: d.row for d in table.detections if d.fault.type == "simulate failure"}
+    assert sorted(detected) == sorted({learner, voter, leader})
+    assert all(row is not None for row in detected.values()), detected

@@ -193,15 +193,17 @@ def test_reconnects_to_a_peer_restarted_on_the_same_port():
         link(a, b)
         port = b.address[1]
         await send_until(a, 2, b._on_message, b"to the first b")
+        assert not a.closed_by_peer(2)
         await b.close()
         await eventually(lambda: downs == [2], what="on_peer_down")
+        assert a.closed_by_peer(2)  # its end closed it: the failure table's evidence (rafting/agent/silence.py)
         assert not a.send(3, b"unknown peer")
         for i in range(5):
             a.send(2, b"while down %d" % i)  # queued or lost; never an error
         b2 = await transport(2, {1: a.address}, port=port)
         await send_until(a, 2, b2._on_message, b"to the second b")
         await send_until(b2, 1, a._on_message, b"from the second b")
-        assert a.stats()["peers"][2]["connects"] == 2
+        assert a.stats()["peers"][2]["connects"] == 2 and not a.closed_by_peer(2)
         await close_all(a, b2)
         assert downs == [2]  # closing is not a peer going down
     run(go())
