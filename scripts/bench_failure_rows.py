@@ -1,31 +1,42 @@
 #!/usr/bin/env python3
 """How true the failure table is, and how fast a kill gets its row.
 
-    python scripts/bench_failure_rows.py [--agents 30] [--voters 5] [--frames 90]
-                                         [--kill 5@30 follower@50 leader@70 | --healthy]
+    python scripts/bench_failure_rows.py [--agents 30] [--voters 5] [--learners 3]
+                                         [--healthy [--frames 150]]
                                          [--code DIR] [--json FILE] [--keep DIR]
 
-One real run (`rafting-cluster run` of a scenario this script writes, on
-free loopback ports): N agents, V of them voters, SIGKILLs at the given
-frames (NODE@FRAME; NODE an id or a scenario word: leader, follower, ...).
-Its merged timeline is then held against its faults
+Kills (the default): N agent processes, V of them voters, on free loopback
+ports (cluster/testbed/processes.py: the nodes alone, no supervisor).  Once
+the leader has heard every node (its progress shows each) and 20 more
+frames are committed, it SIGKILLs --learners learners one after the other,
+then a follower voter, then the leader, each once the one before has its
+row, and times each from the kill to the first `failure` row of that node
+in the leader's events.csv (polled every 20 ms; both stamps come from
+time.time() on one machine).  It then tells the last leader that the run
+ends, as the supervisor does, and stops every process.
+
+--healthy: one `rafting-cluster run` of a scenario with no fault, --frames
+long (the supervisor, as a user runs it): every `failure` row is false.
+
+Either run's merged timeline is then held against its faults
 (cluster/record/failures.py), and printed:
 
-  kill -> row   for each kill, the time from the supervisor's `simulate
-                failure` row to the first `failure` row of that node (both
-                wall-clock stamps of one machine), and who wrote it;
+  kill -> row   for each kill, the delay, and who wrote the row;
   unexplained   `failure` rows of nodes nothing happened to, split into
                 those before the first committed frame (start-up), while
                 framing, and after the run's last frame (its end);
   raw rows      `failure` rows in the nodes' own files, before the merge
-                drops the repeats.
+                drops the repeats;
+  handshakes    from the nodes' logs: connections a node refused (their
+                handshake failed: "refused connection from"), and the
+                accepted connections its listener timed out before their
+                handshake (its last "since start ... timed out N") -- the
+                start-up storm of issue 22 item 2.
 
-The cluster runs the code in --code (a checkout: its PYTHONPATH), by
-default this script's own, while the timeline is read with this one's
-cluster/record: so one script measures the code before and after a change
-(`--code ../main`).  The
-run's own checks are reported (its exit status), not required.  Every
-process is stopped by pid at the end.
+The nodes run the code in --code (a checkout: their PYTHONPATH), by default
+this script's own, while this one's harness and cluster/record read the
+result: so one script measures the code before and after a change
+(`--code ../main`).  Every process is stopped by pid at the end.
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -44,24 +56,72 @@ from cluster.ports import free_base_port
 from cluster.record.failures import judge
 from cluster.record.run import Run
 from cluster.rundir import RunDir
+from cluster.testbed.processes import Cluster
 
 HOST = "127.0.0.1"
+TIMED_OUT = re.compile(r"since start [^;]*?timed out (\d+)")  # rafting/net/listener.py's words
+WAIT_S = 180.0  # deadline of each step (a loaded machine)
+POLL_S = 0.02
 
 
-def scenario(agents: int, voters: int, frames: int, port: int, kills: list[tuple[str, int]]) -> str:
-    out = ["[scenario]", 'name = "failure-rows"', f"frames = {frames}", "", "[cluster]", f"agents = {agents}",
-           f"voters = {voters}", f"base_port = {port}", ""]
-    for node, frame in kills:
-        target = node if not node.isdigit() else int(node)
-        out += ["[[action]]", f"frame = {frame}", 'do = "kill"', f"node = {target!r}".replace("'", '"'), ""]
-    return "\n".join(out)
+# --- the runs ---------------------------------------------------------------------------
 
 
-def parse_kill(text: str) -> tuple[str, int]:
-    node, _, frame = text.partition("@")
-    if not node or not frame.isdigit():
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NODE@FRAME (5@30, leader@70)")
-    return node, int(frame)
+def kill_run(work: Path, agents: int, voters: int, learners: int) -> tuple[Path, list[dict]]:
+    """The kills (module docstring); returns the run directory and each kill's row as the leader saw it."""
+    timed = []
+    with Cluster(work / "run", agents, cluster={"voters": voters}) as c:
+        c.start()
+        leader = c.wait_leader(timeout=WAIT_S)
+
+        def heard_all() -> bool:
+            progress = c.status(leader, timeout=2.0).get("progress", {})
+            return all(progress.get(str(n), 0) > 0 for n in range(agents) if n != leader)
+
+        c.wait_until(heard_all, "the leader has heard from every node", timeout=WAIT_S)
+        frame = c.status(leader)["frame"]
+        c.wait_until(lambda: c.status(leader)["frame"] >= frame + 20, "20 frames more", timeout=WAIT_S)
+        victims = [("learner", n) for n in range(agents - 1, agents - 1 - learners, -1) if n >= voters]
+        victims.append(("voter", min(v for v in range(voters) if v != leader)))
+        victims.append(("leader", leader))
+        for what, victim in victims:
+            writer = leader
+            began = time.time()
+            c.kill(victim)
+            if what == "leader":
+                writer = c.wait_leader(ids=[v for v in range(voters) if c.running(v)], timeout=WAIT_S)
+            row = c.wait_until(lambda: first_failure(c, writer, victim, began), f"node {victim}'s row", WAIT_S)
+            timed.append({"what": what, "node": victim, "by": writer, "delay_ms": 1000 * (row[0] - began),
+                          "row": row[1]})
+            leader = writer
+        c.request(leader, {"op": "ending"})  # as the supervisor does before it stops the followers
+    return work / "run", timed
+
+
+def first_failure(c: Cluster, writer: int, node: int, since: float) -> tuple[float, str] | None:
+    for r in c.rows(writer, "events.csv"):
+        if r["type"] == "failure" and r["node"] == str(node) and float(r["wall_time"]) >= since:
+            return float(r["wall_time"]), r["detail"]
+    return None
+
+
+def healthy_run(work: Path, agents: int, voters: int, frames: int, code: Path) -> tuple[Path, int | None]:
+    """One `rafting-cluster run` of a scenario with no fault; returns the run directory and its exit status."""
+    path = work / "healthy.toml"
+    path.write_text(f'[scenario]\nname = "healthy"\nframes = {frames}\n\n[cluster]\nagents = {agents}\n'
+                    f"voters = {voters}\nbase_port = {free_base_port(HOST, agents + 2)}\n")
+    run_dir = work / "run"
+    up = subprocess.Popen([sys.executable, "-m", "cluster.cli", "run", str(path), "--run-dir", str(run_dir),
+                           "--quiet", "--timeout", str(WAIT_S * 3)], stdin=subprocess.DEVNULL,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, cwd=code)
+    try:
+        up.wait(WAIT_S * 4)
+    finally:
+        stop_pids(node_pids(run_dir), procs=[up], marker=str(run_dir))
+    return run_dir, up.returncode
+
+
+# --- reading ----------------------------------------------------------------------------
 
 
 def measure(run_dir: Path) -> dict:
@@ -82,15 +142,28 @@ def measure(run_dir: Path) -> dict:
     unexplained: dict[str, int] = {"start-up": 0, "framing": 0, "end": 0}
     for e in table.unexplained:
         unexplained[phase(e.wall_time)] += 1
-    raw = sum(1 for evs in run.node_events.values() for e in evs if e.type == "failure")
-    kills = [{"node": d.fault.node, "frame": d.fault.frame, "detail": d.fault.detail,
-              "delay_ms": None if d.delay_s is None else 1000 * d.delay_s,
-              "row": None if d.row is None else d.row.detail,
-              "by": None if d.row is None else d.row.source}
-             for d in table.detections if d.fault.type == "simulate failure"]
-    return {"kills": kills, "unexplained": unexplained, "unexplained_total": len(table.unexplained),
+    refused, timed_out = handshake_losses(run_dir)
+    return {"unexplained": unexplained, "unexplained_total": len(table.unexplained),
             "unexplained_rows": [(e.node, e.frame, e.detail) for e in table.unexplained][:50],
-            "failure_rows_merged": sum(1 for e in events if e.type == "failure"), "failure_rows_raw": raw}
+            "undetected_kills": [d.fault.node for d in table.detections
+                                 if d.fault.type == "simulate failure" and d.row is None],
+            "failure_rows_merged": sum(1 for e in events if e.type == "failure"),
+            "failure_rows_raw": sum(1 for evs in run.node_events.values() for e in evs if e.type == "failure"),
+            "handshake_refusals": refused, "handshake_timeouts": timed_out}
+
+
+def handshake_losses(run_dir: Path) -> tuple[int, int]:
+    """(connections refused, accepted connections timed out before their handshake), over every node's log."""
+    refused = timed_out = 0
+    for log in (run_dir / "nodes").glob("*/node.log"):
+        last = 0
+        for line in log.read_text(errors="replace").splitlines():
+            if "refused connection from" in line:
+                refused += 1
+            elif (m := TIMED_OUT.search(line)) is not None:
+                last = int(m.group(1))
+        timed_out += last
+    return refused, timed_out
 
 
 def node_pids(run_dir: Path) -> list[int]:
@@ -105,51 +178,42 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agents", type=int, default=30)
     parser.add_argument("--voters", type=int, default=5)
-    parser.add_argument("--frames", type=int, default=90)
-    parser.add_argument("--kill", type=parse_kill, nargs="*", metavar="NODE@FRAME",
-                        default=[("5", 30), ("follower", 50), ("leader", 70)])
-    parser.add_argument("--healthy", action="store_true", help="no kills: every failure row is unexplained")
-    parser.add_argument("--timeout", type=float, default=600.0)
-    parser.add_argument("--code", type=Path, default=ROOT, help="the checkout whose cluster runs (default: this one)")
+    parser.add_argument("--learners", type=int, default=3, help="learners killed, one after the other")
+    parser.add_argument("--healthy", action="store_true", help="a run with no fault (`rafting-cluster run`)")
+    parser.add_argument("--frames", type=int, default=150, help="--healthy: the run's frames")
+    parser.add_argument("--code", type=Path, default=ROOT, help="the checkout the nodes run (default: this one)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the run directory in DIR")
     args = parser.parse_args(argv)
     interruptible()
-    kills = [] if args.healthy else args.kill
+    code = args.code.resolve()
+    os.environ["PYTHONPATH"] = str(code)  # what the nodes (and `run`) import
     cmdline = command_line(argv)
     print(f"command: {cmdline}", flush=True)
     keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-fail-")
+    began = time.monotonic()
     with keep as tmp:
         work = Path(tmp).resolve()
         work.mkdir(parents=True, exist_ok=True)
-        path = work / "failure-rows.toml"
-        path.write_text(scenario(args.agents, args.voters, args.frames, free_base_port(HOST, args.agents + 2),
-                                 kills))
-        run_dir = work / "run"
-        env = dict(os.environ, PYTHONPATH=str(args.code.resolve()))
-        began = time.monotonic()
-        up = subprocess.Popen([sys.executable, "-m", "cluster.cli", "run", str(path), "--run-dir", str(run_dir),
-                               "--quiet", "--timeout", str(args.timeout)], stdin=subprocess.DEVNULL, env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                              cwd=args.code)
-        try:
-            out, _ = up.communicate(timeout=args.timeout + 60)
-        finally:
-            stop_pids(node_pids(run_dir), procs=[up], marker=str(run_dir))
-        result = measure(run_dir) | {"command": cmdline, "run_status": up.returncode,
-                                     "run_tail": out.strip().splitlines()[-3:], "wall_s": time.monotonic() - began,
-                                     "agents": args.agents, "voters": args.voters, "frames": args.frames,
-                                     "code": str(args.code.resolve()),
-                                     "machine": machine()}
-    for k in result["kills"]:
-        delay = "never" if k["delay_ms"] is None else f"{k['delay_ms']:.0f} ms"
-        print(f"  kill of node {k['node']} at frame {k['frame']} -> failure row: {delay}"
-              + (f" (by node {k['by']}: {k['row']})" if k["row"] else ""))
+        status, kills = None, []
+        if args.healthy:
+            run_dir, status = healthy_run(work, args.agents, args.voters, args.frames, code)
+        else:
+            run_dir, kills = kill_run(work, args.agents, args.voters, args.learners)
+        result = measure(run_dir) | {
+            "command": cmdline, "mode": "healthy" if args.healthy else "kills", "kills": kills,
+            "run_status": status, "wall_s": time.monotonic() - began, "agents": args.agents,
+            "voters": args.voters, "code": str(code), "machine": machine()}
+    for k in kills:
+        print(f"  kill of {k['what']} {k['node']} -> failure row: {k['delay_ms']:.0f} ms (by node {k['by']}: "
+              f"{k['row']})")
     u = result["unexplained"]
     print(f"  unexplained failure rows: {result['unexplained_total']} (start-up {u['start-up']}, framing "
-          f"{u['framing']}, end {u['end']}); failure rows merged {result['failure_rows_merged']}, "
-          f"in the nodes' files {result['failure_rows_raw']}")
-    print(f"  run exit status {result['run_status']}; load average {result['machine']['loadavg']}")
+          f"{u['framing']}, end {u['end']}); kills without a row: {result['undetected_kills']}; failure rows "
+          f"merged {result['failure_rows_merged']}, in the nodes' files {result['failure_rows_raw']}")
+    print(f"  handshakes: {result['handshake_refusals']} connection(s) refused, {result['handshake_timeouts']} "
+          "timed out before their handshake")
+    print(f"  run exit status {status}; load average {result['machine']['loadavg']}", flush=True)
     write_json(args.json, result)
     return 0
 

@@ -33,7 +33,7 @@ def clock(monkeypatch):
     return now
 
 
-def leader_telemetry(tmp_path, settings: Settings = Settings(), voters=VOTERS, learners=LEARNERS,
+def leader_telemetry(tmp_path, settings: Settings | None = None, voters=VOTERS, learners=LEARNERS,
                      raft=None) -> Telemetry:
     """Node 1's telemetry, once it has become the leader of term 1 (its `observe` saw it)."""
     if raft is None:
@@ -41,7 +41,7 @@ def leader_telemetry(tmp_path, settings: Settings = Settings(), voters=VOTERS, l
                                lost_tail_term=0, lost_tail_index=0)
     machine = SimpleNamespace(swarm=SimpleNamespace(frame=0))
     peers = SimpleNamespace(address_of=lambda node: ("127.0.0.1", 4320 + node))
-    t = Telemetry(1, settings, tmp_path, raft, machine, peers, started=telemetry_module.time.monotonic())
+    t = Telemetry(1, settings or Settings(), tmp_path, raft, machine, peers, started=telemetry_module.time.monotonic())
     t.observe()
     raft.role = Role.LEADER
     t.observe()
@@ -142,8 +142,8 @@ def test_a_peer_never_heard_from_is_still_connecting_until_the_start_up_bound(tm
     t.watch_followers()
     assert t.silent == {2, 4}
     details = [e.detail for e in read_events(tmp_path / "events.csv") if e.type == "failure"]
-    assert details == [f"never heard from in {FIRST_CONTACT_S:g} s", f"never heard from in {FIRST_CONTACT_S:g} s"
-                       " (a learner)"]
+    never = f"never heard from in {FIRST_CONTACT_S:g} s"
+    assert details == [never, f"{never} (a learner)"]
 
 
 def test_a_peer_never_heard_whose_connection_was_lost_is_gone(tmp_path, clock):

@@ -41,7 +41,7 @@ def test_thirty_agents_log_a_failure_row_for_each_killed_node_and_for_no_other(c
     voter = min(v for v in range(VOTERS) if v != leader)
     for victim in (learner, voter):
         c.kill(victim)
-        c.wait_until(lambda: failure_rows(c, leader, victim), f"the failure row of node {victim}", timeout=WAIT_S)
+        c.wait_until(lambda v=victim: failure_rows(c, leader, v), f"the failure row of node {victim}", timeout=WAIT_S)
     c.kill(leader)
     live = [n for n in range(VOTERS) if n not in (voter, leader)]
     successor = c.wait_leader(ids=live, timeout=WAIT_S)
