@@ -183,6 +183,7 @@ class Supervisor(Watch, Faults, Membership):
         for task in list(self._tasks):
             task.cancel()
         leader = self.nodes.get(self.last_leader) if self.last_leader is not None else None
+        await self._run_ends([leader] if leader is not None else [])  # before the last words, which take a while
         await self._last_words()  # the leader's holds the run's commit latency
         for node in self.nodes.values():  # the last word of each node (its commit latency, say)
             if node.status:
@@ -194,7 +195,7 @@ class Supervisor(Watch, Faults, Membership):
         # to elect a successor that only sees the end -- an election the run
         # never needed, counted in its summary.
         leaders = [n for n in self.nodes.values() if n is leader or (n.status or {}).get("role") == "leader"]
-        await self._run_ends(leaders)
+        await self._run_ends([n for n in leaders if n is not leader])
         deadline = time.monotonic() + 5.0
         for wave in ([n for n in self.nodes.values() if n not in leaders], leaders):
             for node in wave:

@@ -17,7 +17,10 @@ the lowest priority.  So a peer is named failed only on evidence:
 - silent with its connection open: stopped (SIGSTOP), cut off by a
   partition, or only starved -- a learner at nice 19 on a loaded machine
   answers seconds late without anything having failed.  A peer heard from
-  and then silent is named after HANG_SILENCE_S.
+  and then silent is named after HANG_SILENCE_S, or after HANG_FACTOR times
+  the longest silence after which any peer was heard again during this
+  node's watches, if that is longer: a bound that grows with what the
+  machine has shown live peers to do.
 - never heard.  A peer this node has never heard from is, at start-up, most
   often one still connecting: a hundred processes dial each other at once,
   and a learner may need seconds to open the connection its answers travel
@@ -46,7 +49,8 @@ from collections.abc import Iterable, Set
 from typing import NamedTuple
 
 LEARNER_SILENCE_S = 1.0  # a learner gone and silent this long (at least) is a `failure`
-HANG_SILENCE_S = 5.0  # a peer silent this long with its connection open is a `failure`
+HANG_SILENCE_S = 5.0  # a peer silent this long with its connection open is a `failure`, at least
+HANG_FACTOR = 2.0  # ... or this many times the longest silence a live peer has come back from
 FIRST_CONTACT_S = 10.0  # a peer never heard is given this long from the watch's start, at least
 FIRST_CONTACT_FACTOR = 2.0  # ... and this many times the slowest first contact of the watch
 
@@ -65,7 +69,8 @@ class SilenceWatch:
         # An idle learner hears from the leader about once an election timeout
         # (the longest), so it is given that and one more, LEARNER_SILENCE_S at least.
         self.learner_limit = max(LEARNER_SILENCE_S, election_min_s + election_max_s)
-        self.hang_limit = max(HANG_SILENCE_S, self.learner_limit)
+        self._hang_floor = max(HANG_SILENCE_S, self.learner_limit)
+        self._longest_gap = 0.0  # the longest silence, within a watch, that a peer was heard after
         self.silent: set[int] = set()
         self._silent_at: dict[int, float] = {}  # when each silent peer was named failed
         self._last_heard: dict[int, float] = {}  # real messages only
@@ -78,10 +83,20 @@ class SilenceWatch:
         self._slowest_first = 0.0  # s from the lead's start to the latest first contact
 
     def heard(self, peer: int, now: float) -> None:
+        before = self._last_heard.get(peer)
         self._last_heard[peer] = now
-        if self._watching and peer not in self._answered:
+        if not self._watching:
+            return
+        if peer not in self._answered:
             self._answered.add(peer)
             self._slowest_first = max(self._slowest_first, now - self._lead_began)
+        elif before is not None and before >= self._watch_from and peer not in self.silent:
+            # A live peer came back from this silence (one named failed was not live).
+            self._longest_gap = max(self._longest_gap, now - before)
+
+    @property
+    def hang_limit(self) -> float:
+        return max(self._hang_floor, HANG_FACTOR * self._longest_gap)
 
     def connection_lost(self, peer: int, now: float) -> None:
         """Our open connection to `peer` was closed: its process is gone (module docstring)."""
@@ -139,5 +154,5 @@ class SilenceWatch:
                 return self.learner_limit, f"silent for {self.learner_limit:g} s, its connection lost"
             return self.voter_limit, "silent for an election timeout, its connection lost"
         if heard is not None:
-            return self.hang_limit, f"silent for {self.hang_limit:g} s, its connection open"
+            return self.hang_limit, f"silent for {self.hang_limit:.3g} s, its connection open"
         return self.never_heard_limit(), f"never heard from in {self.never_heard_limit():g} s"

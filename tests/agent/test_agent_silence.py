@@ -16,7 +16,8 @@ from types import SimpleNamespace
 import pytest
 
 from rafting.agent import telemetry as telemetry_module
-from rafting.agent.silence import FIRST_CONTACT_FACTOR, FIRST_CONTACT_S, HANG_SILENCE_S, LEARNER_SILENCE_S
+from rafting.agent.silence import (FIRST_CONTACT_FACTOR, FIRST_CONTACT_S, HANG_FACTOR, HANG_SILENCE_S,
+                                   LEARNER_SILENCE_S)
 from rafting.agent.telemetry import Telemetry
 from rafting.raft import ClusterConfig, Role
 from rafting.records import read_events
@@ -99,19 +100,49 @@ def test_a_peer_silent_with_its_connection_open_is_a_failure_only_after_hang_sil
     machine answers seconds late: without its connection closed, silence
     alone names it only after HANG_SILENCE_S."""
     t = leader_telemetry(tmp_path)
-    t.heard_from(2)
-    t.heard_from(3)
-    t.heard_from(4)
-    clock[0] += HANG_SILENCE_S * 0.9
-    t.heard_from(4)
+    passing(t, clock, [2, 3, 4], 1.0)
+    passing(t, clock, [4], HANG_SILENCE_S * 0.9)
     t.watch_followers()
     assert t.silent == set()
-    clock[0] += HANG_SILENCE_S * 0.2
+    passing(t, clock, [4], HANG_SILENCE_S * 0.2)
     t.watch_followers()
     assert t.silent == {2, 3}
     details = [e.detail for e in read_events(tmp_path / "events.csv") if e.type == "failure"]
     assert details == [f"silent for {HANG_SILENCE_S:g} s, its connection open",
                        f"silent for {HANG_SILENCE_S:g} s, its connection open (a learner)"]
+
+
+def test_the_hang_bound_grows_with_the_longest_silence_a_live_peer_came_back_from(tmp_path, clock):
+    """On a machine where live learners go quiet for 4 s and answer again,
+    a silence of 6 s is no evidence: the bound becomes HANG_FACTOR times
+    the longest such silence.  A peer named failed and heard again was not
+    live meanwhile, and does not stretch it."""
+    t = leader_telemetry(tmp_path)
+    quiet = 0.8 * HANG_SILENCE_S
+    passing(t, clock, [2, 3, 4], 1.0)
+    passing(t, clock, [2, 4], quiet)
+    t.heard_from(3)  # back after 0.8 HANG_SILENCE_S
+    passing(t, clock, [2, 3], HANG_SILENCE_S * 1.2)
+    t.watch_followers()
+    assert t.silent == set()  # 4 silent for 1.2 HANG_SILENCE_S: within HANG_FACTOR x 0.8
+    passing(t, clock, [2, 3], HANG_FACTOR * quiet - HANG_SILENCE_S * 1.2 + 0.1)
+    t.watch_followers()
+    assert t.silent == {4}
+    passing(t, clock, [2, 3], 100.0)
+    t.heard_from(4)  # named failed, back after 100 s
+    t.watch_followers()
+    assert t.silent == set()
+    passing(t, clock, [2, 3], HANG_FACTOR * quiet + 0.1)
+    t.watch_followers()
+    assert t.silent == {4}  # the 100 s did not stretch the bound
+
+
+def passing(t: Telemetry, clock, peers, seconds: float, step: float = 0.1) -> None:
+    """`seconds` pass; `peers` answer every `step`."""
+    for _ in range(round(seconds / step)):
+        clock[0] += step
+        for peer in peers:
+            t.heard_from(peer)
 
 
 def test_a_peer_heard_again_after_its_connection_was_lost_is_judged_as_connected(tmp_path, clock):
