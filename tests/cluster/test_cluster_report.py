@@ -199,3 +199,16 @@ def test_rows_without_time_are_skipped(run):
     with open(run.events_file, "a") as f:
         f.write(",,3,exit,1,,,\n")  # neither time_s nor wall_time
     assert all(e.wall_time >= T0 for e in report.collect_events(run))
+
+
+def test_the_framing_rate_is_not_guessed_without_first_frame_rows():
+    """A run recorded before nodes wrote first-frame rows: its rows from a
+    node's start (frame 0) to its stop count the start-up, so no framing
+    rate is given, rather than one that mixes the two (issue 22)."""
+    from rafting.records import Event
+
+    events = [Event(T0, 0, "start", 0, "", 0, ""), Event(T0 + 2.0, 0, "leader", 0, "", 1, ""),
+              Event(T0 + 12.0, 100, "stop", 0, "", 1, "exit code 0")]
+    timing = report.framing(events)
+    assert timing["frames_per_second"] is None and timing["startup_s"] is None and timing["framing_s"] is None
+    assert timing["wall_time_s"] == pytest.approx(12.0)
