@@ -187,7 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     interruptible()
     code = args.code.resolve()
-    os.environ["PYTHONPATH"] = str(code)  # what the nodes (and `run`) import
+    os.environ["PYTHONPATH"] = str(code)  # what the nodes (and `run`) import ...
+    args.json = args.json.resolve() if args.json else None
+    args.keep = args.keep.resolve() if args.keep else None
+    os.chdir(code)  # ... and `python -m` puts the working directory first on their path
     cmdline = command_line(argv)
     print(f"command: {cmdline}", flush=True)
     keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-fail-")

@@ -109,6 +109,7 @@ class AgentNode:
             on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
         )
         self.net.set_shed_first(self.raft.config.learners)  # past the node-wide send budget (rafting/net/budget.py)
+        self.telemetry.peer_gone = self.net.closed_by_peer  # the failure table's evidence (rafting/agent/silence.py)
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
         self.driver = ReadyDriver(self.raft, storage, self.wire, self.machine, compact=True, events=self.telemetry)
         self.inputs = InputForwarder(node_id, s, token, self.raft, self.machine, self.peers)
@@ -147,8 +148,6 @@ class AgentNode:
         return self.admin.handle(request)
 
     def _on_peer_down(self, peer: int) -> None:
-        if self.net.closed_by_peer(peer):  # its process is gone: evidence for the failure table (silence.py)
-            self.telemetry.connection_lost(peer)
         if peer == self.raft.leader_id and self.raft.role is Role.FOLLOWER:
             early = self.raft.leader_unreachable()
             # A learner, or a node that abstains, never campaigns: say so.

@@ -5,10 +5,10 @@ A `failure` row must mean a failure, at any size of swarm and on a loaded
 machine, where a hundred processes share two cores and a learner runs at
 the lowest priority.  So a peer is named failed only on evidence:
 
-- gone.  The peer's process is gone: this node's connection to it, once
-  open, was closed by its kernel (rafting/net/peer_link.py `on_peer_down`;
-  a SIGKILL or a crash closes every socket at once) and nothing has been
-  heard from it since.  It is named once it has also been silent for its
+- gone.  The peer's process is gone, as this node's transport tells it
+  (`gone(peer)`: Transport.closed_by_peer -- the connection to it was
+  closed by its end, as a SIGKILL or a crash closes every socket at once,
+  or its port refuses a new one).  It is named once it has also been silent for its
   bound: a voter for an election timeout (the shortest); a learner -- sent a
   heartbeat only once an election timeout when it has nothing else coming
   (rafting/raft/replication.py) -- for LEARNER_SILENCE_S, or both election
@@ -45,7 +45,8 @@ as `Verdict`s for telemetry.py to write.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Set
+from collections.abc import Callable, Iterable
+from collections.abc import Set as AbstractSet
 from typing import NamedTuple
 
 LEARNER_SILENCE_S = 1.0  # a learner gone and silent this long (at least) is a `failure`
@@ -74,7 +75,6 @@ class SilenceWatch:
         self.silent: set[int] = set()
         self._silent_at: dict[int, float] = {}  # when each silent peer was named failed
         self._last_heard: dict[int, float] = {}  # real messages only
-        self._gone: dict[int, float] = {}  # when our open connection to each peer was closed
         self._watching = False  # this node leads (and the run is not ending)
         self._ending = False
         self._lead_began = 0.0
@@ -97,10 +97,6 @@ class SilenceWatch:
     @property
     def hang_limit(self) -> float:
         return max(self._hang_floor, HANG_FACTOR * self._longest_gap)
-
-    def connection_lost(self, peer: int, now: float) -> None:
-        """Our open connection to `peer` was closed: its process is gone (module docstring)."""
-        self._gone[peer] = now
 
     def lead_began(self, now: float) -> None:
         """This node just became leader: a new watch, nobody silent yet."""
@@ -126,8 +122,10 @@ class SilenceWatch:
     def never_heard_limit(self) -> float:
         return max(FIRST_CONTACT_S, FIRST_CONTACT_FACTOR * self._slowest_first)
 
-    def judge(self, now: float, peers: Iterable[int], learners: Set[int]) -> list[Verdict]:
-        """The rows due now for `peers` (the members but this node)."""
+    def judge(self, now: float, peers: Iterable[int], learners: AbstractSet[int],
+              gone: Callable[[int], bool]) -> list[Verdict]:
+        """The rows due now for `peers` (the members but this node); `gone(peer)`:
+        the transport's word that its process is gone (module docstring)."""
         if not self._watching:
             return []
         out = []
@@ -139,17 +137,16 @@ class SilenceWatch:
                     del self._silent_at[peer]
                     out.append(Verdict("recovery", peer, "heard from again"))
                 continue
-            limit, detail = self._bound(peer, heard, peer in learners)
+            limit, detail = self._bound(heard, peer in learners, gone(peer))
             if now - max(heard or 0.0, self._watch_from) > limit:
                 self.silent.add(peer)
                 self._silent_at[peer] = now
                 out.append(Verdict("failure", peer, detail if peer not in learners else f"{detail} (a learner)"))
         return out
 
-    def _bound(self, peer: int, heard: float | None, learner: bool) -> tuple[float, str]:
-        """How long `peer` may be silent, and the words of its row (module docstring)."""
-        gone = self._gone.get(peer)
-        if gone is not None and (heard is None or gone >= heard):
+    def _bound(self, heard: float | None, learner: bool, gone: bool) -> tuple[float, str]:
+        """How long a peer may be silent, and the words of its row (module docstring)."""
+        if gone:
             if learner:
                 return self.learner_limit, f"silent for {self.learner_limit:g} s, its connection lost"
             return self.voter_limit, "silent for an election timeout, its connection lost"

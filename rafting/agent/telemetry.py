@@ -71,6 +71,7 @@ class Telemetry:
         self._started = started  # time.monotonic() when the process began
         self._silence = SilenceWatch(settings.raft.election_min_ms / 1000, settings.raft.election_max_ms / 1000)
         self.silent = self._silence.silent  # the peers named failed and not heard since
+        self.peer_gone: Callable[[int], bool] = lambda peer: False  # its process is gone (node.py: the transport's)
         self._role: tuple[Role | None, int | None] = (None, None)
         self._led: int | None = None  # the term whose `leader` row is written, while this node may lead it
         self._config: ClusterConfig | None = None
@@ -184,10 +185,6 @@ class Telemetry:
     def heard_from(self, peer: int) -> None:
         self._silence.heard(peer, time.monotonic())
 
-    def connection_lost(self, peer: int) -> None:
-        """Our open connection to `peer` was closed by its end: its process is gone."""
-        self._silence.connection_lost(peer, time.monotonic())
-
     def forget_silence(self) -> None:
         """We were stopped (SIGSTOP) or starved: our silence, not theirs."""
         self._silence.our_lateness(time.monotonic())
@@ -230,7 +227,8 @@ class Telemetry:
         raft = self._raft
         if raft.role is not Role.LEADER:
             return
-        for verdict in self._silence.judge(time.monotonic(), raft.config.members - {self.id}, raft.config.learners):
+        for verdict in self._silence.judge(time.monotonic(), raft.config.members - {self.id}, raft.config.learners,
+                                           self.peer_gone):
             self.event(verdict.kind, verdict.detail, node=verdict.peer)
             if verdict.kind == "failure" and on_failure is not None:
                 on_failure(verdict.peer)

@@ -73,7 +73,7 @@ class PeerLink:
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
-        self.closed_by_peer = False  # the last connection ended by its end closing it (_watch)
+        self.closed_by_peer = False  # the last connection closed by its end, or refused since (_watch)
         self._refusal: str | None = None
         self._poked = asyncio.Event()
         self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
@@ -156,6 +156,7 @@ class PeerLink:
             except (OSError, TimeoutError, NetError, MemoryError) as e:
                 # Out of descriptors (EMFILE) or memory is as transient here as a refused connect.
                 log.debug("cannot connect to %s: %s", self.where, e or type(e).__name__)
+                self.closed_by_peer = isinstance(e, ConnectionRefusedError)  # nobody listens there
                 await self._pause(backoff)
                 backoff = min(backoff * 2, cfg.backoff_max)
                 continue

@@ -242,12 +242,15 @@ class Transport:
         return link is not None and link.conn is not None
 
     def closed_by_peer(self, peer_id: int) -> bool:
-        """Whether the outgoing connection to `peer_id` last ended because
-        its end closed it (EOF or reset: its process is gone, as a SIGKILL
-        or a crash leaves it) -- not because it stalled (TCP_USER_TIMEOUT:
-        a stopped or starved peer) or was cut here.  For `on_peer_down`."""
+        """Whether the peer's process is gone, as far as the outgoing
+        connection to it tells: it last ended because its end closed it
+        (EOF or reset, as a SIGKILL or a crash leaves it) and no new one is
+        open -- the last dial was refused, if any -- not because it stalled
+        (TCP_USER_TIMEOUT: a stopped or starved peer) or was cut here.  A
+        refused dial to a peer never reached is no word: it may not have
+        started yet."""
         link = self._links.get(peer_id)
-        return link is not None and link.closed_by_peer
+        return link is not None and link.closed_by_peer and link.stats.connects > 0
 
     def stats(self) -> dict[str, Any]:
         peers = {}

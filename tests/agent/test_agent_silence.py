@@ -35,14 +35,16 @@ def clock(monkeypatch):
 
 
 def leader_telemetry(tmp_path, settings: Settings | None = None, voters=VOTERS, learners=LEARNERS,
-                     raft=None) -> Telemetry:
-    """Node 1's telemetry, once it has become the leader of term 1 (its `observe` saw it)."""
+                     raft=None, closed: set[int] | None = None) -> Telemetry:
+    """Node 1's telemetry, once it has become the leader of term 1 (its `observe` saw it).
+    `closed`: the peers whose process its transport says is gone (Transport.closed_by_peer)."""
     if raft is None:
         raft = SimpleNamespace(role=Role.FOLLOWER, term=1, config=ClusterConfig(voters, learners),
                                lost_tail_term=0, lost_tail_index=0)
     machine = SimpleNamespace(swarm=SimpleNamespace(frame=0))
     peers = SimpleNamespace(address_of=lambda node: ("127.0.0.1", 4320 + node))
     t = Telemetry(1, settings or Settings(), tmp_path, raft, machine, peers, started=telemetry_module.time.monotonic())
+    t.peer_gone = (set() if closed is None else closed).__contains__
     t.observe()
     raft.role = Role.LEADER
     t.observe()
@@ -56,11 +58,12 @@ def rows(t: Telemetry, tmp_path) -> list[tuple[str, int]]:
 
 def test_a_killed_learner_is_a_failure_after_learner_silence_a_killed_voter_after_an_election_timeout(
         tmp_path, clock):
-    t = leader_telemetry(tmp_path, learners=frozenset({3}))
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, learners=frozenset({3}), closed=closed)
     t.heard_from(2)
     t.heard_from(3)
-    t.connection_lost(2)  # SIGKILL: their kernels close our connections to them
-    t.connection_lost(3)
+    closed.add(2)  # SIGKILL: their kernels close our connections to them
+    closed.add(3)
     election = Settings().raft.election_min_ms / 1000
     assert election < LEARNER_SILENCE_S
     clock[0] += (election + LEARNER_SILENCE_S) / 2
@@ -81,12 +84,13 @@ def test_a_killed_learner_is_a_failure_after_learner_silence_a_killed_voter_afte
 def test_a_killed_learner_is_given_both_election_bounds_when_they_are_longer_than_learner_silence(tmp_path, clock):
     """An idle learner is sent a heartbeat once an election timeout (the
     longest), so with slow timing its silence bound follows the timing."""
+    closed: set[int] = set()
     base = Settings()
     settings = dataclasses.replace(base, raft=dataclasses.replace(base.raft, election_min_ms=1000.0,
                                                                    election_max_ms=2000.0))
-    t = leader_telemetry(tmp_path, settings, voters=frozenset({1}), learners=frozenset({3}))
+    t = leader_telemetry(tmp_path, settings, voters=frozenset({1}), learners=frozenset({3}), closed=closed)
     t.heard_from(3)
-    t.connection_lost(3)
+    closed.add(3)
     clock[0] += 2.5  # past LEARNER_SILENCE_S and the longest election timeout, within both bounds
     t.watch_followers()
     assert t.silent == set()
@@ -145,13 +149,16 @@ def passing(t: Telemetry, clock, peers, seconds: float, step: float = 0.1) -> No
             t.heard_from(peer)
 
 
-def test_a_peer_heard_again_after_its_connection_was_lost_is_judged_as_connected(tmp_path, clock):
-    """Killed and restarted: its new process answers, so the old loss is no evidence any more."""
-    t = leader_telemetry(tmp_path, learners=frozenset())
+def test_a_peer_reached_again_after_its_connection_was_lost_is_judged_as_connected(tmp_path, clock):
+    """Killed and restarted: the transport reaches its new process, so the
+    old loss is no evidence any more."""
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, learners=frozenset(), closed=closed)
     t.heard_from(2)
-    t.connection_lost(2)
+    closed.add(2)
     clock[0] += 0.05
     t.heard_from(2)
+    closed.discard(2)  # connected again
     clock[0] += 1.0
     t.watch_followers()
     assert t.silent == set()
@@ -180,8 +187,9 @@ def test_a_peer_never_heard_from_is_still_connecting_until_the_start_up_bound(tm
 def test_a_peer_never_heard_whose_connection_was_lost_is_gone(tmp_path, clock):
     """Killed before it answered anything: its process took our connection
     and is gone -- no start-up bound to wait out."""
-    t = leader_telemetry(tmp_path)
-    t.connection_lost(4)
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, closed=closed)
+    closed.add(4)
     clock[0] += LEARNER_SILENCE_S + 0.05
     t.heard_from(2)
     t.heard_from(3)
@@ -212,10 +220,11 @@ def test_the_never_heard_bound_grows_with_the_slowest_first_contact(tmp_path, cl
 def test_the_old_leader_heard_as_a_follower_is_a_failure_an_election_timeout_into_the_new_lead(tmp_path, clock):
     """A killed leader gets its row as fast as before: its successor heard
     it (its heartbeats) before it led, so the heard-then-silent bound holds."""
-    t = leader_telemetry(tmp_path, voters=frozenset({1, 2, 5}), learners=frozenset())
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, voters=frozenset({1, 2, 5}), learners=frozenset(), closed=closed)
     t.heard_from(2)
     t.heard_from(5)  # heard only before the lead began, as node 1's leader
-    t.connection_lost(5)  # killed
+    closed.add(5)  # killed
     election = Settings().raft.election_min_ms / 1000
     t.heard_from(2)
     clock[0] += election * 0.9
@@ -230,11 +239,12 @@ def test_the_old_leader_heard_as_a_follower_is_a_failure_an_election_timeout_int
 def test_the_leaders_own_lateness_restarts_the_watch_but_recovers_nobody(tmp_path, clock):
     """The leader was stopped or starved: nobody's silence counts from
     before it -- and a peer named failed is not "heard from again" by that."""
-    t = leader_telemetry(tmp_path, learners=frozenset({3}))
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, learners=frozenset({3}), closed=closed)
     t.heard_from(2)
     t.heard_from(3)
-    t.connection_lost(2)
-    t.connection_lost(3)
+    closed.add(2)
+    closed.add(3)
     clock[0] += LEARNER_SILENCE_S + 0.1
     t.watch_followers()
     assert t.silent == {2, 3}
@@ -250,9 +260,10 @@ def test_the_leaders_own_lateness_restarts_the_watch_but_recovers_nobody(tmp_pat
 
 
 def test_a_lateness_of_the_leader_does_not_count_against_a_peer_heard_before_it(tmp_path, clock):
-    t = leader_telemetry(tmp_path, learners=frozenset())
+    closed: set[int] = set()
+    t = leader_telemetry(tmp_path, learners=frozenset(), closed=closed)
     t.heard_from(2)
-    t.connection_lost(2)
+    closed.add(2)
     election = Settings().raft.election_min_ms / 1000
     clock[0] += election * 5  # the leader's loop did not run (SIGSTOP)
     t.forget_silence()
@@ -279,11 +290,12 @@ def test_once_the_run_ends_no_peer_is_named_failed(tmp_path, clock):
 def test_a_new_lead_starts_a_new_watch(tmp_path, clock):
     """Deposed and elected again: the silent set and the first contacts of
     the old lead are gone; a peer named failed then is judged anew."""
+    closed: set[int] = set()
     raft = SimpleNamespace(role=Role.FOLLOWER, term=1, config=ClusterConfig(VOTERS, frozenset()),
                            lost_tail_term=0, lost_tail_index=0)
-    t = leader_telemetry(tmp_path, raft=raft)
+    t = leader_telemetry(tmp_path, raft=raft, closed=closed)
     t.heard_from(2)
-    t.connection_lost(2)
+    closed.add(2)
     clock[0] += 1.0
     t.watch_followers()
     assert t.silent == {2}

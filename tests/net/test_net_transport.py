@@ -215,6 +215,18 @@ def unused_port():
         return s.getsockname()[1]
 
 
+def test_a_peer_never_reached_is_not_taken_for_gone():
+    """Its port refuses us, but it may not have started yet: only a peer
+    once reached and then closed (or refusing since) is gone."""
+    async def go():
+        a = await transport(1, {2: (HOST, unused_port())})
+        await eventually(lambda: a.stats()["peers"][2]["connects"] == 0 and a._links[2].closed_by_peer,
+                         what="a refused dial")
+        assert not a.closed_by_peer(2)
+        await a.close()
+    run(go())
+
+
 def test_queue_is_bounded_when_the_peer_is_unreachable():
     async def go():
         cfg = NetSettings(queue_messages=10, queue_bytes=1000)
