@@ -8,8 +8,8 @@ the lowest priority.  So a peer is named failed only on evidence:
 - gone.  The peer's process is gone, as this node's transport tells it
   (`gone(peer)`: Transport.closed_by_peer -- the connection to it was
   closed by its end, as a SIGKILL or a crash closes every socket at once,
-  or its port refuses a new one).  It is named once it has also been silent for its
-  bound: a voter for an election timeout (the shortest); a learner -- sent a
+  and none is open again).  It is named once it has also been silent for
+  its bound: a voter for an election timeout (the shortest); a learner -- sent a
   heartbeat only once an election timeout when it has nothing else coming
   (rafting/raft/replication.py) -- for LEARNER_SILENCE_S, or both election
   bounds together if that is longer.  A killed agent is caught so, as fast

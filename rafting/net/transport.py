@@ -250,7 +250,7 @@ class Transport:
         refused dial to a peer never reached is no word: it may not have
         started yet."""
         link = self._links.get(peer_id)
-        return link is not None and link.closed_by_peer and link.stats.connects > 0
+        return link is not None and link.closed_by_peer and link.conn is None and link.stats.connects > 0
 
     def stats(self) -> dict[str, Any]:
         peers = {}
