@@ -6,7 +6,10 @@ stop at the end (cluster/record/failures.py holds each row against the
 faults).  Each is killed once the leader has heard it (its progress shows
 it): a node killed before it was ever heard is named only once the
 start-up bound is over, or its connection closed (rafting/agent/silence.py).
-No time is asserted: each wait is a deadline on a loaded machine."""
+No time is asserted: each wait is a deadline on a loaded machine.  A
+learner starved for seconds (nice 19 on a machine loaded far past its
+cores) may be named silent with its connection open: such a row counts as
+false unless the learner was indeed left behind (BEHIND frames at the end)."""
 
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from cluster.record.run import Run
 
 AGENTS, VOTERS = 30, 5
 WAIT_S = 120.0  # a generous deadline for each step: the machine may be loaded
+BEHIND = 20  # frames: a node this far behind at the end was unresponsive indeed
 
 
 def failure_rows(c, writer: int, node: int) -> list[dict]:
@@ -52,7 +56,13 @@ def test_thirty_agents_log_a_failure_row_for_each_killed_node_and_for_no_other(c
     c.stop()
 
     table = judge(Run.of(c.run).events)
-    assert [(e.node, e.detail, e.frame, e.source) for e in table.unexplained] == []
+    last = {n: max((int(r["frame"]) for r in c.rows(n, "positions.csv")), default=-1) for n in range(AGENTS)}
+    # On a machine loaded far past its cores a learner at nice 19 may get no CPU for seconds: a row
+    # naming one silent with its connection open is true then, and only then -- when it fell behind.
     detected = {d.fault.node: d.row for d in table.detections if d.fault.type == "simulate failure"}
+    starved = {n for n in range(AGENTS) if n not in detected and last[n] < max(last.values()) - BEHIND}
+    false = [(e.node, e.detail, e.frame, last[e.node]) for e in table.unexplained
+             if not ("connection open" in e.detail and e.node in starved)]
+    assert false == []
     assert sorted(detected) == sorted({learner, voter, leader})
     assert all(row is not None for row in detected.values()), detected
