@@ -136,7 +136,7 @@ class FramePacer:
     def frame_written(self, frame: int) -> None:
         """The state machine applied (and wrote) `frame`.  The first frame
         this process applies and the run's last are rows: they time the
-        run's framing rate (cluster/summary.py)."""
+        run's framing rate (cluster/record/summary.py)."""
         if not self._framed:
             self._framed = True
             self._telemetry.framed("first-frame")
