@@ -114,8 +114,8 @@ def add_verbs(verbs: Verbs) -> None:
         reader.add_argument("run", type=Path, nargs="?", default=None, metavar="RUN",
                             help="the run directory (or --run-dir; default: runs/latest)")
         if name == "events":
-            reader.add_argument("--all", action="store_true", help="every row: also the routine ones (start, stop, "
-                                "first-append) and Raft's own (as --raft)")
+            reader.add_argument("--all", action="store_true", help="every row: also the routine ones (up, start, "
+                                "stop, first-append, first-frame, last-frame) and Raft's own (as --raft)")
             reader.add_argument("--raft", action="store_true", help="also what the nodes' Raft cores observed: votes "
                                 "granted and refused, pre-vote rounds, lost elections, rejected appends, truncations")
             reader.add_argument("--latex", action="store_true", help="print a LaTeX table")

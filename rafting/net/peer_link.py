@@ -73,6 +73,7 @@ class PeerLink:
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
+        self.closed_by_peer = False  # the last connection closed by its end, or refused since (_watch)
         self._refusal: str | None = None
         self._poked = asyncio.Event()
         self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
@@ -155,6 +156,7 @@ class PeerLink:
             except (OSError, TimeoutError, NetError, MemoryError) as e:
                 # Out of descriptors (EMFILE) or memory is as transient here as a refused connect.
                 log.debug("cannot connect to %s: %s", self.where, e or type(e).__name__)
+                self.closed_by_peer = isinstance(e, ConnectionRefusedError)  # nobody listens there
                 await self._pause(backoff)
                 backoff = min(backoff * 2, cfg.backoff_max)
                 continue
@@ -215,6 +217,7 @@ class PeerLink:
                 await conn.drain()
         except OSError as e:
             if not watch.done():
+                self.closed_by_peer = isinstance(e, (ConnectionResetError, BrokenPipeError))
                 return f"write failed: {e or type(e).__name__}"
         finally:
             watch.remove_done_callback(lost)
@@ -226,13 +229,18 @@ class PeerLink:
 
     async def _watch(self, conn: Connection) -> str:
         """Nothing is ever sent back on an outgoing connection after the
-        handshake, so a read returns only at EOF -- the peer is gone."""
+        handshake, so a read returns only at EOF -- the peer is gone.
+        `closed_by_peer` says whether its end closed it (EOF, reset) rather
+        than it stalling here (Transport.closed_by_peer)."""
+        self.closed_by_peer = False
         try:
             frame = await conn.read_frame()
         except FrameError as e:
             return f"bad frame from peer: {e}"
         except OSError as e:
+            self.closed_by_peer = isinstance(e, ConnectionResetError)
             return f"{e or type(e).__name__}"
         if frame is None:
+            self.closed_by_peer = True
             return "closed by peer"
         return "peer sent data on a send-only connection"

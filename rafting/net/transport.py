@@ -241,6 +241,17 @@ class Transport:
         link = self._links.get(peer_id)
         return link is not None and link.conn is not None
 
+    def closed_by_peer(self, peer_id: int) -> bool:
+        """Whether the peer's process is gone, as far as the outgoing
+        connection to it tells: it last ended because its end closed it
+        (EOF or reset, as a SIGKILL or a crash leaves it) and no new one is
+        open -- the last dial was refused, if any -- not because it stalled
+        (TCP_USER_TIMEOUT: a stopped or starved peer) or was cut here.  A
+        refused dial to a peer never reached is no word: it may not have
+        started yet."""
+        link = self._links.get(peer_id)
+        return link is not None and link.closed_by_peer and link.conn is None and link.stats.connects > 0
+
     def stats(self) -> dict[str, Any]:
         peers = {}
         for pid, link in self._links.items():

@@ -193,15 +193,17 @@ def test_reconnects_to_a_peer_restarted_on_the_same_port():
         link(a, b)
         port = b.address[1]
         await send_until(a, 2, b._on_message, b"to the first b")
+        assert not a.closed_by_peer(2)
         await b.close()
         await eventually(lambda: downs == [2], what="on_peer_down")
+        assert a.closed_by_peer(2)  # its end closed it: the failure table's evidence (rafting/agent/silence.py)
         assert not a.send(3, b"unknown peer")
         for i in range(5):
             a.send(2, b"while down %d" % i)  # queued or lost; never an error
         b2 = await transport(2, {1: a.address}, port=port)
         await send_until(a, 2, b2._on_message, b"to the second b")
         await send_until(b2, 1, a._on_message, b"from the second b")
-        assert a.stats()["peers"][2]["connects"] == 2
+        assert a.stats()["peers"][2]["connects"] == 2 and not a.closed_by_peer(2)
         await close_all(a, b2)
         assert downs == [2]  # closing is not a peer going down
     run(go())
@@ -211,6 +213,18 @@ def unused_port():
     with socket.socket() as s:
         s.bind((HOST, 0))
         return s.getsockname()[1]
+
+
+def test_a_peer_never_reached_is_not_taken_for_gone():
+    """Its port refuses us, but it may not have started yet: only a peer
+    once reached and then closed (or refusing since) is gone."""
+    async def go():
+        a = await transport(1, {2: (HOST, unused_port())})
+        await eventually(lambda: a.stats()["peers"][2]["connects"] == 0 and a._links[2].closed_by_peer,
+                         what="a refused dial")
+        assert not a.closed_by_peer(2)
+        await a.close()
+    run(go())
 
 
 def test_queue_is_bounded_when_the_peer_is_unreachable():
