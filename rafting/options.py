@@ -5,7 +5,8 @@ named for its table ("raft settings", "net settings", ...): its help is the
 field's docstring (or `help` metadata), its unit (`unit` metadata) the
 metavar and part of the help, its default the dataclass's.  A bool field is
 `--name/--no-name`; a pair is two numbers.  Metadata `aliases` adds
-spellings; `only` names the one program that offers the field.  An option
+spellings; `only` names the one program that offers the field; `const` makes
+the value optional (the option alone means that value).  An option
 left out stays None, so it never hides what a settings file says.
 """
 
@@ -51,6 +52,9 @@ def add_options(parser: argparse.ArgumentParser, program: str) -> None:
             elif typing.get_origin(kind) is tuple:
                 group.add_argument(*flags, dest=dest, type=float, nargs=len(typing.get_args(kind)), default=None,
                                    help=text, metavar="V")
+            elif "const" in f.metadata:  # `--web` alone means its const, `--web 8000` that value
+                group.add_argument(*flags, dest=dest, type=kind, default=None, help=text, nargs="?",
+                                   const=f.metadata["const"], metavar=unit.upper() if unit else None)
             else:
                 group.add_argument(*flags, dest=dest, type=kind, default=None, help=text,
                                    metavar=unit.upper() if unit else None)

@@ -67,6 +67,9 @@ class ClusterSettings:
     """A static cluster file ([nodes] id = "host:port", see docs/deploy.md); its addresses replace host and base_port."""
     netns: bool = field(default=False, metadata={"only": "rafting-cluster"})
     """Each agent in a network namespace of its own, joined by veth links (root only; see cluster/supervisor/netns.py)."""
+    web: int = field(default=0, metadata={"only": "rafting-cluster", "const": 8321, "unit": "port"})
+    """Serve the live web view from the supervisor on 127.0.0.1:PORT (`--web` alone: 8321; 0: no view;
+    see cluster/web/)."""
 
     def validate(self) -> None:
         if self.agents < 1:
@@ -77,6 +80,8 @@ class ClusterSettings:
             raise SettingsError(f'fsync must be "always" or "never", got {self.fsync!r}')
         if self.frames < 0:
             raise SettingsError(f"frames must be >= 0, got {self.frames}")
+        if not 0 <= self.web < 65536:
+            raise SettingsError(f"web must be a port (1..65535) or 0 for no web view, got {self.web}")
         if self.voters < 0 or self.voters > self.agents:
             raise SettingsError(f"voters must be 0 (the default) or 1..agents ({self.agents}), got {self.voters}")
         if self.voters and self.voters % 2 == 0:

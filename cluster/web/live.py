@@ -1,0 +1,147 @@
+"""A running run's view: what the supervisor knows (its `view` verb: the
+leader, the term, the frame, a row per node), the committed positions as
+the voters' positions.csv files grow, and the events as every events.csv
+grows.  `look()` is called by the server's stream about four times a
+frame; each call reads only what the files gained since the last.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Awaitable, Callable
+
+from cluster.rundir import RunDir
+from cluster.web.lanes import Lanes, role_of_row
+from cluster.web.tail import CsvTail
+
+TRAIL = 30
+"""Frames of trail kept per agent."""
+EVENTS = 200
+"""Events kept (the newest)."""
+SHOWN_EVENTS = 60
+"""Events sent with each state."""
+
+Ask = Callable[[dict], Awaitable[dict]]
+
+
+class LiveView:
+    live = True
+
+    def __init__(self, run: RunDir, ask: Ask) -> None:
+        self.run = run
+        self.ask = ask
+        self.lanes = Lanes()
+        self.origin = _first_wall_time(run) or time.time()
+        self._position_tails: dict[int, CsvTail] = {}
+        self._pending: dict[int, dict[int, list[dict]]] = {}  # node -> frame -> rows not yet whole
+        self._frame: int | None = None  # the newest whole frame seen
+        self._rows: list[dict] = []
+        self._trails: dict[int, deque] = {}
+        self._event_tails: dict[str, CsvTail] = {"supervisor": CsvTail(run.events_file)}
+        self._events: list[dict] = []
+        self._agents = 0
+
+    async def act(self, request: dict) -> dict:
+        return await self.ask(request)
+
+    async def look(self) -> dict:
+        """The state now (the API's /api/state)."""
+        view = await self.ask({"verb": "view"})
+        if "error" in view:
+            raise ConnectionError(view["error"])
+        now = time.time() - self.origin
+        for r in view["rows"]:
+            self.lanes.note(r["id"], now, role_of_row(r), r.get("term"))
+        self._agents = len(view.get("agents") or ()) or self._agents
+        self._read_positions(view)
+        self._read_events()
+        return {"live": True, "t": now, "frame": view["frame"], "term": view["term"], "leader": view["leader"],
+                "nodes": view["rows"], "positions": self._rows, "position_frame": self._frame,
+                "max_error": _max_error(self._rows), "trails": self.trails(),
+                "events": self._events[-SHOWN_EVENTS:],
+                "lane_tails": {str(n): lane[-1] for n, lane in self.lanes.segments.items() if lane}}
+
+    async def timeline(self) -> dict:
+        return {"live": True, "lanes": self.lanes.as_json(), "t": time.time() - self.origin}
+
+    def trails(self) -> dict[str, list]:
+        return {str(a): list(t) for a, t in self._trails.items()}
+
+    # --- positions ------------------------------------------------------------------
+
+    def _read_positions(self, view: dict) -> None:
+        voters = set(view.get("voters") or ())
+        running = {r["id"] for r in view["rows"] if r.get("state") == "running"}
+        for n in sorted(voters & running):
+            tail = self._position_tails.get(n)
+            if tail is None:
+                tail = self._position_tails[n] = CsvTail(self.run.node_dir(n) / "positions.csv")
+            pending = self._pending.setdefault(n, {})
+            for r in tail.read():
+                pending.setdefault(int(r["frame"]), []).append(r)
+            newest = max(pending, default=None)
+            for frame in sorted(pending):
+                rows = pending[frame]
+                whole = frame < newest or (self._agents and len(rows) >= self._agents)
+                if not whole:
+                    break
+                del pending[frame]
+                if self._frame is None or frame > self._frame:
+                    self._take(frame, rows)
+
+    def _take(self, frame: int, rows: list[dict]) -> None:
+        self._frame = frame
+        self._rows = [_position(r) for r in rows]
+        for p in self._rows:
+            trail = self._trails.setdefault(p["agent"], deque(maxlen=TRAIL))
+            trail.append([p["x"], p["y"]])
+
+    # --- events ----------------------------------------------------------------------
+
+    def _read_events(self) -> None:
+        for n in self.run.node_ids():
+            if str(n) not in self._event_tails:
+                self._event_tails[str(n)] = CsvTail(self.run.node_dir(n) / "events.csv")
+        fresh = []
+        for source, tail in self._event_tails.items():
+            fresh += [event_row(r, self.origin, source) for r in tail.read()]
+        if fresh:
+            self._events = sorted(self._events + fresh, key=lambda e: e["wall_time"])[-EVENTS:]
+
+
+def event_row(r: dict, origin: float, source: str) -> dict:
+    """One row of an events.csv as the API sends it: t in seconds since the run began."""
+    wall = float(r.get("wall_time") or 0.0)
+    return {"t": round(wall - origin, 6), "wall_time": wall, "frame": _int(r.get("frame")), "type": r.get("type"),
+            "node": _int(r.get("node")), "term": _int(r.get("term")), "detail": r.get("detail") or "",
+            "source": source}
+
+
+def _position(r: dict) -> dict:
+    return {"agent": int(r["agent"]), **{k: _float(r.get(k)) for k in ("x", "y", "goal_x", "goal_y", "error")}}
+
+
+def _max_error(rows: list[dict]) -> float | None:
+    errors = [p["error"] for p in rows if p["error"] is not None]
+    return max(errors) if errors else None
+
+
+def _float(text) -> float | None:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return None if value != value else value  # NaN (an agent outside the formation): no number in JSON
+
+
+def _int(text) -> int | None:
+    try:
+        return int(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _first_wall_time(run: RunDir) -> float | None:
+    rows = CsvTail(run.events_file).read()
+    return float(rows[0]["wall_time"]) if rows else None
