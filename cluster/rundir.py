@@ -5,6 +5,7 @@
       token                      the cluster token (mode 0600)
       supervisor.pid             while the supervisor runs
       control.sock               the supervisor's control socket (UNIX, local only)
+      web.url                    the web view's URL with its token (mode 0600), while it serves
       events.csv                 the supervisor's rows; merged with the nodes' at the end
       supervisor-events.csv      the supervisor's rows, moved aside by the merge (cluster/record/events.py)
       positions.csv              the committed trajectory
@@ -122,6 +123,11 @@ class RunDir:
     def supervisor_events_file(self) -> Path:
         """The supervisor's own rows, kept aside once merged, so that merging can be repeated."""
         return self.path / SUPERVISOR_EVENTS
+
+    @property
+    def web_url_file(self) -> Path:
+        """The web view's URL, token and all (mode 0600), while it serves."""
+        return self.path / "web.url"
 
     @property
     def positions_file(self) -> Path:

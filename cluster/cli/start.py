@@ -19,7 +19,8 @@ from cluster import scenario as scenarios
 from cluster.cli.control import CliError, ask_supervisor
 from cluster.cli.finish import finish_run
 from cluster.cli.verbs import NEW_RUN_DIR_HELP, Verbs
-from cluster.supervisor.launch import check_ports
+from cluster.ports import port_free
+from cluster.supervisor.launch import LaunchError, check_ports
 from cluster.record.run import Run
 from cluster.rundir import RunDir
 from cluster.supervisor.supervisor import Supervisor
@@ -42,6 +43,8 @@ def _prepare(settings: Settings, run_dir: Path | None, extra: dict | None = None
         network = cli_net.plan(settings)
     else:
         check_ports(c.host, [c.base_port + i for i in range(c.agents)])
+    if c.web and not port_free("127.0.0.1", c.web):  # the web view's (on 127.0.0.1 only: cluster/web/server.py)
+        raise LaunchError(f"port {c.web} on 127.0.0.1 is busy: choose another --web PORT")
     run = RunDir.create(run_dir)
     tables = {}
     if c.netns:  # the run's cluster.toml is its cluster file too: [nodes] id = "host:port"
@@ -118,6 +121,8 @@ def _detach(run: RunDir, args) -> int:
             if info.get("leader") is not None:
                 print(f"cluster up: {len(info['nodes'])} agents, leader {info['leader']}, "
                       f"supervisor pid {proc.pid}, run directory {run.path}")
+                if run.web_url_file.exists():
+                    print(f"web view: {run.web_url_file.read_text().strip()}")
                 return 0
         except CliError:
             pass

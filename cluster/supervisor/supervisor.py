@@ -50,6 +50,7 @@ from cluster.rundir import RunDir
 from cluster.supervisor.voters import VoterKeeper
 from cluster.supervisor.watch import TICK_S, NodeProc, Watch
 from cluster.supervisor.zygote import Zygote
+from cluster.web import rows as web_rows
 from rafting.addresses import AddressBook
 from rafting.aio import wait_set
 from rafting.records import EventLog
@@ -115,12 +116,15 @@ class Supervisor(Watch, Faults, Membership):
             check_ports(s.host, [s.base_port + i for i in range(s.agents)])
         self.run_dir.supervisor_pid_file.write_text(f"{os.getpid()}\n")
         server = await asyncio.start_unix_server(self._serve_control, path=str(self.run_dir.control_socket))
+        web = None
         loop = self._loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self._on_signal, sig)
         log.info("supervisor pid %d: starting %d agents on %s:%d.. in %s", os.getpid(), s.agents, s.host,
                  s.base_port, self.run_dir.path)
         try:
+            if s.web:
+                web = await self._serve_web()
             if s.netns:
                 self._make_network()
             for node_id in range(s.agents):
@@ -128,6 +132,9 @@ class Supervisor(Watch, Faults, Membership):
             await self._main_loop()
         finally:
             server.close()
+            if web is not None:
+                await web.stop()
+                self.run_dir.web_url_file.unlink(missing_ok=True)
             await self._stop_all()
             if self.zygote is not None:
                 self.zygote.close()
@@ -298,20 +305,43 @@ class Supervisor(Watch, Faults, Membership):
         task.add_done_callback(self._tasks.discard)
         return task
 
-    # --- the control socket ------------------------------------------------------------------
+    # --- the control socket and the web view ------------------------------------------------
+
+    async def _serve_web(self):
+        """The web view (cluster/web/) on 127.0.0.1:web, its URL printed and in RUN/web.url."""
+        from cluster.web.live import LiveView
+        from cluster.web.server import WebServer
+
+        server = WebServer(LiveView(self.run_dir, self.answer), port=self.settings.cluster.web)
+        try:
+            url = await server.start()
+        except OSError as exc:
+            raise LaunchError(f"cannot serve the web view on port {server.port}: {exc}") from None
+        server.write_url(self.run_dir.web_url_file)
+        print(f"web view: {url}", flush=True)
+        return server
+
+    async def answer(self, request: dict) -> dict:
+        """The answer to one control request, as the control socket gives
+        it: the verbs' own outcome, or {"error", "made"} (the web view asks
+        here, in the supervisor's own loop)."""
+        try:
+            answer = self._control(request)
+            if asyncio.iscoroutine(answer):
+                answer = await answer
+        except NotMade as exc:
+            answer = {"error": str(exc), "made": False}
+        except (ValueError, ActionError, LaunchError) as exc:
+            answer = {"error": str(exc)}
+        return answer
 
     async def _serve_control(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
             while line := await reader.readline():
                 try:
-                    request = json.loads(line)
-                    answer = self._control(request)
-                    if asyncio.iscoroutine(answer):
-                        answer = await answer
-                except NotMade as exc:
-                    answer = {"error": str(exc), "made": False}
-                except (ValueError, ActionError, LaunchError) as exc:
-                    answer = {"error": str(exc)}
+                    answer = await self.answer(json.loads(line))
+                except ValueError as exc:
+                    answer = {"error": f"not a JSON request: {exc}"}
                 writer.write(json.dumps(answer).encode() + b"\n")
                 await writer.drain()
         except (ConnectionError, asyncio.IncompleteReadError):
@@ -331,6 +361,8 @@ class Supervisor(Watch, Faults, Membership):
                     "nodes": {str(n.id): {"pid": n.proc.pid if n.proc else None, "running": n.running,
                                           "paused": n.paused, "left": n.left}
                               for n in self.nodes.values()}}
+        if verb == "view":  # what the web view draws: no node is asked
+            return self._view()
         action = Action.from_dict({k: v for k, v in request.items() if k not in ("verb", "wait")} | {"do": verb},
                                   "request")
         try:
@@ -343,3 +375,14 @@ class Supervisor(Watch, Faults, Membership):
             reply.pop("_task", None)
             return reply
         return outcome.outcome(self, action, reply)  # answered once it happened (or not)
+
+    def _view(self) -> dict:
+        """The leader, term and frame, and a row of `status --json` per node
+        as the polls last saw it (cluster/web/rows.py)."""
+        leader = self.nodes.get(self.leader) if self.leader is not None else None
+        rows = [web_rows.row(n.id, self._addr(n.id), n.proc.pid if n.proc else None, n.running, n.paused, n.left,
+                             n.status, None if n.running else self.run_dir.stop_reason(n.id))
+                for n in sorted(self.nodes.values(), key=lambda n: n.id)]
+        return {"ok": True, "leader": self.leader, "term": self.term, "frame": self.frame,
+                "voters": sorted(self._voters), "agents": (leader.status.get("agents") if leader else None) or [],
+                "rows": rows}
