@@ -18,6 +18,7 @@ GROUPS: dict[str, tuple[str, ...]] = {  # in the order `--help` lists them
     "net": ("partition", "isolate", "heal"),
     "abstain": ("forget-lost-tail",),
     "chaos": ("chaos",),
+    "web": ("web",),
 }
 
 _VALUED = {"--log-level"}  # the program's options that take a value

@@ -68,11 +68,16 @@ class WebServer:
     def url(self) -> str:
         return f"http://{HOST}:{self.port}/?token={self.token}"
 
+    @property
+    def addresses(self) -> list:
+        """Where it listens: [(host, port)]."""
+        return list(self._runner.addresses) if self._runner is not None else []
+
     async def start(self) -> str:
         app = web.Application(middlewares=[self._auth])
         app.add_routes([
             web.get("/", self._page),
-            web.get("/favicon.ico", lambda request: web.Response(status=204)),
+            web.get("/favicon.ico", _no_icon),
             web.static("/static", STATIC),
             web.get("/api/state", self._state),
             web.get("/api/timeline", self._timeline),
@@ -213,6 +218,10 @@ class WebServer:
             except asyncio.TimeoutError:
                 pass
             self._wake.clear()
+
+
+async def _no_icon(request: web.Request) -> web.Response:
+    return web.Response(status=204)
 
 
 def _action_request(body) -> dict:
