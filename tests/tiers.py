@@ -44,6 +44,9 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_faults.py::test_a_paused_node_dies_with_its_sigkilled_supervisor",
     "tests/e2e/test_e2e_faults.py::test_down_of_a_sigstopped_supervisor_stops_it_and_exits_0_only_once_it_is_gone",
     "tests/e2e/test_e2e_faults.py::test_isolate_partition_partition_heal_with_a_pause_and_a_restart_cut_exactly_what_they_print",
+    # The web view's every action against its CLI verb, join and leave included (the page's
+    # browser tests and the token's stay in the default run).
+    "tests/web/test_web_cluster.py::test_each_action_has_its_cli_verbs_outcome",
     # Hosts in network namespaces (root only), the benchmark scripts' smoke runs, mypy.
     "tests/netns/",
     "tests/scripts/",

@@ -21,6 +21,8 @@ EVENTS = 200
 """Events kept (the newest)."""
 SHOWN_EVENTS = 60
 """Events sent with each state."""
+TAIL_BYTES = 1 << 18
+"""How far from its end a positions.csv read for the first time is read."""
 
 Ask = Callable[[dict], Awaitable[dict]]
 
@@ -33,8 +35,9 @@ class LiveView:
         self.ask = ask
         self.lanes = Lanes()
         self.origin = _first_wall_time(run) or time.time()
-        self._position_tails: dict[int, CsvTail] = {}
-        self._pending: dict[int, dict[int, list[dict]]] = {}  # node -> frame -> rows not yet whole
+        self._source: int | None = None  # whose positions.csv is read
+        self._tail: CsvTail | None = None
+        self._pending: dict[int, list[dict]] = {}  # frame -> its rows read so far
         self._frame: int | None = None  # the newest whole frame seen
         self._rows: list[dict] = []
         self._trails: dict[int, deque] = {}
@@ -71,24 +74,29 @@ class LiveView:
     # --- positions ------------------------------------------------------------------
 
     def _read_positions(self, view: dict) -> None:
-        voters = set(view.get("voters") or ())
+        """The newest whole frame of one voter's positions.csv (a voter
+        writes every agent: rafting/agent/machine.py): the leader's, or while
+        none leads the lowest running voter's."""
         running = {r["id"] for r in view["rows"] if r.get("state") == "running"}
-        for n in sorted(voters & running):
-            tail = self._position_tails.get(n)
-            if tail is None:
-                tail = self._position_tails[n] = CsvTail(self.run.node_dir(n) / "positions.csv")
-            pending = self._pending.setdefault(n, {})
-            for r in tail.read():
-                pending.setdefault(int(r["frame"]), []).append(r)
-            newest = max(pending, default=None)
-            for frame in sorted(pending):
-                rows = pending[frame]
-                whole = frame < newest or (self._agents and len(rows) >= self._agents)
-                if not whole:
-                    break
-                del pending[frame]
-                if self._frame is None or frame > self._frame:
-                    self._take(frame, rows)
+        voters = sorted(set(view.get("voters") or ()) & running)
+        source = view["leader"] if view["leader"] in voters else (voters[0] if voters else None)
+        if source is None:
+            return
+        if source != self._source:
+            self._source = source
+            self._tail = CsvTail(self.run.node_dir(source) / "positions.csv", last_bytes=TAIL_BYTES)
+            self._pending = {}
+        for r in self._tail.read():
+            self._pending.setdefault(int(r["frame"]), []).append(r)
+        newest = max(self._pending, default=None)
+        for frame in sorted(self._pending):
+            rows = self._pending[frame]
+            whole = frame < newest or (self._agents and len(rows) >= self._agents)
+            if not whole:
+                break
+            del self._pending[frame]
+            if self._frame is None or frame > self._frame:
+                self._take(frame, rows)
 
     def _take(self, frame: int, rows: list[dict]) -> None:
         self._frame = frame

@@ -15,11 +15,15 @@ from pathlib import Path
 
 
 class CsvTail:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, last_bytes: int | None = None) -> None:
+        """With `last_bytes`, the first read starts that far from the end (at
+        a line's start, the header read apart): a long file's old rows are
+        not parsed to get to its new ones."""
         self.path = Path(path)
         self._offset = 0
         self._inode: int | None = None
         self._header: list[str] | None = None
+        self._last_bytes = last_bytes
 
     def read(self) -> list[dict[str, str]]:
         try:
@@ -28,6 +32,8 @@ class CsvTail:
             return []
         if st.st_ino != self._inode or st.st_size < self._offset:
             self._offset, self._inode, self._header = 0, st.st_ino, None
+            if self._last_bytes is not None and st.st_size > self._last_bytes:
+                self._skip(st.st_size - self._last_bytes)
         if st.st_size == self._offset:
             return []
         with open(self.path, "rb") as f:
@@ -45,3 +51,15 @@ class CsvTail:
             elif len(values) == len(self._header):
                 rows.append(dict(zip(self._header, values)))
         return rows
+
+    def _skip(self, to: int) -> None:
+        """Take the header from the file's first line, then go on from the
+        first line that starts at or after `to`."""
+        with open(self.path, "rb") as f:
+            first = f.readline()
+            if not first.endswith(b"\n"):
+                return
+            f.seek(to)
+            f.readline()  # the rest of a line cut in two
+            self._offset = max(f.tell(), len(first))
+        self._header = next(csv.reader([first.decode("utf-8", "replace").rstrip("\n")]))

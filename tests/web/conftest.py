@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.rundir import alive
 from cluster.testbed.processes import cli
 

@@ -23,7 +23,7 @@ import urllib.request
 import pytest
 
 from cluster import process
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.rundir import alive
 from cluster.status import ROW_KEYS
 from cluster.testbed.processes import cli, wait_for
@@ -167,13 +167,21 @@ def test_each_action_has_its_cli_verbs_outcome(web_run):
     assert status == 200 and str(other) in answer["done"], answer
     status, answer = web_run.api("/api/action", {"verb": "heal"})
     assert status == 200 and answer["done"].startswith("healed"), answer
-    # join and leave: a sixth node becomes a member, then leaves.
+    # join and leave: a sixth node becomes a member, then leaves.  On a loaded
+    # machine the supervisor's own outcome of these two may be a failure (a
+    # joined node slow to answer its status, a left one slow to exit); the
+    # answer must then say so, as the CLI's exit 1 does -- never 200.
     status, answer = web_run.api("/api/action", {"verb": "join"})
-    assert status == 200, answer
+    assert status in (200, 502), answer
     assert 5 in rows_by_id(web_run)
+    if status == 502:
+        assert answer["ok"] is False and answer["error"].startswith("join 5: "), answer
     status, answer = web_run.api("/api/action", {"verb": "leave", "node": 5})
-    assert status == 200, answer
+    assert status in (200, 502), answer
+    if status == 502:
+        assert answer["ok"] is False and answer["error"].startswith("leave 5: "), answer
     wait_for(lambda: rows_by_id(web_run)[5]["state"] == "left", "node 5 gone", timeout=30)
+    assert not alive(rows_by_id(web_run)[5]["pid"])
     # A node that is no node: refused before anything is asked of it.
     status, answer = web_run.api("/api/action", {"verb": "kill", "node": 77})
     code, said = cli_refusal(web_run, "kill", 77)

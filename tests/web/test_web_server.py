@@ -14,7 +14,7 @@ import stat
 import aiohttp
 import pytest
 
-from cluster.launch import free_base_port
+from cluster.ports import free_base_port
 from cluster.web.server import HOST, WebServer, _action_request
 
 ENDPOINTS = [("GET", "/api/state"), ("GET", "/api/timeline"), ("GET", "/api/stream"), ("POST", "/api/action")]
