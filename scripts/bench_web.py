@@ -12,7 +12,7 @@ stopped at the end, by pid), then measures, each over --seconds:
   page open in headless Chromium (Debian's /usr/bin/chromium, through
   Playwright) following the stream -- the difference is the view's cost;
 - the latency from the leader applying a frame to the page having drawn
-  it: a thread here polls the leader's positions.csv every millisecond and
+  it (and, beside, to a plain HTTP client of the stream receiving it): a thread here polls the leader's positions.csv every millisecond and
   stamps the moment each frame's rows appear (the leader writes them as it
   applies the frame, right after its commit); the page's `render` is
   wrapped to stamp (Date.now()) each new frame it draws.  Same machine,
@@ -63,6 +63,22 @@ def cpu_rate(pid: int, seconds: float) -> float:
     return (cpu_seconds(pid) - c0) / (time.monotonic() - began)
 
 
+class StreamClock(threading.Thread):
+    """Stamps when each frame's state first arrives on the stream (a plain
+    HTTP client beside the page: the server's part of the latency)."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(daemon=True)
+        self.url, self.seen, self.stop = url, {}, threading.Event()
+
+    def run(self) -> None:
+        with urllib.request.urlopen(self.url, timeout=30) as r:
+            while not self.stop.is_set():
+                line = r.readline()
+                if line.startswith(b"data: "):
+                    self.seen.setdefault(json.loads(line[6:])["position_frame"], time.time())
+
+
 class FrameClock(threading.Thread):
     """Stamps when each frame first appears in a positions.csv."""
 
@@ -87,6 +103,10 @@ class FrameClock(threading.Thread):
                     if frame.isdigit():
                         self.seen.setdefault(int(frame), now)
             time.sleep(0.001)
+
+
+def _spread(ms: list[float]) -> dict | None:
+    return {"n": len(ms), "p50": percentile(ms, 0.5), "p90": percentile(ms, 0.9), "max": max(ms)} if ms else None
 
 
 def main(argv=None) -> int:
@@ -130,14 +150,19 @@ def main(argv=None) -> int:
             clock = FrameClock(run / "nodes" / str(state["leader"]) / "positions.csv")
             clock.start()
             out["supervisor_cpu_page_open"] = cpu_rate(sup, args.seconds)
+            stream = StreamClock(f"http://{HOST}:{port}/api/stream?token={url.split('token=')[1]}")
+            stream.start()  # after the CPU figure: it is a second client
+            time.sleep(args.seconds / 2)
             clock.stop.set()
+            stream.stop.set()
             drawn = {int(k): v for k, v in page.evaluate("window.drawn").items() if k != "null"}
             updates = page.evaluate("view.updates")
             browser.close()
         lat = sorted((drawn[f] - clock.seen[f]) * 1000 for f in drawn if f in clock.seen)
+        streamed = sorted((stream.seen[f] - clock.seen[f]) * 1000 for f in stream.seen if f in clock.seen)
         out |= {"frames_applied": len(clock.seen), "frames_drawn": len(lat), "page_updates": updates,
-                "latency_ms": {"p50": percentile(lat, 0.5), "p90": percentile(lat, 0.9), "max": max(lat)}
-                if lat else None}
+                "apply_to_page_drawn_ms": _spread(lat), "apply_to_stream_ms": _spread(streamed),
+                "load_average": os.getloadavg()[0]}
         out["view_cpu"] = out["supervisor_cpu_page_open"] - out["supervisor_cpu_no_page"]
     finally:
         pids = [int(p.read_text()) for p in (run / "nodes").glob("*/pid") if p.read_text().strip()]

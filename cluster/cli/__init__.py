@@ -10,9 +10,10 @@
     rafting-cluster partition A,B [C,D,E] | isolate ID | heal
     rafting-cluster forget-lost-tail ID --yes-i-accept-losing-committed-entries
     rafting-cluster up --agents 5 --netns   # each agent in a network namespace (root)
+    rafting-cluster up --agents 5 --web [PORT] | web [RUN] [--port P]   # the web view, live or replay
 
 Every verb finds its cluster through a run directory: --run-dir DIR, or, for
-the verbs that read a run (plot, events, check, summary), DIR as the first
+the verbs that read a run (plot, events, check, summary, web), DIR as the first
 argument; the default is runs/latest under the current directory.  Verbs
 that ask the supervisor to act wait for the outcome (within a bound) and
 exit 0 only when it happened; errors are one line on stderr and a non-zero

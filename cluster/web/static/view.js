@@ -122,7 +122,8 @@ function drawLanes(state) {
     for (const b of el.querySelectorAll("button")) b.disabled = !view.live;
   }
   const now = view.live ? state.t : view.duration;
-  const t0 = view.live ? Math.max(0, now - LIVE_WINDOW_S) : 0;
+  const first = Math.min(now, ...Object.values(view.lanes).filter((l) => l.length).map((l) => l[0][0]));
+  const t0 = view.live ? Math.max(first, now - LIVE_WINDOW_S) : 0;   // live: from the first look
   const t1 = view.live ? Math.max(now, t0 + 1) : Math.max(view.duration, 1);
   for (const el of document.querySelectorAll(".lane")) {
     const canvas = el.querySelector("canvas");
