@@ -213,9 +213,9 @@ def test_the_replay_of_the_finished_run_moves_with_its_slider(web_run, browser):
                 t = timeline["duration"] * fraction
                 page.eval_on_selector("#slider", "(s, t) => { s.value = String(t); "
                                       "s.dispatchEvent(new Event('input')); }", t)
-                page.wait_for_function(f"Math.abs(+document.getElementById('clock').textContent.split(' ')[0]"
-                                       f" - {t}) < 0.06", timeout=10000)
-                page.wait_for_timeout(300)
+                # Drawn once the state of the slider's moment is on the canvas.
+                page.wait_for_function("Math.abs(+document.getElementById('swarm').dataset.t - "
+                                       "+document.getElementById('slider').value) < 1e-6", timeout=30000)
                 frames.append(int(page.get_attribute("#swarm", "data-frame")))
             assert frames[0] < frames[1] < frames[2], frames
             assert page.get_attribute("#swarm", "data-agents") == "5"

@@ -177,23 +177,24 @@ function drawEvents(state) {
 
 // --- one state -----------------------------------------------------------------------------
 
+function absorb(state) {
+  // What every state of a live view adds, drawn or not: the lanes' newest segments, the trails.
+  noteLaneTails(state.lane_tails);
+  if (state.position_frame !== view.lastFrame) {   // grow the trails, one point per new frame
+    view.lastFrame = state.position_frame;
+    for (const p of state.positions || []) {
+      const trail = view.trails[p.agent] || (view.trails[p.agent] = []);
+      trail.push([p.x, p.y]);
+      if (trail.length > TRAIL) trail.shift();
+    }
+  }
+}
+
 function render(state) {
   if (state.error) { setMode(`the supervisor does not answer: ${state.error}`); return; }
   view.state = state;
   view.updates += 1;
-  if (view.live) {
-    noteLaneTails(state.lane_tails);
-    if (state.position_frame !== view.lastFrame) {   // grow the trails, one point per new frame
-      view.lastFrame = state.position_frame;
-      for (const p of state.positions || []) {
-        const trail = view.trails[p.agent] || (view.trails[p.agent] = []);
-        trail.push([p.x, p.y]);
-        if (trail.length > TRAIL) trail.shift();
-      }
-    }
-  } else {
-    view.trails = state.trails || {};
-  }
+  if (!view.live) view.trails = state.trails || {};
   document.getElementById("frame").textContent = dash(state.frame);
   document.getElementById("term").textContent = dash(state.term);
   document.getElementById("leader").textContent = dash(state.leader);
@@ -203,6 +204,7 @@ function render(state) {
   drawLanes(state);
   drawEvents(state);
   document.body.dataset.updates = String(view.updates);
+  document.getElementById("swarm").dataset.t = String(state.t);   // the moment drawn (tests read it)
 }
 
 // --- actions -------------------------------------------------------------------------------
@@ -236,7 +238,16 @@ function setMode(text) { document.getElementById("mode").textContent = text; }
 function live() {
   setMode("live");
   const stream = new EventSource(`/api/stream?token=${encodeURIComponent(TOKEN)}`);
-  stream.addEventListener("state", (ev) => render(JSON.parse(ev.data)));
+  // Draw the newest state once per display frame: states that arrive faster than the page can
+  // draw them (a hundred agents on a busy machine) are skipped, not queued behind each other.
+  let newest = null;
+  const draw = () => { const state = newest; newest = null; if (state !== null) render(state); };
+  stream.addEventListener("state", (ev) => {
+    const state = JSON.parse(ev.data);
+    if (!state.error) absorb(state);
+    if (newest === null) requestAnimationFrame(draw);
+    newest = state;
+  });
   stream.onerror = () => setMode("live: reconnecting…");
   stream.onopen = () => setMode("live");
 }
@@ -295,7 +306,10 @@ async function start() {
   view.lanes = timeline.lanes || {};
   if (view.live) {
     const first = await api("/api/state");
-    if (first.status === 200) { view.trails = first.trails || {}; view.lastFrame = first.position_frame; render(first); }
+    if (first.status === 200) {
+      view.trails = first.trails || {}; view.lastFrame = first.position_frame;
+      noteLaneTails(first.lane_tails); render(first);
+    }
     live();
   } else {
     replay(timeline);
