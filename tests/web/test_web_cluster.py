@@ -204,6 +204,14 @@ def test_the_replay_of_the_finished_run_moves_with_its_slider(web_run, browser):
         assert status == 409 and "finished run" in answer["error"]
         status, timeline = api(f"http://{HOST}:{port}", "/api/timeline", None, token)
         assert status == 200 and timeline["live"] is False and timeline["last_frame"] > 10
+        # ?frame=N: the run's committed positions at frame N, as its positions.csv holds them.
+        frame = timeline["last_frame"] // 2
+        status, state = api(f"http://{HOST}:{port}", f"/api/state?frame={frame}", None, token)
+        rows = [line.split(",") for line in (web_run.run / "positions.csv").read_text().splitlines()[1:]]
+        assert status == 200 and state["frame"] == frame
+        assert {p["agent"]: (p["x"], p["y"]) for p in state["positions"]} == \
+            {int(r[1]): (float(r[2]), float(r[3])) for r in rows if r[0] == str(frame)}
+        assert api(f"http://{HOST}:{port}", "/api/state?frame=soon", None, token)[0] == 400
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         try:
             page.goto(url)
