@@ -106,6 +106,39 @@ def test_the_stream_sends_a_state_for_each_new_frame(web_run):
     assert frames == sorted(frames) and frames[-1] - frames[0] >= 3
 
 
+def serve_web(run_dir, port: int) -> tuple[subprocess.Popen, str]:
+    """`rafting-cluster web RUN --port P` started, and the URL it printed."""
+    server = subprocess.Popen([sys.executable, "-m", "cluster.cli", "web", str(run_dir), "--port", str(port)],
+                              stdout=subprocess.PIPE, text=True)
+    line = ""
+    while not line.startswith("web view: "):
+        line = server.stdout.readline()
+        if not line:
+            server.wait(timeout=10)
+            raise AssertionError("`rafting-cluster web` ended without serving")
+    return server, line.removeprefix("web view: ").strip()
+
+
+def test_the_web_verb_serves_a_running_run_from_outside_its_supervisor(web_run):
+    port = free_base_port(HOST, 1)
+    server, url = serve_web(web_run.run, port)
+    try:
+        base, token = f"http://{HOST}:{port}", url.split("token=", 1)[1]
+        assert token != web_run.token  # a view of its own, with its own token
+        assert api(base, "/api/action", {"verb": "pause", "node": 1}, web_run.token)[0] == 401
+        status, state = api(base, "/api/state", None, token)
+        assert status == 200 and state["live"] and [r["id"] for r in state["nodes"]] == [0, 1, 2, 3, 4]
+        node = a_follower(web_run)
+        pid = rows_by_id(web_run)[node]["pid"]
+        status, answer = api(base, "/api/action", {"verb": "pause", "node": node}, token)
+        assert status == 200 and process.state(pid) == process.STOPPED, answer
+        status, answer = api(base, "/api/action", {"verb": "resume", "node": node}, token)
+        assert status == 200 and process.state(pid) == process.RUNNING, answer
+    finally:
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=30) == 0
+
+
 def test_the_page_shows_5_agents_and_5_lanes_and_its_kill_button_kills_the_node(web_run, browser):
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     errors = []
@@ -191,14 +224,8 @@ def test_each_action_has_its_cli_verbs_outcome(web_run):
 def test_the_replay_of_the_finished_run_moves_with_its_slider(web_run, browser):
     web_run.stop()
     port = free_base_port(HOST, 1)
-    server = subprocess.Popen([sys.executable, "-m", "cluster.cli", "web", str(web_run.run), "--port", str(port)],
-                              stdout=subprocess.PIPE, text=True)
+    server, url = serve_web(web_run.run, port)
     try:
-        line = ""
-        while not line.startswith("web view: "):
-            line = server.stdout.readline()
-            assert line, "`rafting-cluster web` ended without serving"
-        url = line.removeprefix("web view: ").strip()
         token = url.split("token=", 1)[1]
         status, answer = api(f"http://{HOST}:{port}", "/api/action", {"verb": "kill", "node": 0}, token)
         assert status == 409 and "finished run" in answer["error"]
