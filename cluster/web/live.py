@@ -21,6 +21,8 @@ EVENTS = 200
 """Events kept (the newest)."""
 SHOWN_EVENTS = 60
 """Events sent with each state."""
+EVENTS_EVERY_S = 0.2
+"""How often the events files are looked at (the positions: at every look)."""
 TAIL_BYTES = 1 << 18
 """How far from its end a positions.csv read for the first time is read."""
 
@@ -43,6 +45,7 @@ class LiveView:
         self._trails: dict[int, deque] = {}
         self._event_tails: dict[str, CsvTail] = {"supervisor": CsvTail(run.events_file)}
         self._events: list[dict] = []
+        self._events_read = 0.0
         self._agents = 0
 
     async def act(self, request: dict) -> dict:
@@ -108,6 +111,12 @@ class LiveView:
     # --- events ----------------------------------------------------------------------
 
     def _read_events(self) -> None:
+        """Every events.csv's new rows -- at most every EVENTS_EVERY_S (a
+        hundred nodes' files are a hundred looks)."""
+        now = time.monotonic()
+        if now - self._events_read < EVENTS_EVERY_S:
+            return
+        self._events_read = now
         for n in self.run.node_ids():
             if str(n) not in self._event_tails:
                 self._event_tails[str(n)] = CsvTail(self.run.node_dir(n) / "events.csv")

@@ -201,6 +201,9 @@ class WebServer:
                 state = await self.view.look()
             except (NoSupervisor, ConnectionError) as exc:
                 state = {"error": str(exc)}
+            except Exception as exc:  # noqa: BLE001 - the stream goes on; the page shows why
+                log.exception("web: looking at the view failed")
+                state = {"error": f"{type(exc).__name__}: {exc}"}
             self.looks += 1
             state.pop("trails", None)
             changed = {k: v for k, v in state.items() if k != "t"}

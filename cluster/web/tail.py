@@ -36,9 +36,12 @@ class CsvTail:
                 self._skip(st.st_size - self._last_bytes)
         if st.st_size == self._offset:
             return []
-        with open(self.path, "rb") as f:
-            f.seek(self._offset)
-            chunk = f.read(st.st_size - self._offset)
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self._offset)
+                chunk = f.read(st.st_size - self._offset)
+        except OSError:  # gone since the stat (a merge replacing it): read it next time
+            return []
         end = chunk.rfind(b"\n")
         if end < 0:
             return []
