@@ -116,10 +116,16 @@ function drawLanes(state) {
     const role = roleOf(row);
     el.dataset.role = role;
     el.dataset.state = row.state || "";
-    el.querySelector(".info").innerHTML =
-      `<b>node ${row.id}</b> ${role} · term ${dash(row.term)}<br>commit ${dash(row.commit)} · applied ` +
+    const info = `<b>node ${row.id}</b> ${role} · term ${dash(row.term)}<br>commit ${dash(row.commit)} · applied ` +
       `${dash(row.applied)} · pid ${dash(row.pid)}` + (row.why ? `<div class="why">${escape(row.why)}</div>` : "");
-    for (const b of el.querySelectorAll("button")) b.disabled = !view.live;
+    if (el.dataset.info !== info) {   // a hundred lanes: touch only what changed
+      el.dataset.info = info;
+      el.querySelector(".info").innerHTML = info;
+    }
+    if (el.dataset.live !== String(view.live)) {
+      el.dataset.live = String(view.live);
+      for (const b of el.querySelectorAll("button")) b.disabled = !view.live;
+    }
   }
   const now = view.live ? state.t : view.duration;
   const first = Math.min(now, ...Object.values(view.lanes).filter((l) => l.length).map((l) => l[0][0]));
@@ -171,6 +177,9 @@ function noteLaneTails(tails) {
 function drawEvents(state) {
   const body = document.querySelector("#events tbody");
   const rows = (state.events || []).slice().reverse();
+  const newest = rows.length ? `${rows.length} ${rows[0].wall_time} ${rows[rows.length - 1].wall_time}` : "";
+  if (body.dataset.newest === newest) return;
+  body.dataset.newest = newest;
   body.innerHTML = rows.map((e) => `<tr data-type="${escape(e.type)}"><td>${e.t.toFixed(3)}</td><td>${dash(e.frame)}</td>` +
     `<td>${escape(e.type)}</td><td>${dash(e.node)}</td><td>${dash(e.term)}</td><td>${escape(e.detail)}</td></tr>`).join("");
 }
