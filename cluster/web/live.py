@@ -136,7 +136,10 @@ def event_row(r: dict, origin: float, source: str) -> dict:
 
 
 def _position(r: dict) -> dict:
-    return {"agent": int(r["agent"]), **{k: _float(r.get(k)) for k in ("x", "y", "goal_x", "goal_y", "error")}}
+    """One agent's row: its position, goal and error, and whatever the
+    dynamics model adds to positions.csv (theta for a unicycle, vx and vy
+    for double integrators), which the page draws as a heading."""
+    return {"agent": int(r["agent"]), **{k: _float(v) for k, v in r.items() if k not in ("frame", "agent")}}
 
 
 def _max_error(rows: list[dict]) -> float | None:

@@ -70,6 +70,13 @@ function drawSwarm(state) {
     ctx.lineWidth = 2.5; ctx.strokeStyle = colour(p.agent, 1);
     if (hollow) { ctx.fillStyle = "#fff"; ctx.fill(); ctx.stroke(); }
     else { ctx.fillStyle = colour(p.agent, 1); ctx.fill(); }
+    const heading = p.theta != null ? [Math.cos(p.theta), Math.sin(p.theta)]   // a unicycle's heading
+      : (p.vx != null && Math.hypot(p.vx, p.vy) > 1e-9 ? [p.vx / Math.hypot(p.vx, p.vy), p.vy / Math.hypot(p.vx, p.vy)]
+        : null);                                                                  // or the way it moves
+    if (heading) {
+      ctx.beginPath(); ctx.moveTo(x, y); ctx.lineTo(x + 16 * heading[0], y - 16 * heading[1]);
+      ctx.lineWidth = 2; ctx.strokeStyle = "#222"; ctx.stroke();
+    }
     if (p.agent === state.leader) {
       ctx.beginPath(); ctx.arc(x, y, 13, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = "#2e7d32"; ctx.stroke();
     }
