@@ -2,17 +2,14 @@
 of segments `[t0, t1, role, term]`, t in seconds since the run began.
 
 A live view notes every node's row at each look (`Lanes.note`); a replay
-rebuilds the lanes from the run's events (`from_events`).  The roles are
+takes them from the timeline figure's reading of the run's events
+(cluster/record/raft_timeline.py, through cluster/web/replay.py).  The roles are
 Raft's (follower, pre-candidate, candidate, leader), `learner` for a
 non-voting member, and what the process is: `down` (exited), `paused`
 (SIGSTOP), `left`, `silent` (running, no answer).
 """
 
 from __future__ import annotations
-
-from typing import Iterable
-
-from rafting.records import Event
 
 RAFT_ROLES = ("follower", "pre-candidate", "candidate", "leader")
 ROLES = RAFT_ROLES + ("learner", "down", "paused", "left", "silent")
@@ -67,41 +64,3 @@ def role_of_row(row: dict) -> str:
     if role == "follower" and row.get("membership") == "learner":
         return "learner"
     return role
-
-
-def from_events(events: Iterable[Event], nodes: Iterable[int], voters: int, origin: float) -> Lanes:
-    """The lanes of a finished run, from its merged events: a `candidate`
-    or `leader` row (or any row named for a role) moves its node into that
-    role and term, a new leader sends the others of a lower role back to
-    following, `stepdown` is following again, `exit` is down, a SIGSTOP
-    fault paused, a restart or SIGCONT following."""
-    lanes = Lanes()
-    for n in nodes:
-        lanes.note(n, 0.0, "follower" if n < voters else "learner", None)
-    for e in events:
-        t, n = e.wall_time - origin, e.node
-        if n is None:
-            continue
-        kind = e.type
-        if kind in RAFT_ROLES:
-            lanes.note(n, t, kind, e.term)
-            if kind == "leader":  # the others follow it (a learner stays one), in its term
-                for other, lane in lanes.segments.items():
-                    if other != n and lane and lane[-1][2] in RAFT_ROLES + ("learner",):
-                        lanes.note(other, t, "learner" if lane[-1][2] == "learner" else "follower", e.term)
-        elif kind == "stepdown":
-            lanes.note(n, t, "follower", e.term)
-        elif kind == "exit" or (kind == "simulate failure" and e.detail in ("SIGKILL", "SIGTERM", "SIGINT")):
-            lanes.note(n, t, "down", _last_term(lanes, n))
-        elif kind == "simulate failure" and e.detail == "SIGSTOP":
-            lanes.note(n, t, "paused", _last_term(lanes, n))
-        elif kind in ("simulate recovery", "start", "join"):
-            lanes.note(n, t, "follower" if n < voters else "learner", _last_term(lanes, n))
-        elif kind == "leave":
-            lanes.note(n, t, "left", _last_term(lanes, n))
-    return lanes
-
-
-def _last_term(lanes: Lanes, node: int) -> int | None:
-    lane = lanes.segments.get(node)
-    return lane[-1][3] if lane else None

@@ -1,14 +1,16 @@
 """A finished run's view, read once (cluster/run.py's Run): the committed
 trajectory frame by frame, the merged events, and the lanes rebuilt from
-the events (cluster/web/lanes.py).
+the events by the timeline figure's own reading (cluster/record/raft_timeline.py:
+`roles`, and `commit_curve` for the leader's commit index), so the page's
+lanes and figures/timeline.png tell the same story.
 
 Positions are kept by frame and events by time; a run's clock joins them:
 every event row carries the frame it was written at, so the frame at a
 time is the last event's frame before it, counted on at the run's dt after
 the last event (frames stop while there is no leader, and only events
-mark that).  What a replay cannot know it leaves out: the commit and
-applied index of each node at a past moment are in no file, so its rows
-say None there.
+mark that).  What a replay cannot know it leaves out: a follower's
+commit and applied index at a past moment are in no file, so its rows say
+None there (the leader's row has the run's commit index).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from __future__ import annotations
 import bisect
 
 from cluster.status import ROW_KEYS
-from cluster.web.lanes import from_events
+from cluster.record.raft_timeline import commit_curve, roles
+from cluster.web.lanes import Lanes
 from cluster.web.live import SHOWN_EVENTS, TRAIL, event_row
 
 STATE_OF_ROLE = {"down": "exited", "paused": "stopped", "left": "left"}
@@ -40,8 +43,12 @@ class ReplayView:
         self.events = [event_row(_as_dict(e), self.origin, "node" if e.source is not None else "supervisor")
                        for e in events]
         self.event_times = [e["t"] for e in self.events]
-        voters = settings.cluster.voting_set()
-        self.lanes = from_events(events, run.node_ids(), voters, self.origin)
+        founders = sorted(run.node_ids())[:settings.cluster.agents]
+        learners = set(founders[settings.cluster.voting_set():])
+        self.lanes = _lanes(roles(events, run.node_ids(), learners, self.origin),
+                            events[-1].wall_time - self.origin if events else 0.0)
+        self.commits = commit_curve(events, run.applied, self.origin)  # [(t, commit index)]
+        self.commit_times = [c[0] for c in self.commits]
         self.clock = _clock(self.events)
         last = self.frame_numbers[-1] if self.frame_numbers else 0
         t_last, f_last = self.clock[-1] if self.clock else (0.0, self.frame_numbers[0] if self.frame_numbers else 0)
@@ -63,6 +70,9 @@ class ReplayView:
         nodes = [self._row(n, t) for n in self.run.node_ids()]
         leaders = [r for r in nodes if r["role"] == "leader"]
         leader = max(leaders, key=lambda r: r["term"] or 0) if leaders else None
+        i = bisect.bisect_right(self.commit_times, t) - 1
+        if leader is not None and i >= 0:
+            leader["commit"] = self.commits[i][1]
         shown = self.events[: bisect.bisect_right(self.event_times, t)]
         errors = [p["error"] for p in positions if p["error"] is not None]
         return {"live": False, "t": t, "frame": frame, "term": max((r["term"] or 0 for r in nodes), default=0),
@@ -112,7 +122,8 @@ class ReplayView:
         return self.frame_numbers[i]
 
     def _row(self, node: int, t: float) -> dict:
-        role, term = self.lanes.at(node, t) or ("follower", None)
+        role, term = self.lanes.at(node, t) or ("down", None)  # (not started yet)
+        term = term or None  # the timeline knows a follower's term only from its start row: 0
         state = STATE_OF_ROLE.get(role, "running")
         row = dict.fromkeys(ROW_KEYS) | {"id": node, "address": "", "state": state, "alive": state != "exited",
                                          "term": term, "role": role if state == "running" else None}
@@ -129,6 +140,22 @@ class ReplayView:
             for a, r in self.frames[f].items():
                 trails.setdefault(str(a), []).append([_number(r.x), _number(r.y)])
         return trails
+
+
+def _lanes(segments: dict, end: float) -> Lanes:
+    """The timeline's segments (Segment: start, end, role, term) as the
+    page's lanes; where a lane has no segment (the process was down, or
+    had not started yet) it is `down`, up to `end`."""
+    lanes = Lanes()
+    for node, lane in segments.items():
+        out = lanes.segments.setdefault(node, [])
+        for seg in lane:
+            if out and seg.start > out[-1][1]:
+                out.append([out[-1][1], seg.start, "down", out[-1][3]])
+            out.append([seg.start, seg.end, seg.role, seg.term])
+        if out and out[-1][1] < end:
+            out.append([out[-1][1], end, "down", out[-1][3]])
+    return lanes
 
 
 def _clock(events: list[dict]) -> list[list]:

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import os
 
-from cluster.web.lanes import Lanes, from_events, role_of_row
-from cluster.web.replay import _clock
+from cluster.record.raft_timeline import Segment
+from cluster.web.lanes import Lanes, role_of_row
+from cluster.web.replay import _clock, _lanes
 from cluster.web.tail import CsvTail
-from rafting.records import Event
 
 
 def test_a_tail_gives_whole_lines_once_and_waits_for_a_line_being_written(tmp_path):
@@ -59,19 +59,13 @@ def test_a_row_names_its_lane_role_from_the_process_first():
     assert role_of_row({"state": "running", "role": "pre-candidate"}) == "pre-candidate"
 
 
-def event(t, kind, node, term=1, detail="", frame=0):
-    return Event(wall_time=100.0 + t, frame=frame, type=kind, node=node, address="", term=term, detail=detail)
-
-
-def test_replayed_lanes_follow_elections_kills_and_restarts():
-    events = [event(0.2, "candidate", 1), event(0.3, "leader", 1), event(2.0, "simulate failure", 1, detail="SIGKILL"),
-              event(2.01, "exit", 1), event(2.2, "candidate", 0, term=2), event(2.25, "leader", 0, term=2),
-              event(3.0, "simulate recovery", 1, term=2, detail="restarted")]
-    lanes = from_events(events, [0, 1, 2], voters=3, origin=100.0)
-    assert lanes.at(1, 1.0) == ("leader", 1) and lanes.at(0, 1.0) == ("follower", 1)
-    assert lanes.at(1, 2.1)[0] == "down" and lanes.at(0, 2.21) == ("candidate", 2)
-    assert lanes.at(0, 2.5) == ("leader", 2) and lanes.at(2, 2.5) == ("follower", 2)
-    assert lanes.at(1, 3.5)[0] == "follower"
+def test_a_replay_draws_the_timelines_gaps_as_down():
+    segments = {0: [Segment(0.0, 2.0, "leader", 1), Segment(3.0, 5.0, "follower", 2)],
+                1: [Segment(0.2, 4.0, "follower", 1)]}
+    lanes = _lanes(segments, end=6.0).as_json()
+    assert lanes["0"] == [[0.0, 2.0, "leader", 1], [2.0, 3.0, "down", 1], [3.0, 5.0, "follower", 2],
+                          [5.0, 6.0, "down", 2]]
+    assert lanes["1"] == [[0.2, 4.0, "follower", 1], [4.0, 6.0, "down", 1]]
 
 
 def test_the_clock_stays_flat_while_no_frame_is_made():
