@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from rafting import node_cli  # noqa: E402
-from rafting.agent.node import AgentNode  # noqa: E402
+from rafting.agent.build import open_node  # noqa: E402
 from rafting.driver import ReadyDriver  # noqa: E402
 from rafting.formation import Swarm, init_command  # noqa: E402
 from rafting.raft import ClusterConfig, EntryKind, RaftNode  # noqa: E402
@@ -72,8 +72,8 @@ def main() -> int:
     cli = node_cli.build_parser().parse_args(["--id", str(learner_id), "--agents", str(args.agents), "--voters", "1",
                                               "--fsync", args.fsync])
     settings = node_cli.load_settings(cli)
-    learner = AgentNode.open(learner_id, settings, tmp / "learner", "token", founders={}, join=False,
-                             started=time.monotonic(), stop=lambda code: None)
+    learner = open_node(learner_id, settings, tmp / "learner", "token", founders={}, join=False,
+                        started=time.monotonic(), stop=lambda code: None)
     ids = frozenset(range(args.agents))
     leader = RaftNode(0, settings.raft.in_ticks(), random.Random(1),
                       initial_config=ClusterConfig(frozenset({0}), ids - {0}))

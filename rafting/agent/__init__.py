@@ -3,6 +3,7 @@
     process.py    the process's life: start, signals, background tasks, exit codes
     node.py       the wiring: the Raft core, its disk, its sockets, the rooms below;
                   the loop that feeds the core messages and ticks
+    build.py      what a real node is handed: its storage on disk, its TCP transport
     peers.py      whom the node talks to, where they are, and the wire (encoding)
     machine.py    the state machine: committed entries into the Swarm, applied.csv, positions.csv
     frames.py     frame pacing: the leader proposes each frame when it is due

@@ -7,7 +7,10 @@ proposals go into the core; after each batch the Ready driver
 whole batch: group commit), send, apply, advance.  Messages that arrive in
 the same turn of the event loop are stepped together before the Ready is
 taken, so under load one fsync covers many of them.  No Raft decision is
-made here.
+made here.  The node builds neither its disk nor its sockets: it is handed
+them (as hashicorp/raft's NewRaft is handed its stores and transport), by
+rafting/agent/build.py for a real node, so that a test can run several on
+one event loop (cluster/testbed/inprocess.py).
 
     storage   DiskStorage (rafting/storage/)       raft     RaftNode (rafting/raft/)
     net       the TCP transport (rafting/net/)     wire     its Transport for the driver (peers.py)
@@ -25,7 +28,7 @@ import random
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from rafting.agent.admin import AdminHandlers
 from rafting.agent.frames import FramePacer
@@ -56,29 +59,31 @@ EXIT_INTERNAL_ERROR = 5  # an unexpected exception in the loop or a background t
 EXIT_LAW_MISMATCH = 6  # this node's copy of the user's law is not the swarm's: it stops rather than diverge
 
 
-class AgentNode:
-    @classmethod
-    def open(cls, node_id: int, settings: Settings, data_dir: Path, token: str, founders: dict[int, Address],
-             join: bool, started: float, stop: Callable[..., None], *, owns_process: bool = False) -> AgentNode:
-        """Open (recovering) the node's storage in `data_dir` and wire the
-        rest around it.  Raises StorageError if the disk cannot be opened,
-        RecordError if its record files cannot be written (a full disk).
-        `stop(code, reason)` stops the node.
-        `owns_process`: the node is the process (rafting/agent/process.py)
-        and may set its CPU priority; a node run inside a test or a
-        benchmark must not renice its host."""
-        data_dir.mkdir(parents=True, exist_ok=True)
-        storage = DiskStorage.open(data_dir / "raft", fsync=settings.cluster.fsync)
-        try:
-            return cls(node_id, settings, data_dir, token, storage, founders, join, started, stop,
-                       owns_process=owns_process)
-        except RecordError:
-            storage.close()  # its lock, for whoever opens the directory next
-            raise
+class TransportMaker(Protocol):
+    """What a node is handed to get its transport: the TCP one of
+    rafting/net/ bound to the node's id, cluster id, token and net settings
+    (rafting/agent/build.py), wanting only what the node alone knows."""
 
+    def __call__(self, listen: Address, peers: dict[int, Address], *, on_message: Callable[[int, bytes], None],
+                 on_admin: Callable[[dict[str, Any]], dict[str, Any] | Awaitable[dict[str, Any]]],
+                 on_peer_down: Callable[[int], None]) -> NetTransport: ...
+
+
+class AgentNode:
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str, storage: DiskStorage,
-                 founders: dict[int, Address], join: bool, started: float, stop: Callable[..., None],
-                 *, owns_process: bool = False) -> None:
+                 transport: TransportMaker, founders: dict[int, Address], join: bool, started: float,
+                 stop: Callable[..., None], *, owns_process: bool = False) -> None:
+        """Wire the node around `storage` (opened and recovered: its state
+        is the node's to start from) and `transport` (called once, with the
+        address to listen on -- the node's latest configuration may name it
+        -- the peers to reach and the handlers of what comes in).  It builds
+        neither: whoever builds it hands both in (rafting/agent/build.py for
+        a real node), and closes `storage` if this raises.  Raises
+        RecordError if its record files cannot be written (a full disk).
+        `stop(code, reason)` stops the node.  `owns_process`: the node is
+        the process (rafting/agent/process.py) and may set its CPU
+        priority; a node run inside a test or a benchmark must not renice
+        its host."""
         s = settings
         self._owns_process = owns_process
         self.id = node_id
@@ -104,10 +109,8 @@ class AgentNode:
         self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
         self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
         self.telemetry.on_record_error = self._storage_failed
-        self.net = NetTransport(
-            node_id, self.peers.address_of(node_id), self.peers.wanted(), s.cluster.cluster_id, token,
-            on_message=self._on_message, on_admin=self._on_admin, on_peer_down=self._on_peer_down, config=s.net,
-        )
+        self.net = transport(self.peers.address_of(node_id), self.peers.wanted(), on_message=self._on_message,
+                             on_admin=self._on_admin, on_peer_down=self._on_peer_down)
         self.net.set_shed_first(self.raft.config.learners)  # past the node-wide send budget (rafting/net/budget.py)
         self.telemetry.peer_gone = self.net.closed_by_peer  # the failure table's evidence (rafting/agent/silence.py)
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
@@ -308,7 +311,15 @@ class AgentNode:
     # --- the end --------------------------------------------------------------------
 
     async def shutdown(self, exit_code: int, reason: str = "") -> None:
+        """Stop: the node's last words (its `stop` row), then `close`."""
         self.telemetry.stopping(exit_code, reason)
+        await self.close()
+
+    async def close(self) -> None:
+        """Release what the node holds -- its connections, its files, its
+        storage's lock -- and say nothing: alone, this is how a node run in
+        a test's process ends when the test crashes it (cluster/testbed/
+        inprocess.py), as a killed process ends with what its kernel closes."""
         await self.inputs.close()
         await self.net.close()
         try:

@@ -40,6 +40,7 @@ from collections.abc import Coroutine, Iterable
 from pathlib import Path
 from typing import Any
 
+from rafting.agent.build import open_node
 from rafting.agent.node import EXIT_INTERNAL_ERROR, EXIT_STORAGE_FAILED, AgentNode
 from rafting.agent.peers import Address
 from rafting.agent.telemetry import failure_reason
@@ -80,7 +81,11 @@ class Agent:
     def __init__(self, node_id: int, settings: Settings, data_dir: Path, token: str,
                  peers: dict[int, Address] | None = None, join: bool = False,
                  parent_pid: int | None = None, forget_lost_tail: bool = False,
-                 blocked: Iterable[int] = ()) -> None:
+                 blocked: Iterable[int] = (), owns_process: bool = True) -> None:
+        """`owns_process`: this node is the process -- it takes SIGTERM and
+        SIGINT as its stop and may set its CPU priority.  A node run in a
+        test's process (cluster/testbed/inprocess.py) does neither: it is
+        stopped by `stop`, and crashed by cancelling `run`."""
         self.id = node_id
         self.settings = settings
         self.dir = Path(data_dir)
@@ -90,17 +95,21 @@ class Agent:
         self._parent_pid = parent_pid
         self._forget_lost_tail = forget_lost_tail  # rafting-node --forget-lost-tail: once, at this start
         self._blocked = sorted(blocked)  # the partition in force when the supervisor started us
+        self._owns_process = owns_process
         self._stopping = asyncio.Event()
         self._started = time.monotonic()
         self.exit_code = 0
         self.stop_reason = ""  # why a failure stops the node ("disk full: No space left on device")
 
     async def run(self) -> int:
+        """The node's life; its exit code.  Cancelled, it ends as a killed
+        process does: its tasks end, what it holds is released, and it says
+        nothing more -- no `stop` row (AgentNode.close)."""
         if self._parent_pid:
             die_with_parent()  # before anything else: a stopped node has no watch
         try:
-            node = AgentNode.open(self.id, self.settings, self.dir, self.token, self._peers, self._join,
-                                  self._started, self.stop, owns_process=True)
+            node = open_node(self.id, self.settings, self.dir, self.token, self._peers, self._join,
+                             self._started, self.stop, owns_process=self._owns_process)
         except (StorageError, RecordError) as exc:
             log.error("cannot open storage (%s): %s", failure_reason(exc), exc)
             return EXIT_STORAGE
@@ -109,11 +118,25 @@ class Agent:
             await node.net.start()
         except NetError as exc:
             log.error("%s", exc)
-            node.storage.close()
+            await node.close()
             return EXIT_NET
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, self.stop)
+        except asyncio.CancelledError:
+            await node.close()
+            raise
+        if self._owns_process:
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                loop.add_signal_handler(sig, self.stop)
+        try:
+            await self._live(node)
+        except asyncio.CancelledError:
+            await node.close()
+            raise
+        await node.shutdown(self.exit_code, self.stop_reason)
+        return self.exit_code
+
+    async def _live(self, node: AgentNode) -> None:
+        """From listening until told to stop."""
         raft = node.raft
         log.info("node %d listening on %s (term %d, %d entries, config %s)", self.id, node.peers.address,
                  raft.term, raft.log.last_index, sorted(raft.config.voters))
@@ -133,12 +156,12 @@ class Agent:
         if self._parent_pid:
             tasks.append(self._spawn(self._watch_parent(), "watch-parent"))
         node.process()
-        await self._stopping.wait()
-        for task in tasks:
-            task.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        await node.shutdown(self.exit_code, self.stop_reason)
-        return self.exit_code
+        try:
+            await self._stopping.wait()
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
 
     def stop(self, code: int = 0, reason: str = "") -> None:
         if not self._stopping.is_set():

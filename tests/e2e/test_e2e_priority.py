@@ -40,10 +40,10 @@ def test_a_learner_lowers_its_priority_as_soon_as_its_node_is_opened(tmp_path):
     script = (
         "import os, sys\n"
         "from rafting import node_cli\n"
-        "from rafting.agent.node import AgentNode\n"
+        "from rafting.agent.build import open_node\n"
         "args = node_cli.build_parser().parse_args(['--id', '2', '--agents', '3', '--voters', '1'])\n"
-        "node = AgentNode.open(2, node_cli.load_settings(args), __import__('pathlib').Path(sys.argv[1]), 't',\n"
-        "                      founders={}, join=False, started=0.0, stop=lambda code: None, owns_process=True)\n"
+        "node = open_node(2, node_cli.load_settings(args), __import__('pathlib').Path(sys.argv[1]), 't',\n"
+        "                 founders={}, join=False, started=0.0, stop=lambda code: None, owns_process=True)\n"
         "print(os.getpriority(os.PRIO_PROCESS, 0))\n"
     )
     done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "2")], capture_output=True, text=True,
