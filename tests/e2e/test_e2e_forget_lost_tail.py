@@ -6,8 +6,9 @@ operator's way out -- `rafting-cluster forget-lost-tail` for a running node,
 abstention (refused without the flag that accepts the risk), and the
 cluster elects a leader again.
 
-The loss is made as test_e2e_lost_tail.py makes it: every node SIGKILLed,
-then one bit of the last synced record of nodes 0 and 1 flipped."""
+The loss is made as tests/inprocess/test_inprocess_lost_tail.py makes it:
+every node SIGKILLed, then one bit of the last synced record of nodes 0 and
+1 flipped."""
 
 from __future__ import annotations
 

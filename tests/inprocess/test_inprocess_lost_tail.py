@@ -1,6 +1,8 @@
-"""Issue 9 items 1 and 7 over real processes: a follower killed with SIGKILL
-whose newest segment then loses its last record -- cut short, one bit
-flipped, its last 512 bytes zeroed -- restarts, repairs its log, and is
+"""Issue 9 items 1 and 7 over real sockets and disks (in-process nodes,
+cluster/testbed/inprocess.py): a follower crashed (its files closed where
+they stood, as a SIGKILL leaves them) whose newest segment then loses its
+last record -- cut short, one bit flipped, its last 512 bytes zeroed --
+restarts, repairs its log, and is
 brought back by the leader (which used to ignore its rejections below the
 match index it believed: the follower stayed at its cut-down log for good).
 Every record here was synced, so the follower also abstains from elections
@@ -9,7 +11,6 @@ until it holds the leader's log through what it had synced
 
 from __future__ import annotations
 
-import signal
 import time
 
 import pytest
@@ -47,8 +48,8 @@ def test_a_follower_that_lost_its_last_synced_record_catches_up_within_5_s(clust
         c.wait_until(lambda: c.status(leader)["commit"] > 0, "a commit", timeout=20)
         in_step = c.status(leader)["commit"]
         c.wait_until(lambda: c.status(victim)["applied"] >= in_step, "the follower to be in step", timeout=20)
-        c.kill(victim, signal.SIGKILL)
-        assert c.wait_exit(victim) == -signal.SIGKILL
+        c.crash(victim)
+        assert c.exit_code(victim) is None  # crashed: it never stopped by itself
         segment = sorted((c.node_dir(victim) / "raft" / "log").glob("*.seg"))[-1]
         what = _damage(segment, how)
         began = time.monotonic()

@@ -1,11 +1,10 @@
-"""§7 over real processes: a node that was down while the leader compacted its
-log comes back through InstallSnapshot, and then agrees with everyone."""
+"""§7 over real sockets and disks (in-process nodes, cluster/testbed/inprocess.py):
+a node that was down (crashed) while the leader compacted its log comes back
+through InstallSnapshot, and then agrees with everyone."""
 
 from __future__ import annotations
 
-import signal
-
-from tests.e2e.test_e2e_agent import FAST, frame_of
+from tests.node_files import FAST, frame_of
 
 
 def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
@@ -14,8 +13,7 @@ def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
     leader = c.wait_leader()
     follower = min(i for i in c.ids if i != leader)
     c.wait_until(lambda: frame_of(c, leader) >= 5, "frame 5", timeout=20)
-    c.kill(follower, signal.SIGKILL)
-    c.wait_exit(follower)
+    c.crash(follower)
     # The leader's last index bounds what the dead follower can hold (its
     # applied index does not: under load entries wait between append and apply).
     down_at = c.status(leader)["last_index"]
