@@ -215,7 +215,10 @@ class PeerLink:
                 conn.writer.write(b"".join(chunks))
                 self.stats.sent += len(chunks) // 2
                 await conn.drain()
-        except OSError as e:
+        except (OSError, RuntimeError) as e:
+            # RuntimeError: uvloop's word for a write to a transport already
+            # closed (the peer reset the connection before _watch ran); it
+            # used to end the link's task, and the peer was never dialled again.
             if not watch.done():
                 self.closed_by_peer = isinstance(e, (ConnectionResetError, BrokenPipeError))
                 return f"write failed: {e or type(e).__name__}"
