@@ -7,11 +7,11 @@ TCP and real disks, with the admin RPC reachable as for a process, but no
 interpreter to start per node and no signals: a node stops by `Agent.stop`
 (what SIGTERM does to a process), and is crashed by cancelling its `run`,
 which releases its sockets, files and lock and writes no `stop` row -- as
-close to a kill -9 as a process can do to its own code.  Not the same:
-what the kernel would have dropped with a killed process's memory (its
-send queues) may still leave by the links' orderly close.  Where kill -9,
-SIGSTOP, pids or exit statuses are what a test is about, it wants
-`Cluster` (processes.py).
+close to a kill -9 as a process can do to its own code.  Not the same: a
+crash lands between two turns of the node's loop, once what it queued has
+left (`_crash_quietly`), never between an fsync and the send of its
+answer.  Where kill -9, SIGSTOP, pids or exit statuses are what a test is
+about, it wants `Cluster` (processes.py).
 
     with InProcessCluster(tmp_path, agents=3) as c:
         c.start()
@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 
 STOP_DEADLINE = 5.0  # s from `stop` to a crash
 CALL_TIMEOUT = 10.0  # s for the loop's thread to take a call
+QUIET_S = 0.5  # s a crash waits at most for the node's queued messages to leave
 LOG_FORMAT = "%(asctime)s node {node} %(levelname)s %(name)s: %(message)s"  # rafting/node_cli.py's
 
 _NODE: contextvars.ContextVar[tuple[int, int] | None] = contextvars.ContextVar("inprocess_node", default=None)
@@ -130,8 +131,25 @@ class InProcessCluster(Testbed):
         self._crash(node_id)
 
     def _crash(self, node_id: int) -> None:
-        self._call(self._tasks[node_id].cancel)
+        self._call(lambda: self._loop.create_task(self._crash_quietly(node_id)))
         self._ended[node_id].result(CALL_TIMEOUT)
+
+    async def _crash_quietly(self, node_id: int) -> None:
+        """Cancel the node's run at a moment it has handed everything it
+        queued to the kernel (within QUIET_S), hearing nothing from then on.
+        Cancelled at any moment, a node that had just synced an entry died
+        before its answer left far more often than a process killed at a
+        random instant does (the loop serves every node, and its turns are
+        long): a crash here is a kill between two turns of the node's loop.
+        The states a kill leaves between an fsync and its answer are the
+        crash-state tests' (tests/storage/test_crash_states.py)."""
+        agent, task = self._agents[node_id], self._tasks[node_id]
+        end = self._loop.time() + QUIET_S
+        while agent.node is not None and agent.node.net.budget.queued and self._loop.time() < end:
+            await asyncio.sleep(0)
+        if agent.node is not None:
+            agent.node.net.block(set(agent.node.net.peers) | set(self.ids))  # from now on it hears nothing
+        task.cancel()
 
     def stop(self, deadline: float = STOP_DEADLINE) -> list[int]:
         """Stop every running node (`stop_node`), then the loop and its

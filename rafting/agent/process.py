@@ -100,6 +100,7 @@ class Agent:
         self._started = time.monotonic()
         self.exit_code = 0
         self.stop_reason = ""  # why a failure stops the node ("disk full: No space left on device")
+        self.node: AgentNode | None = None  # once opened (for a harness that runs it in its own process)
 
     async def run(self) -> int:
         """The node's life; its exit code.  Cancelled, it ends as a killed
@@ -113,6 +114,7 @@ class Agent:
         except (StorageError, RecordError) as exc:
             log.error("cannot open storage (%s): %s", failure_reason(exc), exc)
             return EXIT_STORAGE
+        self.node = node
         node.net.block(self._blocked)  # before the first message in or out
         try:
             await node.net.start()
