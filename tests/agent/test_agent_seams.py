@@ -10,6 +10,7 @@ import asyncio
 import pytest
 
 from rafting import node_cli
+from rafting.addresses import AddressBook
 from rafting.agent.build import open_node, open_storage, tcp_transport
 from rafting.agent.node import AgentNode
 from rafting.records import RecordError
@@ -34,8 +35,9 @@ def test_a_node_uses_the_storage_and_the_transport_it_is_handed(tmp_path):
         assert node.storage is storage and node.driver.storage is storage
         assert len(asked) == 1, "the transport is made once"
         listen, peers, handlers = asked[0]
-        assert listen == settings.address(1)
-        assert peers == {0: settings.address(0), 2: settings.address(2)}
+        book = AddressBook.of(settings)
+        assert listen == book.address(1)
+        assert peers == {0: book.address(0), 2: book.address(2)}
         assert handlers == ["on_admin", "on_message", "on_peer_down"]
         assert node.net.listen == listen and node.net.token == b"token"
     finally:

@@ -11,7 +11,7 @@ import socket
 import threading
 from pathlib import Path
 
-from cluster.check import check, passed
+from cluster.record.check import check, passed
 from cluster.testbed.inprocess import InProcessCluster
 from rafting.agent import EXIT_NET
 from rafting.records import read_rows
