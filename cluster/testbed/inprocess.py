@@ -135,8 +135,9 @@ class InProcessCluster(Testbed):
         self._ended[node_id].result(CALL_TIMEOUT)
 
     async def _crash_quietly(self, node_id: int) -> None:
-        """Cancel the node's run at a moment it has handed everything it
-        queued to the kernel (within QUIET_S), hearing nothing from then on.
+        """Cancel the node's run at a moment it has handed the kernel
+        everything it queued for a connected peer (within QUIET_S), hearing
+        nothing from then on.
         Cancelled at any moment, a node that had just synced an entry died
         before its answer left far more often than a process killed at a
         random instant does (the loop serves every node, and its turns are
@@ -145,7 +146,7 @@ class InProcessCluster(Testbed):
         crash-state tests' (tests/storage/test_crash_states.py)."""
         agent, task = self._agents[node_id], self._tasks[node_id]
         end = self._loop.time() + QUIET_S
-        while agent.node is not None and agent.node.net.budget.queued and self._loop.time() < end:
+        while agent.node is not None and _sending(agent.node.net.stats()) and self._loop.time() < end:
             await asyncio.sleep(0)
         if agent.node is not None:
             agent.node.net.block(set(agent.node.net.peers) | set(self.ids))  # from now on it hears nothing
@@ -241,6 +242,12 @@ class NodeLogs(logging.Handler):
             out.close()
         self._files.clear()
         super().close()
+
+
+def _sending(stats: dict[str, Any]) -> bool:
+    """Has a transport (its `stats()`) messages queued on a connection that
+    is up?  (A link to a peer that is down keeps its queue.)"""
+    return any(peer["queued"] and peer["connected"] for peer in stats["peers"].values())
 
 
 def _new_loop() -> asyncio.AbstractEventLoop:
