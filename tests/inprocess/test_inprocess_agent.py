@@ -112,7 +112,8 @@ def test_wrong_token_is_refused_and_garbage_does_not_stop_a_node(cluster):
     assert "Traceback" not in c.log_text(leader)
 
 
-async def _send_authenticated(c: InProcessCluster, node: int, role: str, node_id: int | None, payload: bytes) -> bytes | None:
+async def _send_authenticated(c: InProcessCluster, node: int, role: str, node_id: int | None,
+                              payload: bytes) -> bytes | None:
     """Handshake with the right token, send one frame; what comes back before the node hangs up."""
     conn, _ = await dial(c.address(node), cluster_id=c.settings.cluster.cluster_id, token=c.token,
                          role=role, node_id=node_id)

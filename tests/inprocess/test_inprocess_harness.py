@@ -64,7 +64,8 @@ def test_each_node_logs_to_its_own_node_log(cluster):
         text = c.log_text(i)
         assert f"node {i} listening on" in text, text
         assert f"node {1 - i} listening on" not in text, text
-        assert all(re.match(rf"\S+ \S+ node {i} (INFO|WARNING|ERROR|CRITICAL) ", line) for line in text.splitlines()), text
+        own = rf"\S+ \S+ node {i} (INFO|WARNING|ERROR|CRITICAL) "
+        assert all(re.match(own, line) for line in text.splitlines()), text
 
 
 def test_a_stopped_cluster_leaves_no_thread_file_or_port_behind(tmp_path):

@@ -1,4 +1,5 @@
-"""`propose` with `wait` over real sockets (in-process nodes, cluster/testbed/inprocess.py): the answer is a success only
+"""`propose` with `wait` over real sockets (in-process nodes,
+cluster/testbed/inprocess.py): the answer is a success only
 if the entry applied at the proposal's index is the proposal (same term,
 §5.3 Log Matching); proposals past `max_entry_bytes` are refused."""
 
