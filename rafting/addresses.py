@@ -11,6 +11,7 @@ configuration does not place.
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Mapping
 
 from rafting import cluster_file
@@ -40,3 +41,16 @@ class AddressBook:
 
     def __repr__(self) -> str:
         return f"AddressBook({self.host}:{self.base_port}+id, {len(self.entries)} entries)"
+
+
+def parse_peers(text: str) -> dict[int, Address]:
+    """`--peers 0=HOST:PORT,1=HOST:PORT` (an argparse type: a bad item is its error)."""
+    peers = {}
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        try:
+            node, addr = item.split("=", 1)
+            host, port = addr.rsplit(":", 1)
+            peers[int(node)] = (host, int(port))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"peer {item!r} is not ID=HOST:PORT") from None
+    return peers

@@ -27,24 +27,12 @@ import sys
 from pathlib import Path
 
 from rafting import cluster_file
-from rafting.addresses import AddressBook
+from rafting.addresses import AddressBook, parse_peers
 from rafting.abstention import RISK
 from rafting.agent import Agent
 from rafting.net.limits import raise_nofile_limit
 from rafting.options import add_options, from_options
 from rafting.settings import Settings, SettingsError
-
-
-def parse_peers(text: str) -> dict[int, tuple[str, int]]:
-    peers = {}
-    for item in filter(None, (p.strip() for p in text.split(","))):
-        try:
-            node, addr = item.split("=", 1)
-            host, port = addr.rsplit(":", 1)
-            peers[int(node)] = (host, int(port))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"peer {item!r} is not ID=HOST:PORT") from None
-    return peers
 
 
 def read_token(args) -> str:

@@ -176,9 +176,12 @@ def test_every_user_error_the_cli_maps_to_exit_2_exists():
         assert issubclass(getattr(importlib.import_module(module), name), Exception), (module, name)
 
 
-@pytest.mark.parametrize("argv", [["status", "--run-dir", "/nonexistent"], ["events", "/nonexistent"]])
-def test_status_and_the_reading_verbs_load_neither_the_supervisor_nor_uvloop(argv):
+@pytest.mark.parametrize("argv, not_loaded", [
+    (["status", "--run-dir", "/nonexistent"], ("cluster.supervisor", "uvloop", "numpy", "rafting.agent")),
+    (["events", "/nonexistent"], ("cluster.supervisor", "uvloop")),
+])
+def test_status_and_the_reading_verbs_load_neither_the_supervisor_nor_uvloop(argv, not_loaded):
     code = ("import sys\nfrom cluster.cli import main\nmain(%r)\n"
-            "print(sorted(m for m in sys.modules if m.startswith(('cluster.supervisor', 'uvloop'))))" % argv)
+            "print(sorted(m for m in sys.modules if m.startswith(%r)))" % (argv, not_loaded))
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stderr

@@ -17,7 +17,6 @@ from pathlib import Path
 
 from cluster.cli.deployment import FileView
 from cluster.cli.control import CliError, Failed, ask_supervisor, no_supervisor, parse_node, parse_target
-from cluster.cli.finish import finish_run
 from cluster.cli.verbs import Verbs
 from cluster.actions import SIGNALS
 from cluster.ports import port_free
@@ -68,7 +67,7 @@ def _addresses(run: RunDir, settings: Settings) -> dict[int, tuple[str, int]]:
 def _status_target(args):
     """(run, {id: address}, cluster id, token) from the run directory, from --peers/--token-file, or from a
     deployment's cluster file (--cluster)."""
-    from rafting.node_cli import parse_peers
+    from rafting.addresses import parse_peers
 
     if args.cluster is not None:  # a deployment: the nodes its cluster file names, no run directory
         view = FileView(args.cluster, args.token_file)
@@ -163,6 +162,8 @@ def cmd_down(args) -> int:
         path.unlink(missing_ok=True)
     report_note = ""
     if not run.hand_started and (stale or not run.summary_file.exists()) and not finished_by_supervisor:
+        from cluster.cli.finish import finish_run  # here: status needs none of a run's reading
+
         finish_run(run, quiet=True)  # the supervisor could not: finish the report from what the nodes wrote
         report_note = "; the supervisor was gone: report written from the nodes' files"
     settings = run.settings()

@@ -21,10 +21,6 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
-from rafting.formation import shapes
-from rafting.formation.graph import GRAPHS, lambda_max, max_stable_gain
-from rafting.formation.models import MODELS, model
-from rafting.formation.user_law import check_name, is_user_law
 
 LAWS = ("goal", "consensus")
 CONTROLS = ("leader", "agents")
@@ -80,6 +76,12 @@ class FormationSettings:
         n_agents is the number of agents in the formation; the consensus bound
         depends on it, so without it only the n-independent checks are made.
         """
+        # Here, not at the top: reading settings needs no numpy (rafting/formation/__init__.py).
+        from rafting.formation import shapes
+        from rafting.formation.graph import GRAPHS
+        from rafting.formation.models import MODELS
+        from rafting.formation.user_law import check_name, is_user_law
+
         if not isinstance(self.law, str) or (self.law not in LAWS and not is_user_law(self.law)):
             raise ValueError(f"law must be one of {', '.join(LAWS)} or \"package.module:function\", got {self.law!r}")
         if is_user_law(self.law) and check_name(self.law):
@@ -124,6 +126,9 @@ class FormationSettings:
         # of the formation graph; every model is checked at 1 for either law,
         # for the single agent that has no neighbours. A user's law is the
         # user's to make stable: only that bound is checked for it.
+        from rafting.formation.graph import lambda_max, max_stable_gain
+        from rafting.formation.models import model
+
         dyn = model(self.dynamics)
         refusal = dyn.stable(self, 1.0)
         if refusal:
