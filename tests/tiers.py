@@ -48,6 +48,11 @@ FULL: tuple[str, ...] = (
     # The web view's every action against its CLI verb, join and leave included (the page's
     # browser tests and the token's stay in the default run).
     "tests/web/test_web_cluster.py::test_each_action_has_its_cli_verbs_outcome",
+    # Slow in the default run for what they add to it (issue 18: <= 4 minutes): a second join test (the
+    # polygon one above is its elder), the process descriptor-limit flood, the animation from the CLI.
+    "tests/e2e/test_e2e_cluster.py::test_join_count_2_prints_one_line_per_node_with_the_role_it_really_has",
+    "tests/e2e/test_e2e_flood.py",
+    "tests/cluster/test_cluster_plots.py::test_plot_animate_from_the_command_line",
     # Hosts in network namespaces (root only), the benchmark scripts' smoke runs, mypy.
     "tests/netns/",
     "tests/scripts/",
