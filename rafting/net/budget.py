@@ -32,7 +32,7 @@ once the previous one has drained).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -40,21 +40,23 @@ if TYPE_CHECKING:
 
 
 class SendBudget:
-    """The bytes queued to all peers of one transport, and the bound on them."""
+    """The bytes queued to all peers of one transport, and the bound on them.
+    `links` is the transport's own (live) map of peer id to link."""
 
-    __slots__ = ("limit", "queued", "shed_first")
+    __slots__ = ("limit", "queued", "shed_first", "links")
 
-    def __init__(self, limit: int) -> None:
+    def __init__(self, limit: int, links: Mapping[int, PeerLink]) -> None:
         self.limit = limit
         self.queued = 0  # payload bytes in every peer's queue (kept by PeerLink)
         self.shed_first: frozenset[int] = frozenset()
+        self.links = links
 
-    def shed(self, links: Iterable[PeerLink]) -> None:
+    def shed(self) -> None:
         """Drop queued messages until the total is within the limit, by the
         policy of the module docstring."""
         if self.queued <= self.limit:
             return
-        links = [link for link in links if link.queue]
+        links = [link for link in self.links.values() if link.queue]
         first = [link for link in links if link.peer_id in self.shed_first]
         rest = [link for link in links if link.peer_id not in self.shed_first]
         for group in (first, rest):

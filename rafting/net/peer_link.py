@@ -16,9 +16,10 @@ write buffer, never unbounded memory; and all queues together are bounded by
 the node-wide budget (budget.py), which trims the slowest learners first.
 
 Failure detection.  The outgoing connection is also watched for EOF: a
-crashed peer's kernel closes its sockets at once, and `on_peer_down(peer)`
-lets a follower that just lost its leader's process pre-vote immediately
-instead of waiting out an election timeout.  The link then reconnects with a
+crashed peer's kernel closes its sockets at once, and the link's `on_down`
+callback (the transport's `on_peer_down(peer)`) lets a follower that just
+lost its leader's process pre-vote immediately instead of waiting out an
+election timeout.  The link then reconnects with a
 short capped backoff (`NetSettings`), so a restarted peer is reachable again
 within about `backoff_max`.
 """
@@ -29,16 +30,15 @@ import asyncio
 import logging
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Callable
 
 from rafting.aio import wait_set
+from rafting.net.budget import SendBudget
 from rafting.net.connection import Address, Connection, dial, format_address
 from rafting.net.errors import FrameError, HandshakeError, NetError
 from rafting.net.framing import HEADER
 from rafting.net.handshake import ROLE_PEER
-
-if TYPE_CHECKING:
-    from rafting.net.transport import Transport
+from rafting.net.settings import NetSettings
 
 log = logging.getLogger(__name__)
 
@@ -57,29 +57,48 @@ class PeerStats:
     connected: bool = False
 
 
+@dataclass(frozen=True, slots=True)
+class Dialer:
+    """What a link needs to open an authenticated peer connection: who we
+    are, the cluster and its token, and the network settings."""
+
+    node_id: int
+    cluster_id: str
+    token: bytes
+    config: NetSettings
+
+    async def dial(self, peer_id: int, addr: Address) -> Connection:
+        conn, _ = await dial(addr, cluster_id=self.cluster_id, token=self.token, role=ROLE_PEER,
+                             node_id=self.node_id, expect_node=peer_id, config=self.config)
+        return conn
+
 
 class PeerLink:
     """The outgoing side towards one peer: its queue and the task that
-    connects, writes, watches for EOF and reconnects."""
+    connects, writes, watches for EOF and reconnects.  `on_down(peer_id)`
+    is called each time an established connection is lost."""
 
-    def __init__(self, transport: Transport, peer_id: int, addr: Address):
-        self.t = transport
+    def __init__(self, dialer: Dialer, peer_id: int, addr: Address, budget: SendBudget,
+                 on_down: Callable[[int], None]):
+        self.dialer = dialer
+        self.config = dialer.config
         self.peer_id = peer_id
         self.addr = addr
         self.where = f"node {peer_id} at {format_address(addr)}"
+        self.on_down = on_down
         self.queue: deque[bytes] = deque()
         self.queued_bytes = 0
-        self.budget = transport.budget  # every link's queue counts towards it too
+        self.budget = budget  # every link's queue counts towards it too
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
         self.closed_by_peer = False  # the last connection closed by its end, or refused since (_watch)
         self._refusal: str | None = None
         self._poked = asyncio.Event()
-        self.task = asyncio.create_task(self._run(), name=f"rafting.net link {transport.node_id}->{peer_id}")
+        self.task = asyncio.create_task(self._run(), name=f"rafting.net link {dialer.node_id}->{peer_id}")
 
     def enqueue(self, payload: bytes) -> bool:
-        cfg = self.t.config
+        cfg = self.config
         n = len(payload)
         budget = self.budget
         if n > cfg.queue_bytes or n > budget.limit:
@@ -102,7 +121,7 @@ class PeerLink:
         self.queued_bytes += n
         budget.queued += n
         if budget.queued > budget.limit:
-            budget.shed(self.t.links())
+            budget.shed()
         self.wakeup.set()
         return True
 
@@ -139,13 +158,11 @@ class PeerLink:
         return self.task
 
     async def _run(self) -> None:
-        cfg = self.t.config
+        cfg = self.config
         backoff = cfg.backoff_min
         while True:
             try:
-                conn, _ = await dial(self.addr, cluster_id=self.t.cluster_id, token=self.t.token,
-                                     role=ROLE_PEER, node_id=self.t.node_id,
-                                     expect_node=self.peer_id, config=cfg)
+                conn = await self.dialer.dial(self.peer_id, self.addr)
             except HandshakeError as e:
                 # Misconfiguration, not a restart: say so once, retry slowly.
                 level = logging.WARNING if e.reason != self._refusal else logging.DEBUG
@@ -177,7 +194,7 @@ class PeerLink:
                 self.stats.connected = False
                 conn.abort()
             log.info("lost connection to %s: %s", self.where, reason)
-            self.t._peer_down(self.peer_id)
+            self.on_down(self.peer_id)
             if asyncio.get_running_loop().time() - connected_at < _FLAPPING:
                 # Accepted, then dropped at once: back off rather than spin.
                 await asyncio.sleep(backoff)
@@ -195,7 +212,7 @@ class PeerLink:
             self.wakeup.set()
 
         watch.add_done_callback(lost)
-        batch_bytes = self.t.config.batch_bytes
+        batch_bytes = self.config.batch_bytes
         q = self.queue
         pack = HEADER.pack
         try:

@@ -50,7 +50,7 @@ from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolEr
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
 from rafting.net.inbound import FramePush
 from rafting.net.listener import Admission, Listener
-from rafting.net.peer_link import PeerLink
+from rafting.net.peer_link import Dialer, PeerLink
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +86,7 @@ class Transport:
         self._on_peer_down = on_peer_down
         self._peers: dict[int, Address] = {}
         self._links: dict[int, PeerLink] = {}
-        self.budget = SendBudget(config.queue_bytes_total)
+        self.budget = SendBudget(config.queue_bytes_total, self._links)
         self._incoming: dict[int, Connection] = {}
         self._background: set[asyncio.Task] = set()
         self._blocked: set[int] = set()
@@ -96,6 +96,7 @@ class Transport:
         self.address: Address | None = None  # the bound address, once started
         self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0,
                          "unknown_peer": 0}
+        self._dialer = Dialer(node_id, cluster_id, self.token, config)
         self.set_peers(peers)
 
     # ------------------------------------------------------------ lifecycle
@@ -112,7 +113,7 @@ class Transport:
         self.address = _address(bound)
         log.info("node %d listening on %s", self.node_id, format_address(self.address))
         for peer_id, addr in self._peers.items():
-            self._links[peer_id] = PeerLink(self, peer_id, addr)
+            self._links[peer_id] = self._link(peer_id, addr)
 
     async def close(self) -> None:
         if self._closed:
@@ -166,9 +167,6 @@ class Transport:
         which count towards no quorum and are caught up later."""
         self.budget.shed_first = frozenset(peer_ids)
 
-    def links(self) -> Iterable[PeerLink]:
-        return self._links.values()
-
     # ------------------------------------------------------------ membership
 
     @property
@@ -195,7 +193,7 @@ class Transport:
             self.remove_peer(peer_id)
         self._peers[peer_id] = addr
         if self._started:
-            self._links[peer_id] = PeerLink(self, peer_id, addr)
+            self._links[peer_id] = self._link(peer_id, addr)
 
     def remove_peer(self, peer_id: int) -> None:
         """Stop sending to `peer_id` and drop its queue.  Its messages are
@@ -265,6 +263,9 @@ class Transport:
     def _keep(self, task: asyncio.Task) -> None:
         self._background.add(task)
         task.add_done_callback(self._background.discard)
+
+    def _link(self, peer_id: int, addr: Address) -> PeerLink:
+        return PeerLink(self._dialer, peer_id, addr, self.budget, self._peer_down)
 
     def _peer_down(self, peer_id: int) -> None:
         if self._on_peer_down is None or self._closed:
