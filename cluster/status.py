@@ -11,7 +11,9 @@ the kernel still accepts its connections, nobody reads them), the
 connection was refused, or no answer came within the bound.  A node that
 left the cluster is shown as left and is not counted.  A node that
 abstains from elections (its storage lost synced entries) says so in the why
-column, with the term it lost them in and what it waits for; when no leader
+column, with the term it lost them in and what it waits for; a node whose
+peers are beyond its radio range ([links] range) names them and their
+distances there; when no leader
 is known and a majority of the voters abstain, a warning under the table
 names them and the way out (`abstention_warning`).
 
@@ -131,9 +133,21 @@ async def _row(run: RunDir, node_id: int, addr, cluster_id, token, bound, began)
             "age_ms": round((time.monotonic() - began) * 1000)}
     if st.get("abstains"):
         row["why"] = f"abstains: {st['abstains']}"
+    elif (links := st.get("links") or {}).get("out_of_range"):
+        row["why"] = out_of_range(links)
     if left.exists():
         row["state"] = "leaving"
     return row
+
+
+def out_of_range(links: dict) -> str:
+    """What the why column says of a node whose peers are beyond its radio
+    range (rafting/net/link_model.py), e.g. "out of range of 1 (1.18 m), 4
+    (1.18 m); range 0.01 m"."""
+    far = links["out_of_range"]
+    ranges = {links.get("settings", {}).get("range")} if not links.get("settings", {}).get("pair") else set()
+    peers = ", ".join(f"{p} ({d:g} m)" for p, d in sorted(far.items(), key=lambda item: int(item[0])))
+    return f"out of range of {peers}" + (f"; range {ranges.pop():g} m" if len(ranges) == 1 else "")
 
 
 def _why(exc: Exception, state: str | None, bound: float) -> str:

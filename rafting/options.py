@@ -38,8 +38,8 @@ def add_options(parser: argparse.ArgumentParser, program: str) -> None:
         group = parser.add_argument_group(f"{table} settings")
         helps, types = field_help(cls), field_types(cls)
         for f in fields(cls):
-            if f.metadata.get("only", program) != program:
-                continue
+            if f.metadata.get("only", program) != program or f.metadata.get("option") is False:
+                continue  # not this program's, or a file's only (a list of tables)
             flags = [option_name(f.name), *f.metadata.get("aliases", ())]
             unit = f.metadata.get("unit")
             text = f"{helps[f.name]} ({_UNITS.get(unit, unit) + '; ' if unit else ''}default: {_default(f)})"
@@ -69,7 +69,7 @@ def _pair(text: str) -> tuple[float, float]:
     return x, y
 
 
-_UNITS = {"ms": "milliseconds", "s": "seconds"}
+_UNITS = {"ms": "milliseconds", "s": "seconds", "m": "metres"}
 
 
 def _default(f: dataclasses.Field) -> Any:

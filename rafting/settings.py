@@ -1,12 +1,14 @@
 """Every setting of a run, defined once.
 
-Four frozen dataclasses make up `Settings`, one per concern and one TOML
+Five frozen dataclasses make up `Settings`, one per concern and one TOML
 table each:
 
     [cluster]    ClusterSettings    processes, ports, disks (below)
     [raft]       RaftTable          the Raft core's `RaftSettings`, its tick
                                     counts given in milliseconds (below)
     [net]        NetSettings        the transport (rafting/net/settings.py)
+    [links]      LinkSettings       radio-like links: delay, jitter, loss, range,
+                                    and [[links.pair]] overrides (rafting/net/link_model.py)
     [formation]  FormationSettings  the swarm (rafting/formation/settings.py)
 
 The same definitions feed the command-line options of `rafting-node` and
@@ -35,6 +37,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 from rafting.formation import FormationSettings
+from rafting.net.link_model import LinkSettings
 from rafting.net.settings import NetSettings
 from rafting.raft import RaftSettings
 from rafting.raft_wire import max_append_entries_size
@@ -178,6 +181,7 @@ class Settings:
     cluster: ClusterSettings = ClusterSettings()
     raft: RaftTable = RaftTable()  # type: ignore[valid-type]  # made from RaftSettings' fields
     net: NetSettings = NetSettings()
+    links: LinkSettings = LinkSettings()
     formation: FormationSettings = FormationSettings()
 
     def validate(self) -> "Settings":
@@ -270,14 +274,28 @@ def read_toml(path, error: type[Exception] | None = None, what: str = "the file"
 
 
 def dump_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
-    """TOML for tables of scalars and flat lists (all our settings need)."""
+    """TOML for tables of scalars and flat lists, and lists of such tables
+    (`[[links.pair]]`): all our settings need."""
     out = []
     for name, table in tables.items():
         out.append(f"[{name}]")
+        arrays = {}
         for key, value in table.items():
-            out.append(f"{key} = {_toml_value(value)}")
+            if isinstance(value, (list, tuple)) and value and all(isinstance(v, Mapping) for v in value):
+                arrays[key] = value
+            elif not (isinstance(value, (list, tuple)) and not value and key in _TABLE_ARRAYS.get(name, ())):
+                out.append(f"{key} = {_toml_value(value)}")
         out.append("")
+        for key, entries in arrays.items():
+            for entry in entries:
+                out.append(f"[[{name}.{key}]]")
+                out.extend(f"{k} = {_toml_value(v)}" for k, v in entry.items())
+                out.append("")
     return "\n".join(out)
+
+
+_TABLE_ARRAYS = {"links": ("pair",)}
+"""Keys that hold a list of tables: an empty one is written as nothing at all."""
 
 
 def _toml_value(value: Any) -> str:
@@ -301,6 +319,8 @@ def _table(obj) -> dict[str, Any]:
     out = {}
     for f in fields(obj):
         value = getattr(obj, f.name)
+        if isinstance(value, tuple) and value and hasattr(value[0], "to_table"):
+            value = [v.to_table() for v in value]  # a list of tables ([[links.pair]])
         out[f.name] = [list(v) if isinstance(v, tuple) else v for v in value] if isinstance(value, tuple) else value
     return out
 
@@ -319,6 +339,15 @@ def coerce(value: Any, kind: Any, key: str) -> Any:
     elif kind is str:
         if isinstance(value, str):
             return value
+    elif typing.get_origin(kind) is tuple and typing.get_args(kind)[-1:] == (Ellipsis,) \
+            and hasattr(typing.get_args(kind)[0], "from_table"):
+        item = typing.get_args(kind)[0]  # a list of tables, each read by its class ([[links.pair]])
+        if isinstance(value, (list, tuple)):
+            try:
+                return tuple(v if isinstance(v, item) else item.from_table(v, f"{key}[{i}]")
+                             for i, v in enumerate(value))
+            except ValueError as exc:
+                raise SettingsError(str(exc)) from None
     elif typing.get_origin(kind) is tuple and typing.get_args(kind)[-1:] == (Ellipsis,):
         item = typing.get_args(kind)[0]  # a list of any length, e.g. points = [[x, y], ...]
         if isinstance(value, (list, tuple)):

@@ -4,7 +4,8 @@
 status (with `"followers": true`, a leader's nextIndex/matchIndex of each
 follower), transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
-reshape (the formation's shape, answered once applied), heal (chaos),
+reshape (the formation's shape, answered once applied), heal (chaos), links (the
+link model's delay, jitter, loss or range: rafting/net/link_model.py),
 ending (the run ends: a peer that falls silent now was stopped, not
 failed), shutdown, propose (with `wait`: answered once applied here), and
 forget_lost_tail (the operator's way out of an abstention that blocks
@@ -65,7 +66,30 @@ class AdminHandlers:
         return result
 
     def op_status(self, request: Request) -> Request:
-        return self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
+        status = self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
+        model = self._net.link_model
+        if model is not None:
+            status["links"] = model.status()
+        return status
+
+    def op_links(self, request: Request) -> Request:
+        """Change the links from now on: `changes` (delay_ms, jitter_ms,
+        loss, range) for every link, or -- with `pair` [a, b] -- for that
+        pair's.  The network's, not the swarm's: replicated nowhere."""
+        model = self._net.link_model
+        if model is None:
+            return {"error": "this node has no link model"}
+        changes = request.get("changes")
+        if not isinstance(changes, dict) or not changes:
+            raise ValueError("links needs changes: some of delay_ms, jitter_ms, loss, range")
+        pair = request.get("pair")
+        if pair is not None:
+            a, b = (int(n) for n in pair)
+            pair = (a, b)
+        model.set(model.settings.changed(changes, pair))
+        what = ", ".join(f"{k} {v:g}" for k, v in sorted(changes.items()))
+        self._telemetry.event("links", f"{what} for pair {pair[0]},{pair[1]}" if pair else f"{what} for all")
+        return {"ok": True, "links": model.settings.to_table()}
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")

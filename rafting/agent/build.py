@@ -15,6 +15,7 @@ from typing import Any
 from rafting.agent.node import AgentNode, TransportMaker
 from rafting.agent.peers import Address
 from rafting.net import Transport as NetTransport
+from rafting.net.link_model import LinkModel
 from rafting.settings import Settings
 from rafting.storage import DiskStorage
 
@@ -31,9 +32,9 @@ def tcp_transport(node_id: int, settings: Settings, token: str) -> TransportMake
     the node says where to listen and whom to reach."""
     def make(listen: Address, peers: dict[int, Address], *, on_message: Callable[[int, bytes], None],
              on_admin: Callable[[dict[str, Any]], dict[str, Any] | Awaitable[dict[str, Any]]],
-             on_peer_down: Callable[[int], None]) -> NetTransport:
+             on_peer_down: Callable[[int], None], links: LinkModel | None = None) -> NetTransport:
         return NetTransport(node_id, listen, peers, settings.cluster.cluster_id, token, on_message=on_message,
-                            on_admin=on_admin, on_peer_down=on_peer_down, config=settings.net)
+                            on_admin=on_admin, on_peer_down=on_peer_down, config=settings.net, links=links)
     return make
 
 

@@ -14,6 +14,7 @@ one event loop (cluster/testbed/inprocess.py).
 
     storage   DiskStorage (rafting/storage/)       raft     RaftNode (rafting/raft/)
     net       the TCP transport (rafting/net/)     wire     its Transport for the driver (peers.py)
+    radio     the link model's positions (radio.py)
     machine   the formation's state machine        driver   the Ready driver
     frames    frame pacing                         inputs   input forwarding to the leader
     admin     the admin operations                 telemetry  events, status, latencies
@@ -36,11 +37,13 @@ from rafting.agent.inputs import InputForwarder
 from rafting.agent.machine import FormationMachine
 from rafting.addresses import AddressBook
 from rafting.agent.peers import Address, Peers, WireTransport
+from rafting.agent.radio import Radio
 from rafting.agent.telemetry import Telemetry, failure_reason
 from rafting.aio import wait_set
 from rafting.driver import ReadyDriver
 from rafting.formation import LawMismatch, formation_command
 from rafting.net import ProtocolError, Transport as NetTransport
+from rafting.net.link_model import LinkModel
 from rafting.raft import ClusterConfig, NotLeader, RaftNode, Role
 from rafting.raft_wire import CodecError, decode
 from rafting.records import RecordError
@@ -66,7 +69,7 @@ class TransportMaker(Protocol):
 
     def __call__(self, listen: Address, peers: dict[int, Address], *, on_message: Callable[[int, bytes], None],
                  on_admin: Callable[[dict[str, Any]], dict[str, Any] | Awaitable[dict[str, Any]]],
-                 on_peer_down: Callable[[int], None]) -> NetTransport: ...
+                 on_peer_down: Callable[[int], None], links: LinkModel | None = None) -> NetTransport: ...
 
 
 class AgentNode:
@@ -109,8 +112,9 @@ class AgentNode:
         self.machine = FormationMachine(node_id, s.formation, storage.snapshot, data_dir, self.raft, self.waiters)
         self.telemetry = Telemetry(node_id, s, data_dir, self.raft, self.machine, self.peers, started)
         self.telemetry.on_record_error = self._storage_failed
+        self.radio = Radio(node_id, s.links, self.machine, self.telemetry)
         self.net = transport(self.peers.address_of(node_id), self.peers.wanted(), on_message=self._on_message,
-                             on_admin=self._on_admin, on_peer_down=self._on_peer_down)
+                             on_admin=self._on_admin, on_peer_down=self._on_peer_down, links=self.radio.model)
         self.net.set_shed_first(self.raft.config.learners)  # past the node-wide send budget (rafting/net/budget.py)
         self.telemetry.peer_gone = self.net.closed_by_peer  # the failure table's evidence (rafting/agent/silence.py)
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)

@@ -49,6 +49,7 @@ from rafting.net.connection import Address, Connection, format_address, set_node
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
 from rafting.net.inbound import FramePush
+from rafting.net.link_model import LinkModel
 from rafting.net.listener import Admission, Listener
 from rafting.net.peer_link import Dialer, PeerLink
 
@@ -71,7 +72,7 @@ class Transport:
                  on_message: MessageHandler,
                  on_admin: AdminHandler | None = None,
                  on_peer_down: PeerDownHandler | None = None,
-                 *, config: NetSettings = NetSettings()):
+                 *, config: NetSettings = NetSettings(), links: LinkModel | None = None):
         if isinstance(token, str):
             token = token.encode()
         if not token:
@@ -84,6 +85,7 @@ class Transport:
         self._on_message = on_message
         self._on_admin = on_admin
         self._on_peer_down = on_peer_down
+        self.link_model = links  # radio-like links at the sender (link_model.py); None: none
         self._peers: dict[int, Address] = {}
         self._links: dict[int, PeerLink] = {}
         self.budget = SendBudget(config.queue_bytes_total, self._links)
@@ -154,12 +156,33 @@ class Transport:
         if peer_id in self._blocked:
             link.stats.blocked += 1
             return False
+        model = self.link_model
+        if model is not None and model.shaped:
+            hold = model.judge(peer_id)
+            if hold is None:
+                return False  # lost on the radio, or out of its range: never sent
+            if hold > 0:
+                asyncio.get_running_loop().call_later(hold, self._release, link, payload)
+                return True
+        return self._enqueue(link, payload)
+
+    def _enqueue(self, link: PeerLink, payload: bytes) -> bool:
         try:
             return link.enqueue(payload)
         except MemoryError:  # lost like any message the queue drops; Raft retries
             link.stats.dropped += 1
-            log.error("out of memory queueing a message for node %d; dropped it", peer_id)
+            log.error("out of memory queueing a message for node %d; dropped it", link.peer_id)
             return False
+
+    def _release(self, link: PeerLink, payload: bytes) -> None:
+        """A message the link model held back is due: queue it, unless its
+        peer was removed, re-added or cut off meanwhile."""
+        if self._closed or self._links.get(link.peer_id) is not link:
+            return
+        if link.peer_id in self._blocked:
+            link.stats.blocked += 1
+            return
+        self._enqueue(link, payload)
 
     def set_shed_first(self, peer_ids: Iterable[int]) -> None:
         """The peers whose queues lose messages first when the node-wide
@@ -255,8 +278,11 @@ class Transport:
         for pid, link in self._links.items():
             link.stats.queued = len(link.queue)
             peers[pid] = asdict(link.stats)
-        return {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
-                "peers": peers, "blocked": sorted(self._blocked), "queued_bytes": self.budget.queued}
+        out = {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
+               "peers": peers, "blocked": sorted(self._blocked), "queued_bytes": self.budget.queued}
+        if self.link_model is not None:
+            out["links"] = self.link_model.status()
+        return out
 
     # ------------------------------------------------------------ internals
 

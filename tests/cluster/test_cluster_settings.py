@@ -43,8 +43,8 @@ def test_every_field_of_every_table_is_an_option_with_its_docstring_as_help(prog
         helps = field_help(cls)
         for f in dataclasses.fields(cls):
             flag = option_name(f.name)
-            if f.metadata.get("only", program) != program:
-                assert flag not in options, flag
+            if f.metadata.get("only", program) != program or f.metadata.get("option") is False:
+                assert flag not in options, flag  # another program's, or a file's only ([[links.pair]])
                 continue
             assert flag in options, (program, table, flag)
             assert helps[f.name] and options[flag].help.startswith(helps[f.name]), flag

@@ -49,10 +49,10 @@ class Inbox:
 
 
 async def transport(node_id: int, peers=None, *, token=TOKEN, cluster=CLUSTER, port=0,
-                    on_message=None, on_admin=None, on_peer_down=None, config=FAST) -> Transport:
+                    on_message=None, on_admin=None, on_peer_down=None, config=FAST, links=None) -> Transport:
     t = Transport(node_id, (HOST, port), peers or {}, cluster, token,
                   on_message if on_message is not None else Inbox(),
-                  on_admin=on_admin, on_peer_down=on_peer_down, config=config)
+                  on_admin=on_admin, on_peer_down=on_peer_down, config=config, links=links)
     await t.start()
     return t
 
