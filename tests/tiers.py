@@ -38,6 +38,7 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_formation.py",
     *(f"tests/e2e/test_e2e_scenarios.py::test_scenario_passes_its_own_expectations[{name}]"
       for name in ("grid", "line", "unicycle")),
+    "tests/e2e/test_e2e_links.py",  # 5 agents over 20 ms links, 3 out of range: ~9 s each
     # The fault verbs over real clusters, in both modes (their quick ones -- the netns reaper, down
     # and a supervisor that will not stop -- stay in the default run).
     "tests/e2e/test_e2e_faults.py::test_a_partition_replaces_the_fault_state_instead_of_adding_to_it",

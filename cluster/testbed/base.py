@@ -24,6 +24,7 @@ from rafting.addresses import AddressBook
 from rafting.net import admin_request_sync
 from rafting.net.errors import NetError
 from rafting.records import EventLog, read_rows
+from rafting.net.link_model import LinkSettings
 from rafting.settings import ClusterSettings, FormationSettings, RaftTable, Settings
 
 HOST = "127.0.0.1"
@@ -52,11 +53,12 @@ def wait_for(predicate: Callable[[], Any], what: str, timeout: float = 10.0, pol
 
 
 def make_settings(agents: int, base_port: int, cluster: dict | None = None, raft: dict | None = None,
-                  formation: dict | None = None) -> Settings:
+                  formation: dict | None = None, links: dict | None = None) -> Settings:
     return Settings(
         cluster=dataclasses.replace(ClusterSettings(), agents=agents, host=HOST, base_port=base_port,
                                     **(cluster or {})),
         raft=dataclasses.replace(RaftTable(), **(raft or {})),
+        links=dataclasses.replace(LinkSettings(), **(links or {})),
         formation=dataclasses.replace(FormationSettings(), **(formation or {})),
     ).validate()
 
@@ -65,10 +67,10 @@ class Testbed:
     """A run directory and its nodes' admin RPC; see the module docstring."""
 
     def __init__(self, path: Path, agents: int = 3, *, cluster: dict | None = None, raft: dict | None = None,
-                 formation: dict | None = None, spare_ports: int = 0) -> None:
+                 formation: dict | None = None, links: dict | None = None, spare_ports: int = 0) -> None:
         self.run = RunDir.create(Path(path))
         base = free_base_port(HOST, agents + spare_ports)
-        self.settings = make_settings(agents, base, cluster, raft, formation)
+        self.settings = make_settings(agents, base, cluster, raft, formation, links)
         self.addresses = AddressBook.of(self.settings)
         self.run.config_file.write_text(self.settings.to_toml())
         self.token = self.run.write_token()
