@@ -28,7 +28,9 @@ from rafting.cluster_file import format_address, parse_address
 from rafting.formation import (add_agent_command, draw_position, formation_command, remove_agent_command,
                                reshape_command)
 from rafting.net import Transport as NetTransport
+from rafting.net.link_model import LinkSettings, describe_links
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode
+from rafting.settings import build
 from rafting.waiters import ProposalLost, Waiters
 
 Request = dict[str, Any]
@@ -47,6 +49,7 @@ class AdminHandlers:
         self._stop = stop
         self._flush = flush  # process the core's Ready now; False if that failed (the node then stops)
         self._partition_epoch = 0  # the newest partition or heal applied, as its sender numbered it
+        self._links_epoch = 0  # the newest links table applied, as its sender numbered it
 
     def handle(self, request: Request) -> Request | Awaitable[Request]:
         """The answer to `request`, or an awaitable of it for one that waits
@@ -60,7 +63,7 @@ class AdminHandlers:
             result = handler(request)
         except NotLeader as exc:
             return {"error": str(exc), "leader": exc.leader_hint}
-        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:
+        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:  # a SettingsError is a ValueError
             return {"error": f"{type(exc).__name__}: {exc}"}
         self._schedule()  # one Ready, at the end of this turn, for what the op changed
         return result
@@ -73,23 +76,30 @@ class AdminHandlers:
         return status
 
     def op_links(self, request: Request) -> Request:
-        """Change the links from now on: `changes` (delay_ms, jitter_ms,
-        loss, range) for every link, or -- with `pair` [a, b] -- for that
-        pair's.  The network's, not the swarm's: replicated nowhere."""
+        """Make the links exactly `links` (a whole [links] table) from now
+        on.  The network's, not the swarm's: replicated nowhere.  The
+        supervisor keeps the table in force and sends it whole (numbered,
+        like a partition: an older one is not applied over a newer)."""
         model = self._net.link_model
         if model is None:
             return {"error": "this node has no link model"}
-        changes = request.get("changes")
-        if not isinstance(changes, dict) or not changes:
-            raise ValueError("links needs changes: some of delay_ms, jitter_ms, loss, range")
-        pair = request.get("pair")
-        if pair is not None:
-            a, b = (int(n) for n in pair)
-            pair = (a, b)
-        model.set(model.settings.changed(changes, pair))
-        what = ", ".join(f"{k} {v:g}" for k, v in sorted(changes.items()))
-        self._telemetry.event("links", f"{what} for pair {pair[0]},{pair[1]}" if pair else f"{what} for all")
+        table = request.get("links")
+        if not isinstance(table, dict):
+            raise ValueError("links needs the whole [links] table")
+        settings = build(LinkSettings, table, "links")
+        if self._newest_links(request) and settings != model.settings:
+            model.set(settings)
+            self._telemetry.event("links", describe_links(settings))
         return {"ok": True, "links": model.settings.to_table()}
+
+    def _newest_links(self, request: Request) -> bool:
+        epoch = request.get("epoch")
+        if epoch is None:
+            return True
+        if int(epoch) < self._links_epoch:
+            return False
+        self._links_epoch = int(epoch)
+        return True
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")

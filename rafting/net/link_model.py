@@ -183,6 +183,26 @@ class LinkSettings:
         return out
 
 
+def describe_links(settings: LinkSettings) -> str:
+    """e.g. "delay 20 ms ± 10, loss 0.05, range 3 m; pair 0,3: loss 1" ("clean" when nothing is shaped)."""
+    def words(values: Mapping[str, float]) -> list[str]:
+        out = []
+        if values.get("delay_ms") or values.get("jitter_ms"):
+            out.append(f"delay {values.get('delay_ms', 0):g} ms ± {values.get('jitter_ms', 0):g}")
+        elif "delay_ms" in values or "jitter_ms" in values:
+            out.append("no delay")
+        if "loss" in values:
+            out.append(f"loss {values['loss']:g}")
+        if "range" in values:
+            out.append(f"range {values['range']:g} m" if values["range"] else "range unlimited")
+        return out
+    table = {k: getattr(settings, k) for k in LINK_KEYS if getattr(settings, k)}
+    text = ", ".join(words(table)) or "clean"
+    for pair in settings.pair:
+        text += f"; pair {pair.a},{pair.b}: " + (", ".join(words(pair.overrides())) or "the table's")
+    return text
+
+
 @dataclass(slots=True)
 class LinkStats:
     lost: int = 0  # dropped by `loss`
