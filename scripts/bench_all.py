@@ -35,6 +35,7 @@ import sys
 import time
 from pathlib import Path
 
+from bench_links import section as links_section
 from benchlib import ROOT, command_line, interruptible, machine, pid_alive
 
 MODES = {
@@ -42,14 +43,15 @@ MODES = {
     #            proposals in flight per proposer (the same for both systems), scale sizes, scale frames,
     #            fsync policies of bench_commit
     "full": dict(trials=30, count=1000, peer_count=500, peer_batched=100, seconds=10.0, window=256,
-                 sizes=[5, 25, 50, 100, 150, 200], frames=300, fsync=["always", "never"]),
+                 sizes=[5, 25, 50, 100, 150, 200], frames=300, fsync=["always", "never"], links=(300, 20)),
     "quick": dict(trials=10, count=300, peer_count=200, peer_batched=30, seconds=3.0, window=256,
-                  sizes=[5, 25, 50], frames=100, fsync=["always", "never"]),
+                  sizes=[5, 25, 50], frames=100, fsync=["always", "never"], links=(60, 5)),
     "smoke": dict(trials=1, count=20, peer_count=20, peer_batched=3, seconds=0.5, window=16,
-                  sizes=[3], frames=10, fsync=["always"], scale_timeout=120),
+                  sizes=[3], frames=10, fsync=["always"], scale_timeout=120, links=(3, 1)),
 }
 PROPOSERS = 4  # many proposers, the same for both systems
-SCRIPTS = {"restart": "bench_restart", "pysyncobj": "bench_pysyncobj", "commit": "bench_commit", "scale": "bench_scale"}
+SCRIPTS = {"restart": "bench_restart", "pysyncobj": "bench_pysyncobj", "commit": "bench_commit", "scale": "bench_scale",
+           "links": "bench_links"}
 
 ETCD_REFERENCE = [
     ("failover (SIGKILL of the leader -> next commit), median", "218 ms"),
@@ -114,6 +116,9 @@ def measure(args, mode: dict, results: Path) -> dict:
             "--agents-list", *map(str, mode["sizes"]), "--frames", str(mode["frames"]),
             "--json", rel(results / "scale.json"), "--plot", rel(results / "scale.png"),
             *(["--timeout", str(mode["scale_timeout"])] if mode.get("scale_timeout") else [])], results)
+    seconds, kills = mode["links"]  # 5 agents over 20 ± 10 ms, 5 % loss links (issue 21)
+    runs["links"] = run_script("bench_links", ["--duration", str(seconds), "--kills", str(kills),
+                                               "--json", rel(results / "links.json")], results)
     return {k: {"exit": code, "command": shown, "log": f"{SCRIPTS[k]}.log"} for k, (code, shown) in runs.items()}
 
 
@@ -184,6 +189,7 @@ def render(results: Path, meta: dict) -> str:
     out += failover_section(restart, peer)
     out += commit_section(commit, peer)
     out += scale_section(scale, results, meta)
+    out += links_section(load(results, "links"))
     failed = [(k, r) for k, r in (meta.get("runs") or {}).items() if r["exit"] not in (0, 3)]
     if failed:
         out += ["## Scripts that failed in this run", ""]
@@ -402,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         cmdline = command_line(argv)
         print(f"command: {cmdline}", flush=True)
-        for stale in ("restart", "pysyncobj", "commit", "scale"):
+        for stale in SCRIPTS:
             (args.results / f"{stale}.json").unlink(missing_ok=True)
         began = time.monotonic()
         meta = {"command": cmdline, "mode": name, "machine": machine(), "load_start": os.getloadavg(),

@@ -48,7 +48,7 @@ def test_bench_all_smoke_runs_every_script_and_writes_the_report(smoke):
     for heading in ("## Machine", "## Commands", "## Targets", "## Failover", "## Commit latency",
                     "## Scale", "## References measured elsewhere"):
         assert heading in text
-    for script in ("bench_restart.py", "bench_commit.py", "bench_scale.py", "bench_pysyncobj.py"):
+    for script in ("bench_restart.py", "bench_commit.py", "bench_scale.py", "bench_pysyncobj.py", "bench_links.py"):
         assert f"python scripts/{script}" in text
 
 
@@ -64,6 +64,17 @@ def test_our_failover_and_commit_figures_are_reported(smoke):
         assert len(trials) == 1 and trials[0]["frame"] is not None, trials
     commit = json.loads((results / "commit.json").read_text())["fsync"]["always"]
     assert commit["count"] == 20 and commit["leader_p50"] > 0 and commit["pipelined"] > 0
+
+
+def test_links_figures_are_reported(smoke):
+    _, results, out, _ = smoke
+    data = json.loads((results / "links.json").read_text())
+    steady = data["steady"]
+    assert steady["frames"] > 0 and steady["needless_elections"] >= 0 and steady["messages_delayed"] > 0
+    assert steady["commit_latency_ms"]["count"] > 0 and data["floor_ms"] > 2 * data["links"]["delay_ms"]
+    assert data["failover"]["to_next_frame_ms"]["n"] == 1
+    text = out.read_text()
+    assert "## Links like radio" in text and "needless elections in" in text and "python scripts/bench_links.py" in text
 
 
 def test_bench_scale_reports_every_column_and_draws_the_plot(smoke):
