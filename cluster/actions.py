@@ -2,9 +2,15 @@
 verbs and `rafting-cluster chaos`.
 
 An `Action` names what to do (`kill`, `restart`, `pause`, `resume`, `join`,
-`leave`, `transfer`, `partition`, `isolate`, `heal`, `reshape`), to whom, and -- in a
-scenario -- at which frame.  `partition`, `isolate` and `heal` move or take
-down links in a `--netns` run, and ask the nodes to drop messages otherwise.  A target is a node id or one of the words a schedule needs
+`leave`, `transfer`, `partition`, `isolate`, `heal`, `reshape`, `links`), to
+whom, and -- in a scenario -- at which frame.  `partition`, `isolate` and `heal` move or take
+down links in a `--netns` run, and ask the nodes to drop messages otherwise.
+`links` changes the radio-like links of rafting/net/link_model.py from then
+on (some of delay_ms, jitter_ms, loss, range; for every link, or with
+`pair = [a, b]` for that pair's); being the network's, it may also be
+scheduled `at_s` seconds after the run began instead of at a frame -- the
+one way to act on a swarm whose frames stand still because it is out of
+radio range.  A target is a node id or one of the words a schedule needs
 before it knows who will lead: "leader", "follower" (the lowest-numbered
 live follower), "next" (the node after the leader, round robin) and
 "last-killed".  `reshape` takes no node but a `shape` (and optionally
@@ -16,7 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "isolate", "heal", "reshape")
+from rafting.net.link_model import LINK_KEYS, check_link
+
+VERBS = ("kill", "restart", "pause", "resume", "join", "leave", "transfer", "partition", "isolate", "heal", "reshape",
+         "links")
 SHAPE_KEYS = ("shape", "spacing", "heading", "points")  # a reshape's own keys
 TARGET_WORDS = ("leader", "follower", "next", "last-killed")
 SIGNALS = ("KILL", "TERM", "STOP", "CONT", "INT")
@@ -41,8 +50,10 @@ class Action:
     frame: int | None = None
     signal: str = "KILL"
     count: int = 1
-    group: tuple = field(default=())  # partition: the nodes cut off from the rest
+    group: tuple = field(default=())  # partition: the nodes cut off from the rest; links: the pair
     shape: tuple = field(default=())  # reshape: (key, value) pairs of SHAPE_KEYS
+    links: tuple = field(default=())  # links: the (key, value) changes, keys of LINK_KEYS
+    at_s: float | None = None  # links: seconds after the run began, instead of a frame
 
     def __post_init__(self) -> None:
         if self.do not in VERBS:
@@ -65,14 +76,29 @@ class Action:
             raise ActionError("reshape needs a shape")
         if self.shape and self.do != "reshape":
             raise ActionError(f"{', '.join(k for k, _ in self.shape)} belong(s) to a reshape, not to {self.do}")
+        if self.do == "links":
+            if not self.links:
+                raise ActionError(f"links needs some of {', '.join(LINK_KEYS)}")
+            if self.group and (len(self.group) != 2 or len(set(self.group)) != 2):
+                raise ActionError(f"links takes a pair of two different nodes, got {list(self.group)}")
+            try:
+                check_link(dict(self.links), "links: ")
+            except ValueError as exc:
+                raise ActionError(str(exc)) from None
+        elif self.links or self.at_s is not None:
+            raise ActionError(f"{', '.join(k for k, _ in self.links) or 'at_s'} belong(s) to links, not {self.do}")
+        if self.at_s is not None and (self.frame is not None or not self.at_s >= 0):
+            raise ActionError("at_s must be >= 0 seconds, and an action has a frame or at_s, not both")
 
     def describe(self) -> str:
         who = f" {self.node}" if self.node is not None else ""
         extra = f" [{', '.join(map(str, self.group))}]" if self.group else ""
         if self.shape:  # key=value words, read back by cluster/record/shape_check.py
             extra = " " + " ".join(f"{k}={_word(k, v)}" for k, v in self.shape)
-        when = f" at frame {self.frame}" if self.frame is not None else ""
-        return f"{self.do}{who}{extra}{when}"
+        changes = "".join(f" {key} {value:g}" for key, value in self.links)
+        when = f" at frame {self.frame}" if self.frame is not None else f" at {self.at_s:g} s" if self.at_s is not None \
+            else ""
+        return f"{self.do}{who}{changes}{extra}{when}"
 
     def to_dict(self) -> dict:
         d = {"do": self.do}
@@ -85,14 +111,17 @@ class Action:
         if self.count != 1:
             d["count"] = self.count
         if self.group:
-            d["group"] = list(self.group)
+            d["pair" if self.do == "links" else "group"] = list(self.group)
         for key, value in self.shape:
             d[key] = [list(p) for p in value] if key == "points" else value
+        d.update(self.links)
+        if self.at_s is not None:
+            d["at_s"] = self.at_s
         return d
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "action") -> "Action":
-        known = {"do", "node", "frame", "signal", "count", "group", *SHAPE_KEYS}
+        known = {"do", "node", "frame", "signal", "count", "group", "pair", "at_s", *SHAPE_KEYS, *LINK_KEYS}
         unknown = set(data) - known
         if unknown:
             raise ActionError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -101,14 +130,21 @@ class Action:
         for key, kinds in (("frame", int), ("count", int), ("signal", str), ("do", str)):
             if key in data and (not isinstance(data[key], kinds) or isinstance(data[key], bool)):
                 raise ActionError(f"{where}: {key} must be {kinds.__name__}, got {data[key]!r}")
-        group = data.get("group", ())
+        for key in ("at_s", *LINK_KEYS):
+            if key in data and (not isinstance(data[key], (int, float)) or isinstance(data[key], bool)):
+                raise ActionError(f"{where}: {key} must be a number, got {data[key]!r}")
+        if "group" in data and "pair" in data:
+            raise ActionError(f"{where}: give group (partition) or pair (links), not both")
+        group = data.get("pair", data.get("group", ()))
         if not isinstance(group, (list, tuple)) or not all(isinstance(g, int) and not isinstance(g, bool) for g in group):
             raise ActionError(f"{where}: group must be a list of node ids")
         shape = _shape(data, where)
+        links = tuple((key, float(data[key])) for key in LINK_KEYS if key in data)
+        at_s = float(data["at_s"]) if "at_s" in data else None
         try:
             return cls(do=data["do"], node=data.get("node"), frame=data.get("frame"),
                        signal=data.get("signal", "KILL").upper(), count=data.get("count", 1), group=tuple(group),
-                       shape=shape)
+                       shape=shape, links=links, at_s=at_s)
         except ActionError as exc:
             raise ActionError(f"{where}: {exc}") from None
 

@@ -12,9 +12,14 @@ must show.
     control = "leader"
 
     [[action]]                       # at a frame: kill, restart, pause, resume,
-    frame = 10                       # join, leave, transfer, partition, heal
+    frame = 10                       # join, leave, transfer, partition, heal, links
     do = "kill"
     node = 1                         # an id, or leader / follower / next / last-killed
+
+    [[action]]                       # links: some of delay_ms, jitter_ms, loss, range,
+    at_s = 20.0                      # [pair = [0, 3]]; at a frame, or at_s seconds
+    do = "links"                     # after the run began (frames may stand still)
+    range = 1.5
 
     [expect]                         # checked after the run (see EXPECTATIONS), on
     polygon_order = 3                # top of what `rafting-cluster check` holds
@@ -105,9 +110,10 @@ def parse(data: dict, where: str, path: Path | None = None) -> Scenario:
             action = Action.from_dict(item, f"{where}: action {n}")
         except ActionError as exc:
             raise ScenarioError(str(exc)) from None
-        if action.frame is None:
-            raise ScenarioError(f"{where}: action {n} ({action.do}) needs a frame")
-        if action.frame >= frames:
+        if action.frame is None and action.at_s is None:
+            raise ScenarioError(f"{where}: action {n} ({action.do}) needs a frame"
+                                + (" or at_s" if action.do == "links" else ""))
+        if action.frame is not None and action.frame >= frames:
             raise ScenarioError(f"{where}: action {n} ({action.do}) at frame {action.frame} "
                                 f"is after the run's last frame {frames}")
         actions.append(action)
@@ -129,7 +135,7 @@ def _check_schedule(actions: list[Action], agents: int, where: str) -> None:
     known = set(range(agents))
     down: set = set()
     killed_any = False
-    for n, action in enumerate(sorted(actions, key=lambda a: a.frame), 1):
+    for n, action in enumerate(sorted(actions, key=lambda a: (a.frame is None, a.frame or 0)), 1):
         target = action.node
         if action.do == "join":
             for _ in range(action.count):

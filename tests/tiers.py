@@ -21,8 +21,8 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_readme.py::test_from_any_other_shell_while_it_runs",
     "tests/e2e/test_e2e_readme.py::test_the_chaos_scripts",
     "tests/e2e/test_e2e_readme.py::test_one_node_by_hand_and_its_inspection",
-    # Every paper scenario but F (the smoke set's), and the partition scenario.
-    *(f"tests/e2e/test_e2e_scenarios.py::test_scenario_passes_its_own_expectations[{name}]" for name in "ABCDEGH"),
+    # Every paper scenario but F (the smoke set's), the partition scenario and the links' (I, J).
+    *(f"tests/e2e/test_e2e_scenarios.py::test_scenario_passes_its_own_expectations[{name}]" for name in "ABCDEGHIJ"),
     "tests/e2e/test_e2e_scenarios.py::test_a_partition_and_its_heal_from_a_scenario_file",
     # Long real-process runs: 60 kills and restarts, chaos, 30 agents, joins and leaves.
     "tests/e2e/test_e2e_crash_liveness.py",

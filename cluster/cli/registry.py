@@ -16,6 +16,7 @@ GROUPS: dict[str, tuple[str, ...]] = {  # in the order `--help` lists them
     "live": ("status", "logs", "kill", "pause", "resume", "restart", "join", "leave", "transfer", "reshape", "down"),
     "read": ("plot", "events", "check", "summary"),
     "net": ("partition", "isolate", "heal"),
+    "links": ("links",),
     "abstain": ("forget-lost-tail",),
     "chaos": ("chaos",),
     "web": ("web",),

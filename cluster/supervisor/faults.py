@@ -66,6 +66,7 @@ class Faults:
     _admin: Callable[[int, dict], Coroutine[Any, Any, dict]]
     _join: Callable[[int], Coroutine[Any, Any, str | None]]
     _leave: Callable[[int], Coroutine[Any, Any, str | None]]
+    _links_action: Callable[[Action], dict]
 
     # --- the network of a --netns run (cluster/supervisor/netns.py) ---------------------------------------
 
@@ -232,6 +233,8 @@ class Faults:
             # Each node's own outcome (cluster/supervisor/outcome.py says one line per node): its error or None, in order.
             return {"done": f"joining {action.count} node(s)", "node": new_id, "nodes": list(joins),
                     "_task": self._spawn(asyncio.gather(*joins.values()))}
+        if do == "links":
+            return self._links_action(action)
         if do in ("partition", "isolate", "heal"):
             try:
                 return self._network_fault(action)

@@ -43,6 +43,7 @@ from cluster.supervisor import outcome
 from cluster.actions import Action, ActionError, NotMade
 from cluster.supervisor.faults import Faults
 from cluster.supervisor.launch import LaunchError, block_option, check_ports, start_node
+from cluster.supervisor.links import Links
 from cluster.supervisor.membership import Membership
 from cluster.process import send_signal
 from cluster.supervisor.reach import Reach
@@ -67,13 +68,14 @@ ZYGOTE_MIN_AGENTS = 10  # from this many agents on, nodes are forked from a pre-
 __all__ = ["NodeProc", "Supervisor"]
 
 
-class Supervisor(Watch, Faults, Membership):
+class Supervisor(Watch, Faults, Membership, Links):
     def __init__(self, run: RunDir, settings: Settings, schedule: list[Action] = (), *,
                  frames: int = 0, duration: float = 0.0, live: bool = True) -> None:
         self.run_dir = run
         self.settings = settings
         self.addresses = AddressBook.of(settings)  # read once: the cluster file, if any
-        self.schedule = sorted(schedule, key=lambda a: a.frame or 0)
+        self.schedule = sorted((a for a in schedule if a.at_s is None), key=lambda a: a.frame or 0)
+        self.timed = sorted((a for a in schedule if a.at_s is not None), key=lambda a: a.at_s)  # links at_s
         self.frames = frames or settings.cluster.frames
         self.duration = duration
         self.live = live
@@ -106,6 +108,8 @@ class Supervisor(Watch, Faults, Membership):
         self.network: netns.Network | None = None  # --netns: every node on a "host" of its own
         self.reach = Reach()  # who hears whom: partition, isolate and heal replace it (cluster/supervisor/reach.py)
         self._reach_epoch = 0
+        self.links = settings.links  # in force: `links` actions change it (cluster/supervisor/links.py)
+        self._links_epoch = 0
         self._reaper = None
 
     # --- life ------------------------------------------------------------------------
@@ -173,13 +177,14 @@ class Supervisor(Watch, Faults, Membership):
                 raise RuntimeError("the poller stopped")
             self._notice_exits()
             self._keep_reach()
+            self._keep_links()
             if self._fresh:  # the leader's status is new: the voting set may need a change
                 self._fresh = False
                 self.keeper.step(self)
             self._run_schedule()
             self._print_status()
             if self.frames and self.frame >= self.frames:
-                for action in self.schedule:
+                for action in self.schedule + self.timed:
                     self.errors.append(f"{action.describe()}: the run ended at frame {self.frame} first")
                 break
             if self.duration and time.monotonic() - self.started >= self.duration:
@@ -245,6 +250,7 @@ class Supervisor(Watch, Faults, Membership):
             node.proc = start_node(self.run_dir, node_id, join=join, address=self._addr(node_id),
                                    zygote=self._zygote(), extra=block_option(node.blocked))
         node.status, node.stopped, node.paused, node.signalled = {}, False, False, False
+        node.links, node.linking = self.settings.links, None  # what it starts with: the run's cluster.toml
         self.nodes[node_id] = node
         self._wake_on_exit(node)
         return node
@@ -294,8 +300,11 @@ class Supervisor(Watch, Faults, Membership):
     # --- the schedule ----------------------------------------------------------------------
 
     def _run_schedule(self) -> None:
-        while self.schedule and self.frame >= (self.schedule[0].frame or 0):
-            action = self.schedule.pop(0)
+        elapsed = time.monotonic() - self.started
+        while (self.schedule and self.frame >= (self.schedule[0].frame or 0)) or \
+                (self.timed and elapsed >= (self.timed[0].at_s or 0)):
+            due = self.schedule if self.schedule and self.frame >= (self.schedule[0].frame or 0) else self.timed
+            action = due.pop(0)
             try:
                 self.perform(action)
             except ActionError as exc:

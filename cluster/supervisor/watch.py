@@ -85,6 +85,11 @@ class NodeProc:
     reaching: asyncio.Task | None = None
     reach_error: str = ""  # why it did not take the last one
     reach_retry_at: float = 0.0
+    # The links it shapes by (cluster/supervisor/links.py): the table its last answer said it holds
+    # (None: unknown), and the request telling it, if in flight.
+    links: Any = None
+    linking: asyncio.Task | None = None
+    links_retry_at: float = 0.0
 
     @property
     def running(self) -> bool:

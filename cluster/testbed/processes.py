@@ -53,7 +53,7 @@ STOP_DEADLINE = 5.0  # s from SIGTERM to SIGKILL
 
 class Cluster(Testbed):
     def __init__(self, path: Path, agents: int = 3, **settings: Any) -> None:
-        """`settings`: Testbed's (cluster, raft, formation, spare_ports)."""
+        """`settings`: Testbed's (cluster, raft, formation, links, spare_ports)."""
         super().__init__(path, agents, **settings)
         self.procs: dict[int, subprocess.Popen] = {}  # the latest process of each node id
         self._all: list[subprocess.Popen] = []  # every process ever started, for the final sweep

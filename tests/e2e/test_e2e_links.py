@@ -1,7 +1,8 @@
 """Links like a swarm's radio over real processes (issue 21): the link model
 at each sender is really applied -- every commit waits out a round trip of
 the configured delay -- a run over delayed links still passes `check`, and
-agents beyond radio range of each other elect nobody, which `status` says."""
+agents beyond radio range of each other elect nobody, which `status` says;
+and `rafting-cluster links` changes every node's links while it runs."""
 
 from __future__ import annotations
 
@@ -10,9 +11,14 @@ import time
 
 import pytest
 
-from cluster.testbed.processes import cli
+from cluster.ports import free_base_port
+from cluster.rundir import alive
+from cluster.testbed.processes import cli, wait_for
+from rafting.net import admin_request_sync
+from rafting.records import read_rows
 
 DELAY_MS = 20
+HOST = "127.0.0.1"
 
 
 @pytest.mark.timeout(120)
@@ -55,3 +61,34 @@ def test_agents_beyond_radio_range_elect_no_leader_and_status_says_why(cluster):
     assert "out of range of" in table
     events = [r for i in c.ids for r in c.rows(i, "events.csv") if r["type"] == "out of range"]
     assert len(events) == 6, events  # each node, once for each of its two peers
+
+
+@pytest.mark.timeout(120)
+def test_the_links_verb_reaches_every_node_is_recorded_and_drawn(tmp_path):
+    run, base = tmp_path / "run", free_base_port(HOST, 6)
+    cli("up", "--agents", 3, "--base-port", base, "--run-dir", run, "--detach")
+    try:
+        said = cli("links", "--delay-ms", 30, "--run-dir", run).stdout
+        assert "delay_ms 30 for every link" in said, said
+        cli("links", "--loss", 1, "--pair", "0,1", "--run-dir", run)
+        refused = cli("links", "--loss", 2, "--run-dir", run, check=False)
+        assert refused.returncode != 0 and "loss must be a probability" in refused.stdout + refused.stderr
+        nothing = cli("links", "--run-dir", run, check=False)
+        assert nothing.returncode != 0 and "say what to change" in nothing.stdout + nothing.stderr
+        token = (run / "token").read_text().strip()
+
+        def links_of(i: int) -> dict:
+            return admin_request_sync((HOST, base + i), "rafting", token, {"op": "status"}, 1.0)["links"]["settings"]
+
+        def everyone_holds_both() -> bool:
+            return all(s["delay_ms"] == 30 and s["pair"] == [{"a": 0, "b": 1, "loss": 1.0}]
+                       for s in map(links_of, range(3)))
+        wait_for(everyone_holds_both, "every node to hold both changes", timeout=20)
+        pids = [int((run / "nodes" / str(i) / "pid").read_text()) for i in range(3)]
+    finally:
+        cli("down", "--run-dir", run, check=False)
+    assert not [p for p in pids if alive(p)], "a node outlived `down`"
+    rows = [r for r in read_rows(run / "events.csv") if r["type"] == "links" and r["node"] == ""]
+    assert [r["detail"].split(";")[0] for r in rows] == ["delay_ms 30 for every link", "loss 1 for pair 0,1"], rows
+    cli("plot", run)
+    assert (run / "figures" / "positions.png").stat().st_size > 0

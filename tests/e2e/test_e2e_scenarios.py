@@ -61,6 +61,13 @@ BAD = [
     ("[scenario]\nframes = 10\n[raft]\nheartbeat = 40\n", "[raft]: unknown key(s) ['heartbeat']"),
     ("[scenario]\nframes = 10\n[raft]\nheartbeat_ms = 400.0\n", "heartbeat_ms 400"),
     ("[scenario]\nframes = 10\n[net]\nbackoff_max = 0.001\n", "[net]: need 0 < backoff_min <= backoff_max"),
+    ("[scenario]\nframes = 10\n[links]\nloss = 1.5\n", "[links]: loss must be a probability in [0, 1]"),
+    ("[scenario]\nframes = 10\n[[links.pair]]\na = 0\nb = 0\n", "two different node ids"),
+    ("[scenario]\nframes = 10\n[[action]]\nframe = 2\ndo = 'links'\n", "links needs some of delay_ms"),
+    ("[scenario]\nframes = 10\n[[action]]\nframe = 2\ndo = 'links'\nloss = 2.0\n", "loss must be a probability"),
+    ("[scenario]\nframes = 10\n[[action]]\ndo = 'links'\nrange = 1.0\n", "needs a frame or at_s"),
+    ("[scenario]\nframes = 10\n[[action]]\nat_s = 3.0\ndo = 'kill'\nnode = 1\n", "at_s belong(s) to links"),
+    ("[scenario]\nframes = 10\n[[action]]\nframe = 2\ndo = 'links'\nloss = 0.1\npair = [0, 9]\n", "no node 9"),
 ]
 
 
