@@ -113,8 +113,8 @@ class LinkPair:
             raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; known: {list(known)}")
         if "a" not in table or "b" not in table:
             raise ValueError(f"{where}: a pair needs both a and b")
-        values = {k: float(v) if k in LINK_KEYS and isinstance(v, int) and not isinstance(v, bool) else v
-                  for k, v in table.items()}
+        values: dict[str, Any] = {k: float(v) if k in LINK_KEYS and isinstance(v, int) and not isinstance(v, bool)
+                                  else v for k, v in table.items()}
         try:
             return cls(**values)
         except ValueError as exc:
@@ -168,7 +168,7 @@ class LinkSettings:
         if unknown:
             raise ValueError(f"unknown link key(s) {sorted(unknown)}; known: {list(LINK_KEYS)}")
         check_link(changes, "")
-        values = {k: float(v) for k, v in changes.items()}
+        values: dict[str, Any] = {k: float(v) for k, v in changes.items()}
         if pair is None:
             return replace(self, **values)
         a, b = pair

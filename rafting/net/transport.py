@@ -25,6 +25,13 @@ partition closes nothing, so it does not call `on_peer_down`); `heal()`
 ends it.  `set_blocked(peers)` makes the blocked set exactly `peers`: a new
 partition replaces the one before it (cluster/supervisor/reach.py).
 
+Radio.  A `LinkModel` (rafting/net/link_model.py), when given, judges each
+message `send` queues: dropped (out of range, or lost), held back by its
+delay and jitter (`call_later`, so messages may overtake each other), or
+queued at once.  A held message is queued when due unless its peer was
+removed or blocked meanwhile.  Only `send` is shaped: handshakes and the
+admin RPC are not.
+
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one
 connection that carried it with a single log line; the node keeps serving.

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BEYOND_THE_CORE = [
     "rafting/raft_wire.py", "rafting/aio.py", "rafting/abstention.py", "rafting/sim/crash_states",
     "rafting/net/packing.py", "rafting/net/handshake.py", "rafting/net/connection.py", "rafting/net/framing.py",
-    "rafting/net/errors.py",
+    "rafting/net/errors.py", "rafting/net/link_model.py",
     "rafting/storage/atomic.py", "rafting/storage/framing.py", "rafting/storage/hard_state.py",
     "rafting/storage/errors.py",
     "rafting/formation/polygon.py", "rafting/formation/reference.py",
