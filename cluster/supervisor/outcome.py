@@ -6,7 +6,8 @@ visible: a killed process gone, a paused one stopped, a restarted node
 answering, the leadership with the node it was handed to, a joined node a
 member, a node that left out of a committed configuration and stopped, a
 partition, isolation or heal held by every node that runs (and a resumed
-node holding the one in force).  The answer says which; a verb exits 0 only
+node holding the one in force), a change of the links held by every node
+that runs.  The answer says which; a verb exits 0 only
 when it happened (`{"error": reason}` otherwise).  A scenario's schedule
 does not wait: it reads its outcome off the run afterwards.
 """
@@ -26,7 +27,7 @@ from rafting.net import AdminClient
 
 BOUNDS_S = {"kill": 5.0, "pause": 3.0, "resume": 3.0, "restart": 15.0, "transfer": 5.0, "join": 40.0,
             "leave": LEAVE_COMMIT_S + STOP_S + 2.0, "partition": 5.0, "isolate": 5.0, "heal": 5.0,
-            "reshape": 8.0}
+            "reshape": 8.0, "links": 5.0}
 """How long each verb waits for its outcome before it reports failure (a
 leave's own bounds fit in its: it must not stop a node after saying it failed)."""
 ROLE_S = 3.0
@@ -73,6 +74,15 @@ async def outcome(sup, action: Action, reply: dict) -> dict:
         if owed:
             raise ActionError(f"{reply['done']}, but {not_applied(owed)}")
         return reply
+    if action.do == "links":
+        # As a partition: a paused node cannot answer; it is named, and told when it resumes.
+        await until(lambda: all(sup.nodes[n].paused for n in sup.links_owed()))
+        owed = sup.links_owed()
+        if owed:
+            why = ", ".join(f"node {n} (" + ("paused (SIGSTOP): told when it resumes" if sup.nodes[n].paused
+                                             else "no answer yet") + ")" for n in owed)
+            raise ActionError(f"{reply['done']}, but not held yet by {why}; the supervisor keeps trying")
+        return reply | {"done": reply["done"] + ", held by every node that runs"}
     if action.do == "kill":
         if not await until(lambda: not node.running):
             raise ActionError(f"node {node_id} (pid {pid}) still runs {bound:g} s after SIG{action.signal}")

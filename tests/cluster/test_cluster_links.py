@@ -90,3 +90,20 @@ def test_a_bad_links_request_is_refused_and_leaves_the_table_as_it_was(sup):
     with pytest.raises(ActionError, match="links needs some of"):
         sup._control({"verb": "links", "pair": [0, 1]})
     assert sup.links == before
+
+
+def test_the_verb_says_done_only_once_every_running_node_holds_the_links_and_names_a_paused_one(sup):
+    from cluster.supervisor import outcome
+
+    async def admin(node_id: int, request: dict) -> dict:
+        return {"ok": True, "links": request["links"]}
+
+    async def go(paused: bool) -> dict:
+        sup._admin = admin
+        for i in range(3):
+            sup.nodes[i] = NodeProc(i, proc=Process(), links=sup.settings.links, paused=paused and i == 2)
+        action = Action.from_dict({"do": "links", "loss": 0.2})
+        return await outcome.outcome(sup, action, sup.perform(action))
+    assert asyncio.run(go(False))["done"].endswith("held by every node that runs")
+    with pytest.raises(ActionError, match=r"not held yet by node 2 \(paused \(SIGSTOP\): told when it resumes\)"):
+        asyncio.run(go(True))

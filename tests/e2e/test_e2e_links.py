@@ -69,7 +69,7 @@ def test_the_links_verb_reaches_every_node_is_recorded_and_drawn(tmp_path):
     cli("up", "--agents", 3, "--base-port", base, "--run-dir", run, "--detach")
     try:
         said = cli("links", "--delay-ms", 30, "--run-dir", run).stdout
-        assert "delay_ms 30 for every link" in said, said
+        assert "delay_ms 30 for every link" in said and "held by every node that runs" in said, said
         cli("links", "--loss", 1, "--pair", "0,1", "--run-dir", run)
         refused = cli("links", "--loss", 2, "--run-dir", run, check=False)
         assert refused.returncode != 0 and "loss must be a probability" in refused.stdout + refused.stderr
