@@ -32,11 +32,20 @@ once the previous one has drained).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import Protocol
 
-if TYPE_CHECKING:
-    from rafting.net.peer_link import PeerLink
+
+class Queue(Protocol):
+    """What the budget needs of a peer's link (rafting/net/peer_link.py's
+    PeerLink): named here, so that the budget imports no link."""
+
+    peer_id: int
+    queue: deque[bytes]
+    queued_bytes: int
+
+    def shed_oldest(self) -> None: ...
 
 
 class SendBudget:
@@ -45,7 +54,7 @@ class SendBudget:
 
     __slots__ = ("limit", "queued", "shed_first", "links")
 
-    def __init__(self, limit: int, links: Mapping[int, PeerLink]) -> None:
+    def __init__(self, limit: int, links: Mapping[int, Queue]) -> None:
         self.limit = limit
         self.queued = 0  # payload bytes in every peer's queue (kept by PeerLink)
         self.shed_first: frozenset[int] = frozenset()
