@@ -25,13 +25,17 @@ HOST = "127.0.0.1"
 def test_a_20_ms_link_delays_every_commit_by_a_round_trip_and_the_run_checks(cluster):
     c = cluster(5, links={"delay_ms": DELAY_MS})
     c.start()
-    leader = c.wait_leader(timeout=30)
-    c.wait_until(lambda: c.status(leader)["frame"] >= 30, "frame 30", timeout=60)
-    latency = c.status(leader)["latency_ms"]
+
+    def led_twenty_frames():  # by whoever leads now (a loaded machine may have moved the leadership)
+        leader = c.leader()
+        st = c.status(leader) if leader is not None else {}
+        return (leader, st) if (st.get("latency_ms") or {}).get("count", 0) >= 20 else None
+    leader, st = c.wait_until(led_twenty_frames, "a leader that committed 20 frames", timeout=90)
+    latency = st["latency_ms"]
     # A frame commits once two followers acknowledged it: out and back over
     # links that each hold a message DELAY_MS -- at least two delays, never less.
-    assert latency["count"] >= 20 and latency["p50"] >= 2 * DELAY_MS, latency
-    links = c.status(leader)["links"]
+    assert latency["p50"] >= 2 * DELAY_MS, latency
+    links = st["links"]
     assert links["settings"]["delay_ms"] == DELAY_MS
     assert all(peer["delayed"] > 0 for peer in links["peers"].values()), links
     c.stop()
