@@ -6,12 +6,9 @@ trajectories from start (▲) to end (▼); (c) x (solid) and y (dashed) over
 frames; (d) each agent's error ‖x_i − g_i‖ over frames.  On (c) and (d) a
 leader change is a ● in the new leader's colour on that agent's curve (agent
 i is node i), an injected fault a black × on the failed agent's curve and a
-restart a black +; a change of the links (`rafting-cluster links`, a
-`links` action) is a dotted vertical line, and the frames at which nodes
-found peers out of radio range (or back in it) are ticks at the foot of the
-axes, red (green).  The horizontal axis counts frames, not seconds: frame
-time is replicated state and stands still during an election, so the curves
-show no gap where the wall clock had one.
+restart a black +, and the links' marks (cluster/record/link_marks.py).  The
+horizontal axis counts frames, not seconds: frame time is replicated state and
+stands still during an election, so the curves show no gap where the wall clock had one.
 
 Scenario E asks for every node's own view in (a): with `node_views` each node
 draws its first and last view of each agent as a circle, one size per node,
@@ -39,7 +36,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster.record import raft_timeline
+from cluster.record import link_marks, raft_timeline
 from cluster.record.run import Run
 from cluster.record.shape_check import shape_that_ran
 from cluster.record.trajectory import NodeView
@@ -69,9 +66,7 @@ class PlotData:
     leader_changes: list[tuple[int, int]] = field(default_factory=list)  # (frame, new leader)
     faults: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate failure`
     recoveries: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate recovery`
-    link_changes: list[int] = field(default_factory=list)  # frames of the supervisor's `links` rows
-    out_of_range: list[int] = field(default_factory=list)  # frames at which a node found a peer out of range
-    in_range: list[int] = field(default_factory=list)  # ... and back in range
+    links: dict[str, list[int]] = field(default_factory=dict)  # the frames link_marks.py draws, by kind
     views: dict[int, NodeView] = field(default_factory=dict)  # each node's own positions.csv
     title: str = ""
     theta: np.ndarray | None = None  # the unicycles' headings (cluster/record/model_state.py), else None
@@ -104,12 +99,9 @@ def load(run: RunDir) -> PlotData:
         title = caption(run, traj)
     except Exception:  # a figure is still worth drawing without its caption
         title = run.path.name
-    at = lambda kind, **kw: sorted({e.frame for e in events if e.type == kind and e.frame is not None  # noqa: E731
-                                    and (not kw or e.source is None)})
     return PlotData(frames, agents, *arrays, leader_changes=marks("leader"), faults=marks("simulate failure"),
-                    recoveries=marks("simulate recovery"), link_changes=at("links", supervisor=True),
-                    out_of_range=at("out of range"), in_range=at("in range"), views=run.views, title=title,
-                    theta=_headings(run, frames, col))
+                    recoveries=marks("simulate recovery"), links=link_marks.frames(events), views=run.views,
+                    title=title, theta=_headings(run, frames, col))
 
 
 def _headings(run: Run, frames: np.ndarray, col: dict[int, int]) -> np.ndarray | None:
@@ -213,7 +205,7 @@ def coordinates(data: PlotData, ax) -> None:
         ax.plot(data.frames, data.x[:, c], "-", color=colour(agent), label=f"agent {agent}")
         ax.plot(data.frames, data.y[:, c], "--", color=colour(agent))
     _marks(data, ax, data.x)
-    _link_marks(data, ax)
+    link_marks.draw(data, ax)
     ax.set_title("(c) Positions over time (x solid, y dashed)")
     ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("Position")
@@ -227,7 +219,7 @@ def errors(data: PlotData, ax) -> None:
     for c, agent in enumerate(data.agents):
         ax.plot(data.frames, data.error[:, c], "-", color=colour(agent), label=f"agent {agent}")
     _marks(data, ax, data.error)
-    _link_marks(data, ax)
+    link_marks.draw(data, ax)
     ax.set_title("(d) Position errors over time")
     ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("Error ‖x_i − g_i‖")
@@ -307,25 +299,8 @@ def _marks(data: PlotData, ax, values: np.ndarray) -> None:
                 ax.plot([frame], [0.02], transform=foot, clip_on=False, **style)
 
 
-def _link_marks(data: PlotData, ax) -> None:
-    """Link changes (dotted lines) and range changes (ticks at the foot)."""
-    for frame in data.link_changes:
-        ax.axvline(frame, color="grey", linestyle=":", linewidth=1.5, zorder=1)
-    foot = ax.get_xaxis_transform()
-    for frames, tint, low in ((data.out_of_range, "tab:red", 0.0), (data.in_range, "tab:green", 0.04)):
-        if frames:
-            ax.plot(frames, [low + 0.02] * len(frames), "|", color=tint, markersize=10, markeredgewidth=2,
-                    transform=foot, clip_on=False, zorder=5)
-
-
 def _mark_proxies(data: PlotData) -> list:
-    out = []
-    if data.link_changes:
-        out.append(Line2D([], [], color="grey", linestyle=":", linewidth=1.5, label="links changed"))
-    if data.out_of_range:
-        out.append(_proxy("|", "out of range", colour="tab:red", mew=2))
-    if data.in_range:
-        out.append(_proxy("|", "in range again", colour="tab:green", mew=2))
+    out = link_marks.proxies(data)
     if data.leader_changes:
         out.append(_proxy("o", "leader change", colour="white", mec="black"))
     if data.faults:

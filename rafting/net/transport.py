@@ -27,10 +27,9 @@ partition replaces the one before it (cluster/supervisor/reach.py).
 
 Radio.  A `LinkModel` (rafting/net/link_model.py), when given, judges each
 message `send` queues: dropped (out of range, or lost), held back by its
-delay and jitter (`call_later`, so messages may overtake each other), or
-queued at once.  A held message is queued when due unless its peer was
-removed or blocked meanwhile.  Only `send` is shaped: handshakes and the
-admin RPC are not.
+delay and jitter (`call_later`: messages may overtake each other) and queued
+when due unless its peer was removed or blocked meanwhile, or queued at once.
+Only `send` is shaped: handshakes and the admin RPC are not.
 
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one

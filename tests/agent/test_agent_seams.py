@@ -38,8 +38,8 @@ def test_a_node_uses_the_storage_and_the_transport_it_is_handed(tmp_path):
         book = AddressBook.of(settings)
         assert listen == book.address(1)
         assert peers == {0: book.address(0), 2: book.address(2)}
-        assert handlers == ["on_admin", "on_message", "on_peer_down"]
-        assert node.net.listen == listen and node.net.token == b"token"
+        assert handlers == ["links", "on_admin", "on_message", "on_peer_down"]  # (and its link model, issue 21)
+        assert node.net.listen == listen and node.net.token == b"token" and node.net.link_model is node.radio.model
     finally:
         asyncio.run(node.close())
     open_storage(tmp_path / "1", settings).close()  # closing the node released its storage's lock
