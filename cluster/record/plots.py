@@ -6,9 +6,9 @@ trajectories from start (▲) to end (▼); (c) x (solid) and y (dashed) over
 frames; (d) each agent's error ‖x_i − g_i‖ over frames.  On (c) and (d) a
 leader change is a ● in the new leader's colour on that agent's curve (agent
 i is node i), an injected fault a black × on the failed agent's curve and a
-restart a black +.  The horizontal axis counts frames, not seconds: frame
-time is replicated state and stands still during an election, so the curves
-show no gap where the wall clock had one.
+restart a black +, and the links' marks (cluster/record/link_marks.py).  The
+horizontal axis counts frames, not seconds: frame time is replicated state and
+stands still during an election, so the curves show no gap where the wall clock had one.
 
 Scenario E asks for every node's own view in (a): with `node_views` each node
 draws its first and last view of each agent as a circle, one size per node,
@@ -36,7 +36,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from cluster.record import raft_timeline
+from cluster.record import link_marks, raft_timeline
 from cluster.record.run import Run
 from cluster.record.shape_check import shape_that_ran
 from cluster.record.trajectory import NodeView
@@ -66,6 +66,7 @@ class PlotData:
     leader_changes: list[tuple[int, int]] = field(default_factory=list)  # (frame, new leader)
     faults: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate failure`
     recoveries: list[tuple[int, int]] = field(default_factory=list)  # (frame, node) of `simulate recovery`
+    links: dict[str, list[int]] = field(default_factory=dict)  # the frames link_marks.py draws, by kind
     views: dict[int, NodeView] = field(default_factory=dict)  # each node's own positions.csv
     title: str = ""
     theta: np.ndarray | None = None  # the unicycles' headings (cluster/record/model_state.py), else None
@@ -99,8 +100,8 @@ def load(run: RunDir) -> PlotData:
     except Exception:  # a figure is still worth drawing without its caption
         title = run.path.name
     return PlotData(frames, agents, *arrays, leader_changes=marks("leader"), faults=marks("simulate failure"),
-                    recoveries=marks("simulate recovery"), views=run.views, title=title,
-                    theta=_headings(run, frames, col))
+                    recoveries=marks("simulate recovery"), links=link_marks.frames(events), views=run.views,
+                    title=title, theta=_headings(run, frames, col))
 
 
 def _headings(run: Run, frames: np.ndarray, col: dict[int, int]) -> np.ndarray | None:
@@ -204,6 +205,7 @@ def coordinates(data: PlotData, ax) -> None:
         ax.plot(data.frames, data.x[:, c], "-", color=colour(agent), label=f"agent {agent}")
         ax.plot(data.frames, data.y[:, c], "--", color=colour(agent))
     _marks(data, ax, data.x)
+    link_marks.draw(data, ax)
     ax.set_title("(c) Positions over time (x solid, y dashed)")
     ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("Position")
@@ -217,6 +219,7 @@ def errors(data: PlotData, ax) -> None:
     for c, agent in enumerate(data.agents):
         ax.plot(data.frames, data.error[:, c], "-", color=colour(agent), label=f"agent {agent}")
     _marks(data, ax, data.error)
+    link_marks.draw(data, ax)
     ax.set_title("(d) Position errors over time")
     ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("Error ‖x_i − g_i‖")
@@ -297,7 +300,7 @@ def _marks(data: PlotData, ax, values: np.ndarray) -> None:
 
 
 def _mark_proxies(data: PlotData) -> list:
-    out = []
+    out = link_marks.proxies(data)
     if data.leader_changes:
         out.append(_proxy("o", "leader change", colour="white", mec="black"))
     if data.faults:

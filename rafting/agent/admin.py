@@ -4,7 +4,8 @@
 status (with `"followers": true`, a leader's nextIndex/matchIndex of each
 follower), transfer, add_learner, promote, demote, remove (membership, thesis
 §4.1), join_formation, leave_formation, formation (the swarm's), partition,
-reshape (the formation's shape, answered once applied), heal (chaos),
+reshape (the formation's shape, answered once applied), heal (chaos), links (the
+link model's delay, jitter, loss or range: rafting/net/link_model.py),
 ending (the run ends: a peer that falls silent now was stopped, not
 failed), shutdown, propose (with `wait`: answered once applied here), and
 forget_lost_tail (the operator's way out of an abstention that blocks
@@ -27,7 +28,9 @@ from rafting.cluster_file import format_address, parse_address
 from rafting.formation import (add_agent_command, draw_position, formation_command, remove_agent_command,
                                reshape_command)
 from rafting.net import Transport as NetTransport
+from rafting.net.link_model import LinkSettings, describe_links
 from rafting.raft import ConfigChangeRefused, NotLeader, RaftNode
+from rafting.settings import build
 from rafting.waiters import ProposalLost, Waiters
 
 Request = dict[str, Any]
@@ -46,6 +49,7 @@ class AdminHandlers:
         self._stop = stop
         self._flush = flush  # process the core's Ready now; False if that failed (the node then stops)
         self._partition_epoch = 0  # the newest partition or heal applied, as its sender numbered it
+        self._links_epoch = 0  # the newest links table applied, as its sender numbered it
 
     def handle(self, request: Request) -> Request | Awaitable[Request]:
         """The answer to `request`, or an awaitable of it for one that waits
@@ -59,13 +63,43 @@ class AdminHandlers:
             result = handler(request)
         except NotLeader as exc:
             return {"error": str(exc), "leader": exc.leader_hint}
-        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:
+        except (ConfigChangeRefused, ValueError, KeyError, TypeError) as exc:  # a SettingsError is a ValueError
             return {"error": f"{type(exc).__name__}: {exc}"}
         self._schedule()  # one Ready, at the end of this turn, for what the op changed
         return result
 
     def op_status(self, request: Request) -> Request:
-        return self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
+        status = self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
+        model = self._net.link_model
+        if model is not None:
+            status["links"] = model.status()
+        return status
+
+    def op_links(self, request: Request) -> Request:
+        """Make the links exactly `links` (a whole [links] table) from now
+        on.  The network's, not the swarm's: replicated nowhere.  The
+        supervisor keeps the table in force and sends it whole (numbered,
+        like a partition: an older one is not applied over a newer)."""
+        model = self._net.link_model
+        if model is None:
+            return {"error": "this node has no link model"}
+        table = request.get("links")
+        if not isinstance(table, dict):
+            raise ValueError("links needs the whole [links] table")
+        settings = build(LinkSettings, table, "links")
+        if self._newest_links(request) and settings != model.settings:
+            model.set(settings)
+            self._telemetry.event("links", describe_links(settings))
+        return {"ok": True, "links": model.settings.to_table()}
+
+    def _newest_links(self, request: Request) -> bool:
+        epoch = request.get("epoch")
+        if epoch is None:
+            return True
+        if int(epoch) < self._links_epoch:
+            return False
+        self._links_epoch = int(epoch)
+        return True
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")

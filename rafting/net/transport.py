@@ -25,6 +25,12 @@ partition closes nothing, so it does not call `on_peer_down`); `heal()`
 ends it.  `set_blocked(peers)` makes the blocked set exactly `peers`: a new
 partition replaces the one before it (cluster/supervisor/reach.py).
 
+Radio.  A `LinkModel` (rafting/net/link_model.py), when given, judges each
+message `send` queues: dropped (out of range, or lost), held back by its
+delay and jitter (`call_later`: messages may overtake each other) and queued
+when due unless its peer was removed or blocked meanwhile, or queued at once.
+Only `send` is shaped: handshakes and the admin RPC are not.
+
 Bad input -- garbage, an oversized or truncated frame, a failed handshake,
 a payload `on_message` rejects with `ProtocolError` -- closes the one
 connection that carried it with a single log line; the node keeps serving.
@@ -49,8 +55,9 @@ from rafting.net.connection import Address, Connection, format_address, set_node
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
 from rafting.net.inbound import FramePush
+from rafting.net.link_model import LinkModel
 from rafting.net.listener import Admission, Listener
-from rafting.net.peer_link import PeerLink
+from rafting.net.peer_link import Dialer, PeerLink
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +78,7 @@ class Transport:
                  on_message: MessageHandler,
                  on_admin: AdminHandler | None = None,
                  on_peer_down: PeerDownHandler | None = None,
-                 *, config: NetSettings = NetSettings()):
+                 *, config: NetSettings = NetSettings(), links: LinkModel | None = None):
         if isinstance(token, str):
             token = token.encode()
         if not token:
@@ -84,9 +91,10 @@ class Transport:
         self._on_message = on_message
         self._on_admin = on_admin
         self._on_peer_down = on_peer_down
+        self.link_model = links  # radio-like links at the sender (link_model.py); None: none
         self._peers: dict[int, Address] = {}
         self._links: dict[int, PeerLink] = {}
-        self.budget = SendBudget(config.queue_bytes_total)
+        self.budget = SendBudget(config.queue_bytes_total, self._links)
         self._incoming: dict[int, Connection] = {}
         self._background: set[asyncio.Task] = set()
         self._blocked: set[int] = set()
@@ -96,6 +104,7 @@ class Transport:
         self.address: Address | None = None  # the bound address, once started
         self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0,
                          "unknown_peer": 0}
+        self._dialer = Dialer(node_id, cluster_id, self.token, config)
         self.set_peers(peers)
 
     # ------------------------------------------------------------ lifecycle
@@ -112,7 +121,7 @@ class Transport:
         self.address = _address(bound)
         log.info("node %d listening on %s", self.node_id, format_address(self.address))
         for peer_id, addr in self._peers.items():
-            self._links[peer_id] = PeerLink(self, peer_id, addr)
+            self._links[peer_id] = self._link(peer_id, addr)
 
     async def close(self) -> None:
         if self._closed:
@@ -153,21 +162,39 @@ class Transport:
         if peer_id in self._blocked:
             link.stats.blocked += 1
             return False
+        model = self.link_model
+        if model is not None and model.shaped:
+            hold = model.judge(peer_id)
+            if hold is None:
+                return False  # lost on the radio, or out of its range: never sent
+            if hold > 0:
+                asyncio.get_running_loop().call_later(hold, self._release, link, payload)
+                return True
+        return self._enqueue(link, payload)
+
+    def _enqueue(self, link: PeerLink, payload: bytes) -> bool:
         try:
             return link.enqueue(payload)
         except MemoryError:  # lost like any message the queue drops; Raft retries
             link.stats.dropped += 1
-            log.error("out of memory queueing a message for node %d; dropped it", peer_id)
+            log.error("out of memory queueing a message for node %d; dropped it", link.peer_id)
             return False
+
+    def _release(self, link: PeerLink, payload: bytes) -> None:
+        """A message the link model held back is due: queue it, unless its
+        peer was removed, re-added or cut off meanwhile."""
+        if self._closed or self._links.get(link.peer_id) is not link:
+            return
+        if link.peer_id in self._blocked:
+            link.stats.blocked += 1
+            return
+        self._enqueue(link, payload)
 
     def set_shed_first(self, peer_ids: Iterable[int]) -> None:
         """The peers whose queues lose messages first when the node-wide
         budget is exceeded (rafting/net/budget.py): a node's Raft learners,
         which count towards no quorum and are caught up later."""
         self.budget.shed_first = frozenset(peer_ids)
-
-    def links(self) -> Iterable[PeerLink]:
-        return self._links.values()
 
     # ------------------------------------------------------------ membership
 
@@ -195,7 +222,7 @@ class Transport:
             self.remove_peer(peer_id)
         self._peers[peer_id] = addr
         if self._started:
-            self._links[peer_id] = PeerLink(self, peer_id, addr)
+            self._links[peer_id] = self._link(peer_id, addr)
 
     def remove_peer(self, peer_id: int) -> None:
         """Stop sending to `peer_id` and drop its queue.  Its messages are
@@ -257,14 +284,20 @@ class Transport:
         for pid, link in self._links.items():
             link.stats.queued = len(link.queue)
             peers[pid] = asdict(link.stats)
-        return {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
-                "peers": peers, "blocked": sorted(self._blocked), "queued_bytes": self.budget.queued}
+        out = {**self.counters, **self._listener.counters, "unauthenticated": self._listener.unauthenticated,
+               "peers": peers, "blocked": sorted(self._blocked), "queued_bytes": self.budget.queued}
+        if self.link_model is not None:
+            out["links"] = self.link_model.status()
+        return out
 
     # ------------------------------------------------------------ internals
 
     def _keep(self, task: asyncio.Task) -> None:
         self._background.add(task)
         task.add_done_callback(self._background.discard)
+
+    def _link(self, peer_id: int, addr: Address) -> PeerLink:
+        return PeerLink(self._dialer, peer_id, addr, self.budget, self._peer_down)
 
     def _peer_down(self, peer_id: int) -> None:
         if self._on_peer_down is None or self._closed:
