@@ -8,6 +8,14 @@ once per term, to a candidate whose log is at least as up to date (§5.4.1).
 Check-Quorum: a leader that heard from no majority during a whole election
 timeout steps down at its end (at most two timeouts after the cut), and
 followers that hear from a live leader ignore vote requests (its lease).
+
+With the adaptive timeout (detector.py, `adaptive_timeout`) a follower's
+timeout is its detector's patience for this leader, between the floor
+election_ticks_min and the ceiling election_ticks_max, plus a random
+spread; the lease stays the floor, so a follower never refuses a vote
+for longer than the soonest any detector may fire, and the leader steps
+down once a majority has been silent for the ceiling, the longest any
+detector waits: it never leaves while its followers still trust it.
 A node that crashes with its sockets open is noticed earlier by the
 transport: `leader_unreachable` campaigns after a short random delay.
 
@@ -167,8 +175,9 @@ class Elections(NodeState):
         self._append(EntryKind.NOOP, b"")
 
     def _quorum_active(self) -> bool:
-        """Check-Quorum (thesis §6.2): did a majority of the voters answer
-        within this election timeout?  Starts the next period."""
+        """Check-Quorum (thesis §6.2) with the fixed timeout: did a majority
+        of the voters answer within this election timeout (the period of
+        election_ticks_min that just ended)?  Starts the next period."""
         voters = self.config.voters
         active = sum(1 for p, pr in self.progress.items() if p in voters and pr.recent_active)
         active += self.id in voters
@@ -178,6 +187,30 @@ class Elections(NodeState):
             return True
         self._observe(SteppedDown(self.term, f"Check-Quorum: heard from {active} of {len(voters)} voters "
                                   "(ourselves included) within an election timeout"))
+        return False
+
+    def _quorum_heard(self) -> bool:
+        """The adaptive timeout's Check-Quorum, judged every tick: has a
+        majority of the voters answered within election_ticks_max -- the
+        ceiling of every follower's timeout?  A majority silent that long
+        has, each of them, stopped believing in this leader (or cannot
+        tell it so), so it steps down; a leader whose followers' detectors
+        are still patient never does.  Cut off, it steps down at most
+        election_ticks_max ticks after the last answer.  A voter new to the
+        leader counts as heard from the moment the leader first asks."""
+        voters, now = self.config.voters, self.now
+        heard = int(self.id in voters)
+        for peer in voters:
+            pr = self.progress.get(peer)
+            if pr is None:
+                continue
+            if pr.heard_at is None:
+                pr.heard_at = now
+            heard += now - pr.heard_at < self.settings.election_ticks_max
+        if heard >= self.config.quorum():
+            return True
+        self._observe(SteppedDown(self.term, f"Check-Quorum: heard from {heard} of {len(voters)} voters "
+                                  "(ourselves included) within the longest election timeout"))
         return False
 
     def _on_request_vote(self, sender: int, msg: RequestVote) -> None:

@@ -113,6 +113,7 @@ class RaftNode(Elections, Replication, Snapshots, Membership, Transfer, LostTail
     # --- driving ------------------------------------------------------------
 
     def tick(self) -> None:
+        self.now += 1
         if self.role is Role.LEADER:
             self._tick_leader()
             return

@@ -32,6 +32,7 @@ class Progress:
     paused: bool = False  # PROBE: one message out, wait
     inflight: deque[int] = field(default_factory=deque)  # last index of each AppendEntries out
     recent_active: bool = False  # heard from within this Check-Quorum period
+    heard_at: int | None = None  # the leader's tick when it last heard from it (None: not yet asked)
     progressed: bool = False  # match moved since the last heartbeat
     idle_beats: int = 0  # heartbeats in a row with AppendEntries out and no progress
     quiet_beats: int = 0  # a learner: heartbeats in a row with nothing sent to it

@@ -57,9 +57,12 @@ class Replication(NodeState):
         self._tick_transfer()
         if self.election_elapsed >= self.settings.election_ticks_min:
             self.election_elapsed = 0
-            if self.settings.check_quorum and not self._quorum_active():
+            if self.settings.check_quorum and not self.settings.adaptive_timeout and not self._quorum_active():
                 self._become_follower(self.term, None)
                 return
+        if self.settings.check_quorum and self.settings.adaptive_timeout and not self._quorum_heard():
+            self._become_follower(self.term, None)
+            return
         if self.heartbeat_elapsed >= self.settings.heartbeat_ticks:
             self.heartbeat_elapsed = 0
             learners = self.config.learners
@@ -212,6 +215,7 @@ class Replication(NodeState):
         if self.role is not Role.LEADER or pr is None:
             return
         pr.recent_active = True
+        pr.heard_at = self.now
         if msg.success:
             if pr.acknowledge(msg.match_index):
                 if pr.mode is Mode.PROBE:
@@ -253,6 +257,7 @@ class Replication(NodeState):
             self._become_follower(self.term, leader)  # §5.2: a candidate meets the leader
         self.leader_id = leader
         self.election_elapsed = 0
+        self._adapt_timeout(leader)
 
     def _on_append(self, sender: int, msg: AppendEntries) -> None:
         """Figure 2 AppendEntries receiver."""

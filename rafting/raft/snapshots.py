@@ -64,6 +64,7 @@ class Snapshots(NodeState):
         if self.role is not Role.LEADER or pr is None:
             return
         pr.recent_active = True
+        pr.heard_at = self.now
         if msg.match_index:
             pr.acknowledge(msg.match_index)
             pr.probe(pr.match + 1)

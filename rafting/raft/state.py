@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from rafting.raft import codec
+from rafting.raft.detector import SilenceDetector
 from rafting.raft.log import RaftLog
 from rafting.raft.messages import (
     AppendEntriesResponse,
@@ -85,9 +86,12 @@ class NodeState:
         self.commit_index = meta.last_included_index
         self.applied_index = meta.last_included_index
         self.stable_index = 0 if bootstrap else self.log.last_index
+        self.now = 0  # ticks since this node started: the detector's clock
         self.election_elapsed = 0
         self.heartbeat_elapsed = 0
+        self.detector = SilenceDetector(settings.detector_window, settings.detector_phi)
         self._timeout = 0
+        self._spread = 0
         self._reset_timeout()
         self._votes: dict[int, bool] = {}
         self.progress: dict[int, Progress] = {}
@@ -129,8 +133,32 @@ class NodeState:
         self._out_observations.append(observation)
 
     def _reset_timeout(self) -> None:
+        """§5.2's randomized timeout in [election_ticks_min,
+        election_ticks_max): with no leader to judge (a candidate, a node
+        that just started or lost its leader) the wide spread keeps split
+        votes rare.  The adaptive timeout draws its own spread too, for the
+        next leader this node follows."""
         s = self.settings
         self._timeout = self.rng.randrange(s.election_ticks_min, s.election_ticks_max)
+        if s.adaptive_timeout:
+            self._spread = self.rng.randrange(s.spread_ticks)
+
+    def _adapt_timeout(self, leader: int) -> None:
+        """The leader was heard: judge its next silence by its history
+        (detector.py) -- no sooner than the floor, election_ticks_min (so
+        no follower suspects a leader while another still honours its
+        lease), below the ceiling, election_ticks_max, with this node's
+        random spread on top so that the followers of a stopped leader
+        campaign one after another, not together."""
+        s = self.settings
+        self.detector.heard(self.term, leader, self.now)
+        if not s.adaptive_timeout:
+            return
+        patience = self.detector.patience()
+        if patience is None:
+            return
+        base = min(max(patience, s.election_ticks_min), s.election_ticks_max - s.spread_ticks)
+        self._timeout = base + self._spread
 
     def _set_term(self, term: int) -> None:
         if term != self.term:
@@ -160,6 +188,7 @@ class NodeState:
         def _may_campaign(self) -> bool: ...
         def _campaign(self, pre_vote: bool, transfer: bool = False) -> None: ...
         def _quorum_active(self) -> bool: ...
+        def _quorum_heard(self) -> bool: ...
         # replication.py
         def _propose(self, kind: EntryKind, data: bytes) -> int: ...
         def _append(self, kind: EntryKind, data: bytes) -> int: ...

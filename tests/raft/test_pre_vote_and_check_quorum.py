@@ -18,6 +18,7 @@ from rafting.raft import HardState, RaftSettings, RequestVote, RequestVoteRespon
 from tests.raft.harness import SETTINGS, Network, terms_of
 
 VOTES = (RequestVote, RequestVoteResponse)
+FIXED = RaftSettings(adaptive_timeout=False)  # the paper's fixed timeout: Check-Quorum once a period
 
 
 def votes_only(e):
@@ -139,36 +140,59 @@ def test_leader_cut_off_from_majority_steps_down_within_election_ticks_min():
     """§6.2: "a leader steps down if an election timeout elapses without a
     successful round of heartbeats to a majority of its cluster" -- a
     leader cut off as it is elected has heard from no one in its first
-    Check-Quorum period, and is a follower by its end."""
-    net = Network()
+    Check-Quorum period, and is a follower by its end (the fixed timeout)."""
+    net = Network(settings=FIXED)
     leader = net.elect(1, replicate=False)
     net.isolate(1)
-    for tick in range(1, SETTINGS.election_ticks_min + 1):
+    for tick in range(1, FIXED.election_ticks_min + 1):
         net.tick(1)
         net.deliver_all()
         if leader.role is not Role.LEADER:
             break
     assert (leader.role, leader.leader_id) == (Role.FOLLOWER, None)
-    assert tick <= SETTINGS.election_ticks_min
+    assert tick <= FIXED.election_ticks_min
 
 
-@pytest.mark.parametrize("after", range(0, SETTINGS.election_ticks_min, 2))
+@pytest.mark.parametrize("after", range(0, FIXED.election_ticks_min, 2))
 def test_leader_cut_off_at_any_moment_steps_down_by_the_next_check(after):
     """§6.2 checked once a period of election_ticks_min ticks: the period in
     which the leader last heard from a majority still counts, so a leader
     cut off `after` ticks into its term steps down at the end of the
     following period -- at most 2 * election_ticks_min ticks later."""
-    net = Network()
+    net = Network(settings=FIXED)
     leader = net.elect(1)
     net.tick_all(after)
     net.isolate(1)
-    for tick in range(1, 2 * SETTINGS.election_ticks_min + 1):
+    for tick in range(1, 2 * FIXED.election_ticks_min + 1):
         net.tick(1)
         net.deliver_all()
         if leader.role is not Role.LEADER:
             break
     assert leader.role is Role.FOLLOWER
-    assert after + tick <= 2 * SETTINGS.election_ticks_min
+    assert after + tick <= 2 * FIXED.election_ticks_min
+
+
+@pytest.mark.parametrize("after", range(0, SETTINGS.election_ticks_max, 3))
+def test_adaptive_leader_steps_down_once_a_majority_was_silent_for_the_ceiling(after):
+    """§6.2 with the adaptive timeout, judged every tick: a leader steps down
+    exactly when a majority (itself included) has been silent for
+    election_ticks_max -- the longest any follower's detector waits, so it
+    never leaves followers that still trust it -- and not a tick before."""
+    assert SETTINGS.adaptive_timeout
+    net = Network()
+    leader = net.elect(1)
+    net.tick_all(after)
+    net.isolate(1)
+    quorum = leader.config.quorum()
+    for _ in range(2 * SETTINGS.election_ticks_max):
+        heard = sorted((leader.now - pr.heard_at for pr in leader.progress.values()))
+        silence = heard[quorum - 2] + 1  # the majority's, at the coming tick (the leader is one of it)
+        net.tick(1)
+        net.deliver_all()
+        assert (leader.role is Role.LEADER) == (silence < SETTINGS.election_ticks_max)
+        if leader.role is not Role.LEADER:
+            break
+    assert (leader.role, leader.leader_id) == (Role.FOLLOWER, None)
 
 
 def test_leader_in_touch_with_majority_stays_leader():
