@@ -2,10 +2,11 @@
 """Run the deterministic Raft simulator over many seeds.
 
     python scripts/simulate.py --seeds 2000 [--start 0] [--no-snapshots] [--no-membership] [--no-amnesia]
-                               [--canary NAME] [--nodes N]
+                               [--canary NAME] [--nodes N] [--quiet-ticks N] [--fixed-timeout]
 
 Each seed draws a cluster and a fault schedule, checks Raft's safety
-properties after every step and liveness after healing.  A violation prints
+properties after every step and liveness after healing, then that a
+quiet, jittery phase elects no one.  A violation prints
 its seed; `--seeds 1 --start SEED` replays it exactly.  The last line is the
 summary: seeds run, violations, seeds per second.
 """
@@ -34,6 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--canary", action="append", default=[], choices=ALL_CANARIES,
                         help="switch on a deliberate bug (repeatable): the run should report violations")
     parser.add_argument("--fault-ticks", type=int, default=SimOptions.fault_ticks)
+    parser.add_argument("--quiet-ticks", type=int, default=SimOptions.quiet_ticks,
+                        help="fault-free ticks on jittered links after healing, which must elect no one (0: none)")
+    parser.add_argument("--fixed-timeout", action="store_true",
+                        help="the paper's fixed election timeout instead of the adaptive one (for comparison)")
     parser.add_argument("--verbose", action="store_true", help="print one line per seed")
     args = parser.parse_args(argv)
     # Some seeds run the real DiskStorage, whose recovery warns of every repair.
@@ -41,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     options = SimOptions(
         fault_ticks=args.fault_ticks, snapshots=not args.no_snapshots, membership=not args.no_membership,
         canaries=frozenset(args.canary), nodes=args.nodes, amnesia=not args.no_amnesia,
+        quiet_ticks=args.quiet_ticks, adaptive_timeout=not args.fixed_timeout,
     )
     violations = elections = committed = 0
     began = time.perf_counter()

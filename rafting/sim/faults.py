@@ -7,7 +7,9 @@ lossy or slow links (`drop`, `delay`, duplicates), proposals, leadership
 transfers, snapshots and membership changes, then heals everything and
 demands liveness: a leader committing a fresh proposal within a bounded
 number of ticks, and every member of the final configuration applying it
-within a further bound proportional to how far behind the slowest one is.  Any violated
+within a further bound proportional to how far behind the slowest one is;
+then a quiet phase on jittered links with no faults, in which no election
+may happen (quiet.py).  Any violated
 property raises `Violation` naming the seed, which replays exactly.
 """
 
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 from rafting.raft import AppendEntriesResponse, ClusterConfig, ConfigChangeRefused, NotLeader, RaftSettings, Role
 from rafting.sim.canaries import storage_canary
 from rafting.sim.checks import Violation
+from rafting.sim.quiet import quiet_phase
 from rafting.sim.world import World
 
 MAX_NODES = 7
@@ -38,6 +41,8 @@ class SimOptions:
     nodes: int | None = None  # None: drawn from the seed (1 to 7)
     amnesia: bool = True
     real_disk_every: int = 10  # every tenth seed keeps its logs in the real DiskStorage (0: never)
+    quiet_ticks: int = 200  # then a fault-free phase on jittered links that must elect no one (quiet.py)
+    adaptive_timeout: bool = True  # False: the fixed election timeout, for comparison
 
 
 @dataclass
@@ -62,7 +67,7 @@ def run_seed(seed: int, options: SimOptions = SimOptions()) -> SimResult:
 
 def _run_seed(seed: int, options: SimOptions, disk_root: Path | None) -> SimResult:
     n = options.nodes or random.Random(f"nodes:{seed}").choice([1, 2, 3, 3, 3, 4, 5, 5, 5, 6, 7])
-    world = World(seed, _settings(seed), list(range(1, n + 1)), canaries=options.canaries, disk_root=disk_root)
+    world = World(seed, _settings(seed, options.adaptive_timeout), list(range(1, n + 1)), canaries=options.canaries, disk_root=disk_root)
     try:
         return _drive(world, seed, n, options)
     finally:
@@ -195,13 +200,15 @@ def _drive(world: World, seed: int, n: int, options: SimOptions) -> SimResult:
             # window of one entry, a round trip per entry).
             caught_up_bound = 20 + 8 * _lag(world)
             deadline = max(deadline, tick + caught_up_bound)
+    if options.quiet_ticks:
+        quiet_phase(world, seed, options.quiet_ticks, rng)
     return SimResult(seed, n, world.now, world.checker.elections, world.checker.max_commit, counts)
 
 
-def _settings(seed: int) -> RaftSettings:
+def _settings(seed: int, adaptive: bool) -> RaftSettings:
     # Small batches and chunks make the interesting interleavings common.
     return RaftSettings(
-        heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20,
+        heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20, adaptive_timeout=adaptive,
         max_entries_per_message=(1, 1, 2, 4)[seed % 4], max_inflight=1 + seed % 3, snapshot_chunk_bytes=16,
     )
 

@@ -138,6 +138,7 @@ class World:
         self._seq = 0
         self.drop = 0.0
         self.duplicate = 0.0
+        self.min_delay = 0  # a message is delivered min_delay..max_delay ticks after it is sent
         self.max_delay = 1
         self.crash_after_truncation = 0.0  # the chance a truncated log crashes before its sync
         self.blocked: set[tuple[int, int]] = set()  # (from, to) links that lose everything
@@ -249,7 +250,7 @@ class World:
         copies = 2 if rng.random() < self.duplicate else 1
         for _ in range(copies):
             self._seq += 1
-            heapq.heappush(self.queue, (self.now + rng.randint(0, self.max_delay), self._seq, src, dst, msg))
+            heapq.heappush(self.queue, (self.now + rng.randint(self.min_delay, self.max_delay), self._seq, src, dst, msg))
 
     def deliver_due(self, crash_mid_persist: float = 0.0) -> None:
         pending: dict[int, SimNode] = {}  # stepped, Ready not yet taken
