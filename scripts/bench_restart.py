@@ -2,7 +2,7 @@
 """Restart and failover times of a loopback cluster of real agent processes.
 
     python scripts/bench_restart.py [--agents 5] [--repeat 10] [--restarts N] [--signals KILL STOP]
-                                    [--poll-ms 2] [--fsync always] [--json FILE]
+                                    [--poll-ms 2] [--fsync always] [--raft KEY=VALUE ...] [--json FILE]
 
 restart    kill -9 a follower, start it again at once, and time
            (a) from just before the Popen to the node's `first-append` event
@@ -38,7 +38,7 @@ from pathlib import Path
 
 from rafting.net.admin import AdminClient
 from rafting.net.errors import NetError
-from benchlib import command_line, interruptible, machine, spread, spread_line, write_json
+from benchlib import command_line, interruptible, machine, raft_overrides, spread, spread_line, write_json
 from cluster.testbed.processes import Cluster
 
 
@@ -166,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="how the leader is failed (default: KILL)")
     parser.add_argument("--poll-ms", type=float, default=2.0, help="pause between status polls in a failover")
     parser.add_argument("--fsync", default="always", choices=["always", "never"])
+    parser.add_argument("--raft", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="[raft] settings (heartbeat_ms=20 election_min_ms=60 adaptive_timeout=false ...)")
     parser.add_argument("--json", type=Path, help="write every round's figures here")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="run in DIR and keep it (default: a temporary directory)")
     args = parser.parse_args(argv)
@@ -173,10 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     restarts = args.repeat if args.restarts is None else args.restarts
     cmdline = command_line(argv)
     print(f"command: {cmdline}")
-    print(f"{args.agents} nodes on 127.0.0.1, fsync {args.fsync}, default timing, {os.cpu_count()} cores")
+    raft = raft_overrides(args.raft)
+    print(f"{args.agents} nodes on 127.0.0.1, fsync {args.fsync}, [raft] {raft or 'defaults'}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f}")
 
     keep = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="bench-restart-")
-    with keep as tmp, Cluster(Path(tmp), args.agents, cluster={"fsync": args.fsync}) as c:
+    with keep as tmp, Cluster(Path(tmp), args.agents, cluster={"fsync": args.fsync}, raft=raft) as c:
         c.start()
         began = time.time()
         leader = c.wait_leader(timeout=60)
@@ -221,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
           f"({'no' if extra <= 0 else extra} unprovoked election{'s' if extra != 1 else ''}); "
           f"candidate events: {candidates}; two leaders in a term: {two or 'never'}")
     write_json(args.json, {
-        "command": cmdline, "machine": machine(), "agents": args.agents, "fsync": args.fsync,
+        "command": cmdline, "machine": machine(), "agents": args.agents, "fsync": args.fsync, "raft": raft,
+        "load_end": os.getloadavg(),
         "restarts": rounds, "restart_terms": restart_terms,
         "failover": {name: {"trials": rows, "to_leader_ms": spread([f["leader_polled"] for f in rows]),
                             "to_leader_event_ms": spread([f["leader_event"] for f in rows]),

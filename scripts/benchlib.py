@@ -26,6 +26,36 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("rafting", "numpy", "msgpack", "uvloop", "matplotlib", "pysyncobj")
 
 
+# --- settings -----------------------------------------------------------------------
+
+
+def raft_overrides(pairs: list[str]) -> dict:
+    """`KEY=VALUE` pairs of the [raft] table (heartbeat_ms=20, adaptive_timeout=false),
+    each VALUE read as its field's type; a wrong key or value is refused."""
+    import dataclasses
+
+    from rafting.settings import RaftTable
+
+    types = {f.name: f.type for f in dataclasses.fields(RaftTable)}
+    out: dict = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        kind = types.get(key)
+        if not sep or kind is None:
+            raise SystemExit(f"--raft {pair!r}: want KEY=VALUE with KEY one of {', '.join(types)}")
+        kind = kind if isinstance(kind, type) else {"bool": bool, "int": int, "float": float}.get(str(kind), str)
+        if kind is bool:
+            if value.lower() not in ("true", "false"):
+                raise SystemExit(f"--raft {pair!r}: {key} is true or false")
+            out[key] = value.lower() == "true"
+        else:
+            try:
+                out[key] = kind(value)
+            except ValueError:
+                raise SystemExit(f"--raft {pair!r}: {key} wants a {kind.__name__}") from None
+    return out
+
+
 # --- figures ------------------------------------------------------------------------
 
 
