@@ -214,3 +214,13 @@ def test_a_follower_in_touch_refuses_votes_until_the_floor():
         answers = [m for _, m in node.ready().messages if isinstance(m, RequestVoteResponse)]
         assert bool(answers and answers[0].vote_granted) == (silence >= FAST.election_ticks_min)
         node.tick()
+
+
+def test_the_detector_settings_are_raft_table_keys_in_milliseconds():
+    from rafting.settings import RaftTable, SettingsError
+
+    core = RaftTable(heartbeat_ms=20.0, election_min_ms=60.0, election_spread_ms=40.0, detector_phi=6.0).in_ticks()
+    assert (core.heartbeat_ticks, core.election_ticks_min, core.election_spread_ticks, core.detector_phi) == (2, 6, 4, 6.0)
+    assert core.adaptive_timeout and not RaftTable(adaptive_timeout=False).in_ticks().adaptive_timeout
+    with pytest.raises(SettingsError, match=r"\[raft\].*detector_phi"):
+        RaftTable(detector_phi=20.0).validate()
