@@ -169,7 +169,7 @@ class Elections(NodeState):
         self.election_elapsed = 0
         self.transfer_target = None
         self.progress = {
-            peer: Progress(next=self.log.last_index + 1) for peer in self.config.members - {self.id}
+            peer: Progress(next=self.log.last_index + 1, heard_at=self.now) for peer in self.config.members - {self.id}
         }
         # §5.4.2 / §8: a no-op of the new term lets earlier entries commit.
         self._append(EntryKind.NOOP, b"")

@@ -6,7 +6,10 @@ conflicting suffix it discards (receiver 3) -- in the Ready, with no clock
 and no I/O -- and nothing at all on the path of a message that succeeds.
 """
 
+import dataclasses
 import random
+
+import pytest
 
 from rafting.raft import (
     AppendEntries, Entry, HardState, RaftNode, RaftSettings, RequestVote, RequestVoteResponse, Role,
@@ -185,18 +188,21 @@ def test_steady_state_replication_observes_nothing():
 # --- stepping down -----------------------------------------------------------
 
 
-def test_a_leader_cut_off_steps_down_by_check_quorum_and_says_how_many_it_heard():
+@pytest.mark.parametrize("adaptive", [False, True])
+def test_a_leader_cut_off_steps_down_by_check_quorum_and_says_how_many_it_heard(adaptive):
     """Thesis §6.2: cut off as it is elected, the leader hears from no one
-    in its first Check-Quorum period."""
-    net = Network()
+    in its first Check-Quorum period (fixed timeout) -- or, with the
+    adaptive one, for the longest election timeout (rafting/raft/detector.py)."""
+    settings = dataclasses.replace(SETTINGS, adaptive_timeout=adaptive)
+    net = Network(settings=settings)
     leader = net.elect(1, replicate=False)
     net.isolate(1)
-    for _ in range(SETTINGS.election_ticks_min):
+    for _ in range(settings.election_ticks_max if adaptive else settings.election_ticks_min):
         net.tick(1)
     assert leader.role is not Role.LEADER
     [down] = observed(net, 1, SteppedDown)
-    assert down == SteppedDown(1, "Check-Quorum: heard from 1 of 3 voters (ourselves included) within an election "
-                                  "timeout")
+    within = "the longest election timeout" if adaptive else "an election timeout"
+    assert down == SteppedDown(1, f"Check-Quorum: heard from 1 of 3 voters (ourselves included) within {within}")
 
 
 def test_a_leader_that_hears_a_later_term_steps_down_naming_it():
