@@ -19,7 +19,6 @@ agents and the burners -- is stopped by pid at the end.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import subprocess
 import sys

@@ -23,7 +23,7 @@ from tests.scripts.procs import pids_running
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts"))  # what `python scripts/X.py` does for the script
 
-from bench_scale import FrameWatch  # noqa: E402
+from scale_sampling import FrameWatch  # noqa: E402
 
 HAVE_PYSYNCOBJ = util.find_spec("pysyncobj") is not None
 
