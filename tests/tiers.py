@@ -54,6 +54,9 @@ FULL: tuple[str, ...] = (
     "tests/e2e/test_e2e_cluster.py::test_join_count_2_prints_one_line_per_node_with_the_role_it_really_has",
     "tests/e2e/test_e2e_flood.py",
     "tests/cluster/test_cluster_plots.py::test_plot_animate_from_the_command_line",
+    # The simulator's seeds 500..999 (the default run keeps 0..499; the quiet phase of issue 21 halved
+    # the seeds a second).
+    *(f"tests/sim/test_simulation.py::test_safety_and_liveness_hold_for_seeds[{start}]" for start in range(500, 1000, 100)),
     # Hosts in network namespaces (root only), the benchmark scripts' smoke runs, mypy.
     "tests/netns/",
     "tests/scripts/",

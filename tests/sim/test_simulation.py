@@ -7,7 +7,7 @@ from rafting.sim.canaries import ALL_CANARIES, CANARIES
 from rafting.sim.checks import Violation
 from rafting.sim.faults import SimOptions, run_seed
 
-# 1,000 seeds in the default run, in chunks so a failure names its range.
+# 1,000 seeds (the default run: the first 500; tests/tiers.py), in chunks so a failure names its range.
 CHUNK = 100
 
 
