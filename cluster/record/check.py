@@ -54,7 +54,6 @@ from cluster.record.events import leaders_by_term
 from cluster.record.run import Run
 from cluster.record.trajectory import NodeView
 from cluster.rundir import RunDir
-from cluster.record.trajectory import TOLERANCE, in_formation, max_error
 from rafting.formation.polygon import vertices
 from rafting.records import AppliedRow
 
@@ -274,25 +273,16 @@ def _one_leader_per_term(out: Verdicts, run: Run) -> None:
 
 
 def _polygon(out: Verdicts, run: Run, view: NodeView, expected_order: int | None) -> None:
-    if not view.frames:
-        out.skipped("final polygon", "final polygon: no frames")
-        return
     s = run.settings().formation
-    tol = TOLERANCE * s.radius
-    last = max(view.frames)
-    rows = {a: row.numbers for a, row in sorted(view.frames[last].items())}
-    members = [a for a, v in rows.items() if in_formation(v)]
+
+    def order_text(n: int) -> str:
+        return f"order {n}" + (f", expected {expected_order}" if expected_order is not None else "")
+
+    frame = shape_check.final_frame(out, "final polygon", s, view, expected_order, order_text)
+    if frame is None:
+        return
+    rows, members, last, tol, worst = frame.rows, frame.members, frame.last, frame.tol, frame.worst
     n = len(members)
-    worst = max_error(view.frames[last])
-    order_text = f"order {n}" + (f", expected {expected_order}" if expected_order is not None else "")
-    if expected_order is not None and n != expected_order:
-        out.failed("final polygon",
-                   f"final polygon at frame {last}: {n} agents in the formation, expected {expected_order}")
-        return
-    if worst is None or not worst < tol:
-        out.skipped("final polygon", f"final polygon at frame {last} ({order_text}): not converged "
-                    f"(max error {_num(worst)} >= tolerance {tol:g})")
-        return
     x = np.array([rows[a][:2] for a in members])
     goals = np.array([rows[a][2:4] for a in members])
     problems = []
@@ -318,7 +308,7 @@ def _polygon(out: Verdicts, run: Run, view: NodeView, expected_order: int | None
         shape = f"radius {s.radius:g} within {r_off:.2g}, sides {side:.4g} within {s_off:.2g}"
     else:
         shape = "a single agent at its goal"
-    what = f"final polygon at frame {last} regular, {order_text}"
+    what = f"final polygon at frame {last} regular, {order_text(n)}"
     if problems:
         out.failed("final polygon", f"{what}: " + "; ".join(problems))
     else:

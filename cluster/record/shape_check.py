@@ -51,26 +51,50 @@ def reshaped(events: list[Event]) -> bool:
     return any(e.type == "reshape" for e in events)
 
 
+class FinalFrame:
+    """The last frame of a converged run, as a final-shape verdict reads it."""
+
+    def __init__(self, view: NodeView, last: int, tol: float) -> None:
+        self.last, self.tol = last, tol
+        self.rows = {a: row.numbers for a, row in sorted(view.frames[last].items())}
+        self.members = [a for a, v in self.rows.items() if in_formation(v)]
+        self.worst = max_error(view.frames[last])
+
+
+def final_frame(out, name: str, s: FormationSettings, view: NodeView, expected_order: int | None,
+                order_text) -> FinalFrame | None:
+    """The run's last frame, or None once `out` says why there is no verdict
+    `name` to give: no frames, the wrong number of agents (failed), or not
+    converged (skipped).  `order_text(n)` says how many agents there are."""
+    if not view.frames:
+        out.skipped(name, f"{name}: no frames")
+        return None
+    frame = FinalFrame(view, max(view.frames), TOLERANCE * s.radius)
+    n, last = len(frame.members), frame.last
+    if expected_order is not None and n != expected_order:
+        out.failed(name, f"{name} at frame {last}: {n} agents in the formation, expected {expected_order}")
+        return None
+    if frame.worst is None or not frame.worst < frame.tol:
+        worst = frame.worst
+        out.skipped(name, f"{name} at frame {last} ({order_text(n)}): not converged "
+                          f"(max error {'none' if worst is None else f'{worst:.3g}'} >= tolerance {frame.tol:g})")
+        return None
+    return frame
+
+
 def final_shape(out, s: FormationSettings, view: NodeView, expected_order: int | None) -> None:
     """The "final formation" verdict into `out` (check.py's Verdicts) for the shape `s` that ran."""
     name = "final formation"
-    if not view.frames:
-        out.skipped(name, "final formation: no frames")
+
+    def order_text(n: int) -> str:
+        return f"{s.shape}, {n} agents" + (f", expected {expected_order}" if expected_order is not None else "")
+
+    frame = final_frame(out, name, s, view, expected_order, order_text)
+    if frame is None:
         return
-    tol = TOLERANCE * s.radius
-    last = max(view.frames)
-    rows = {a: row.numbers for a, row in sorted(view.frames[last].items())}
-    members = [a for a, v in rows.items() if in_formation(v)]
+    rows, members, last, tol = frame.rows, frame.members, frame.last, frame.tol
     n = len(members)
-    worst = max_error(view.frames[last])
-    order_text = f"{n} agents" + (f", expected {expected_order}" if expected_order is not None else "")
-    if expected_order is not None and n != expected_order:
-        out.failed(name, f"final formation at frame {last}: {n} agents in the formation, expected {expected_order}")
-        return
-    if worst is None or not worst < tol:
-        out.skipped(name, f"final formation at frame {last} ({s.shape}, {order_text}): not converged "
-                          f"(max error {worst if worst is None else f'{worst:.3g}'} >= tolerance {tol:g})")
-        return
+    order_text_n = order_text(n).split(", ", 1)[1]
     goals = np.array([rows[a][2:4] for a in members])
     x = np.array([rows[a][:2] for a in members])
     try:
@@ -82,7 +106,7 @@ def final_shape(out, s: FormationSettings, view: NodeView, expected_order: int |
         star = star - star.mean(axis=0) + goals.mean(axis=0)
     off = float(np.max(np.abs(goals - star))) if n else 0.0
     reach = float(np.max(np.linalg.norm(x - star, axis=1))) if n else 0.0
-    what = f"final formation at frame {last} a {s.shape} of {order_text}"
+    what = f"final formation at frame {last} a {s.shape} of {order_text_n}"
     if off > 1e-9:
         out.failed(name, f"{what}: the goals are {off:.3g} off the {s.shape}'s points")
     elif not reach < tol:

@@ -13,6 +13,7 @@ fixed sleep.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from pathlib import Path
@@ -146,3 +147,27 @@ class Testbed:
     def log_text(self, node_id: int) -> str:
         path = self.node_dir(node_id) / "node.log"
         return path.read_text(errors="replace") if path.exists() else ""
+
+
+@contextlib.contextmanager
+def made_clusters(kind: Callable[..., Any], where: Path):
+    """A factory of clusters of `kind` (Cluster, InProcessCluster), each in
+    its own subdirectory of `where` and not started yet; when the block ends
+    every one is stopped, and any that left something running fails it."""
+    made: list[Any] = []
+
+    def make(agents: int = 3, **kwargs):
+        c = kind(where / f"run{len(made)}", agents, **kwargs)
+        made.append(c)
+        return c
+
+    try:
+        yield make
+    finally:
+        errors = []
+        for c in made:
+            try:
+                c.stop()
+            except AssertionError as exc:
+                errors.append(str(exc))
+        assert not errors, errors

@@ -3,6 +3,7 @@
 
 import pytest
 
+from cluster.testbed.base import made_clusters
 from cluster.testbed.processes import Cluster
 
 
@@ -11,20 +12,5 @@ def cluster(tmp_path):
     """A factory: `cluster(3, raft={...})` -> a `Cluster`, not started
     yet, in its own subdirectory of tmp_path.  Every cluster made is
     stopped at teardown, and no process may be left."""
-    made: list[Cluster] = []
-
-    def make(agents: int = 3, **kwargs) -> Cluster:
-        c = Cluster(tmp_path / f"run{len(made)}", agents, **kwargs)
-        made.append(c)
-        return c
-
-    try:
+    with made_clusters(Cluster, tmp_path) as make:
         yield make
-    finally:
-        errors = []
-        for c in made:
-            try:
-                c.stop()
-            except AssertionError as exc:
-                errors.append(str(exc))
-        assert not errors, errors
