@@ -8,6 +8,8 @@
     rafting-cluster plot [RUN] [--animate] | events [RUN] [--json] | check [RUN] [--json]
     rafting-cluster summary [RUN] [--json] | chaos --seed S --duration D
     rafting-cluster partition A,B [C,D,E] | isolate ID | heal
+    rafting-cluster links [--delay-ms MS] [--jitter-ms MS] [--loss P] [--range M] [--pair A,B]
+    rafting-cluster reshape --shape polygon|line|grid|wedge|points [--spacing D] [--heading DEG]
     rafting-cluster forget-lost-tail ID --yes-i-accept-losing-committed-entries
     rafting-cluster up --agents 5 --netns   # each agent in a network namespace (root)
     rafting-cluster up --agents 5 --web [PORT] | web [RUN] [--port P]   # the web view, live or replay
