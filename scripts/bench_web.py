@@ -34,11 +34,10 @@ import time
 import urllib.request
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+from benchlib import cmdline, percentile
+from cluster.ports import free_base_port
 
-from cluster.ports import free_base_port  # noqa: E402
-from benchlib import cmdline, percentile  # noqa: E402
+REPO = Path(__file__).resolve().parent.parent
 
 HOST = "127.0.0.1"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

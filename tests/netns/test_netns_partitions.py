@@ -23,6 +23,7 @@ from cluster.rundir import RunDir
 from cluster.testbed.processes import wait_for
 from cluster.testbed.namespaces import UNAVAILABLE, NetnsCluster
 from cluster.testbed.processes import cli
+from rafting.addresses import AddressBook
 
 pytestmark = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"network namespaces: {UNAVAILABLE}")
 
@@ -95,7 +96,7 @@ def test_two_three_partition_and_heal(five):
 
 def test_a_node_joins_from_a_new_host_and_is_reached_at_the_address_its_config_entry_carries(five):
     c = five
-    nodes = c.run.settings().address  # the founders' cluster file knows nodes 0..4 only
+    nodes = AddressBook.of(c.run.settings()).address  # the founders' cluster file knows nodes 0..4 only
     assert "[nodes]" in c.run.config_file.read_text() and '5 = ' not in c.run.config_file.read_text()
     out = cli("join", "--run-dir", c.path).stdout
     assert "node 5 joined the cluster as" in out, out

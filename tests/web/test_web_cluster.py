@@ -253,7 +253,10 @@ def test_the_replay_of_the_finished_run_moves_with_its_slider(web_run, browser):
                                        "+document.getElementById('slider').value) < 1e-6", timeout=30000)
                 frames.append(int(page.get_attribute("#swarm", "data-frame")))
             assert frames[0] < frames[1] < frames[2], frames
-            assert page.get_attribute("#swarm", "data-agents") == "5"
+            # The agents drawn at the last moment are the run's at that frame (the full tier's action
+            # test, on the same run before this one, joins a sixth).
+            drawn = {int(r[1]) for r in rows if r[0] == str(frames[2])}
+            assert page.get_attribute("#swarm", "data-agents") == str(len(drawn)) and len(drawn) >= 5
             # The killed node's lane shows it down in the middle of the run.
             assert "down" in page.evaluate("JSON.stringify(view.lanes)")
         finally:
