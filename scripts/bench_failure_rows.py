@@ -74,13 +74,7 @@ def kill_run(work: Path, agents: int, voters: int, learners: int) -> tuple[Path,
         c.start()
         leader = c.wait_leader(timeout=WAIT_S)
 
-        def heard_all() -> bool:
-            now = c.leader()  # an election under load may have moved it
-            progress = c.status(now, timeout=2.0).get("progress", {}) if now is not None else {}
-            return all(progress.get(str(n), 0) > 0 for n in range(agents) if n != now)
-
-        c.wait_until(heard_all, "the leader has heard from every node", timeout=WAIT_S)
-        leader = c.wait_leader(timeout=WAIT_S)
+        leader = c.wait_heard_by_leader(agents, timeout=WAIT_S)
         frame = c.status(leader)["frame"]
         c.wait_until(lambda: c.status(leader)["frame"] >= frame + 20, "20 frames more", timeout=WAIT_S)
         victims = [("learner", n) for n in range(agents - 1, agents - 1 - learners, -1) if n >= voters]

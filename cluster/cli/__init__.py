@@ -32,9 +32,9 @@ import sys
 from cluster.cli.registry import build_parser, supervise_parser
 
 # The verbs live in groups by what they do (cluster/cli/registry.py says which): start.py (up, run),
-# live.py (status, logs, kill, ..., down: a running cluster, through control.py), read.py (plot, events,
-# check, summary: a run's files), net.py (partition, isolate, heal), chaos.py, abstain.py
-# (forget-lost-tail).  Here: main and exit codes.
+# live.py (status, logs, kill, ..., reshape, down: a running cluster, through control.py), read.py (plot,
+# events, check, summary: a run's files), net.py (partition, isolate, heal), links.py, chaos.py,
+# abstain.py (forget-lost-tail), web.py.  Here: main and exit codes.
 
 USER_ERRORS = (  # what the user can fix (exit 2), by module: only a module that was loaded can have raised
     ("cluster.cli.control", "CliError"), ("cluster.rundir", "RunDirError"),

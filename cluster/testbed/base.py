@@ -132,6 +132,17 @@ class Testbed:
         found = lambda: (lambda i: (i,) if i is not None and i not in skip else None)(self.leader(ids))  # noqa: E731
         return wait_for(found, "a leader", timeout)[0]  # a tuple: node 0 is falsy
 
+    def wait_heard_by_leader(self, agents: int, timeout: float = 10.0) -> int:
+        """Wait until the leader has heard from every one of nodes 0..agents-1
+        (its status's `progress`); return the leader then."""
+        def heard_all() -> bool:
+            now = self.leader()  # an election under load may have moved it
+            progress = self.status(now, timeout=2.0).get("progress", {}) if now is not None else {}
+            return all(progress.get(str(n), 0) > 0 for n in range(agents) if n != now)
+
+        self.wait_until(heard_all, "the leader has heard from every node", timeout=timeout)
+        return self.wait_leader(timeout=timeout)
+
     def wait_until(self, predicate: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:
         return wait_for(predicate, what, timeout)
 

@@ -33,13 +33,7 @@ def test_thirty_agents_log_a_failure_row_for_each_killed_node_and_for_no_other(c
     c.start()
     leader = c.wait_leader(timeout=WAIT_S)
 
-    def heard_all() -> bool:
-        now = c.leader()  # an election under load may have moved it
-        progress = c.status(now, timeout=2.0).get("progress", {}) if now is not None else {}
-        return all(progress.get(str(n), 0) > 0 for n in range(AGENTS) if n != now)
-
-    c.wait_until(heard_all, "the leader has heard from every node", timeout=WAIT_S)
-    leader = c.wait_leader(timeout=WAIT_S)
+    leader = c.wait_heard_by_leader(AGENTS, timeout=WAIT_S)
     frame = c.status(leader)["frame"]
     c.wait_until(lambda: c.status(leader)["frame"] >= frame + 20, "20 healthy frames more", timeout=WAIT_S)
 
