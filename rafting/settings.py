@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import inspect
 import math
 import tomllib
@@ -160,8 +161,11 @@ def _validate_raft(self) -> None:
 # --- the whole ----------------------------------------------------------------------------
 
 
+@functools.cache
 def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (its help text)."""
+    """The docstring under each field of a dataclass (its help text).  Read
+    from the source once per class: parsing it was two thirds of a node's
+    start-up CPU (the zygote reads them once for all the nodes it forks)."""
     try:
         tree = ast.parse(inspect.getsource(cls))
     except (OSError, TypeError):

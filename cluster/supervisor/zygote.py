@@ -52,7 +52,9 @@ log = logging.getLogger(__name__)
 
 
 def serve(parent: int) -> int:
-    import rafting.node_cli  # noqa: F401  -- the imports every node needs, done once
+    import rafting.node_cli  # the imports every node needs, done once ...
+    import concurrent.futures.thread, encodings.idna, uvloop  # noqa: E401,F401  -- ... its run's too ...
+    rafting.node_cli.build_parser()  # ... and the options' help, read from the settings' source (field_docs)
     from rafting.agent.process import die_with_parent
 
     die_with_parent()
