@@ -43,7 +43,7 @@ MODES = {
     #            proposals in flight per proposer (the same for both systems), scale sizes, scale frames,
     #            fsync policies of bench_commit
     "full": dict(trials=30, count=1000, peer_count=500, peer_batched=100, seconds=10.0, window=256,
-                 sizes=[5, 25, 50, 100, 150, 200], frames=300, fsync=["always", "never"], links=(300, 20)),
+                 sizes=[5, 25, 50, 100, 150, 200, 300], frames=300, fsync=["always", "never"], links=(300, 20)),
     "quick": dict(trials=10, count=300, peer_count=200, peer_batched=30, seconds=3.0, window=256,
                   sizes=[5, 25, 50], frames=100, fsync=["always", "never"], links=(60, 5)),
     "smoke": dict(trials=1, count=20, peer_count=20, peer_batched=3, seconds=0.5, window=16,

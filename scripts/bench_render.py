@@ -128,42 +128,46 @@ def render(results: Path, meta: dict) -> str:
 
 def targets(restart, peer, commit, scale) -> list[str]:
     rows = []
-    r100, r200 = scale_row(scale, 100), scale_row(scale, 200)
+    r100, r200, r300 = (scale_row(scale, n) for n in (100, 200, 300))
 
-    def hold(r):
+    def hold(r, fps: float):
         if r is None:
             return None, "not measured"
-        ok = (not r["collapsed"] and (r["frames_per_s"] or 0) >= 9.5 and r["elections"] == 1
+        ok = (not r["collapsed"] and (r["frames_per_s"] or 0) >= fps and r["elections"] == 1
               and r["voters"] == 5 and (r["frames"] or 0) >= r["frames_asked"])
         return ok, (f"{ms(r['frames_per_s'], 2)} frames/s, {r['elections']} election(s), {r['frames'] or 0} of "
                     f"{r['frames_asked']} frames, {r['voters']} voters"
                     f"{'' if r['voters_setting'] else ' (no voters setting: all vote)'}"
                     f"{'; ' + r['outcome'] if r['collapsed'] else ''}")
 
-    def at_100(key: str, bound: float, unit: str, text=None):
-        """A figure of the 100-agent row: a row without it (no frame committed) misses the target."""
-        if r100 is None:
+    def at(r, key: str, bound: float, unit: str, text=None):
+        """A figure of one size's row: a row without it (no frame committed) misses the target."""
+        if r is None:
             return "not measured", None
-        value = r100[key]
+        if key not in r:
+            return "not recorded", None  # a run of a script from before the figure
+        value = r[key]
         if value is None:
-            return f"none: {r100['outcome']}", False
+            return f"none: {r['outcome']}", False
         return (text(value) if text else f"{ms(value, 2)} {unit}"), value <= bound
 
-    for label, r in (("100 agents (5 voters) hold >= 9.5 frames/s over 300 frames, exactly one election", r100),
-                     ("stretch: the same at 200 agents", r200)):
-        ok, text = hold(r)
+    for label, r, fps in (("200 agents (5 voters) hold >= 9.5 frames/s over 300 frames, exactly one election", r200, 9.5),
+                          ("100 agents: the same", r100, 9.5)):
+        ok, text = hold(r, fps)
         rows.append((label, text, "", ok))
-    text, ok = at_100("commit_p50_ms", 5, "ms")
+    for n, r in ((200, r200), (100, r100)):
+        text, ok = at(r, "failure_rows", 0, "", lambda v: f"{v}")
+        rows.append((f"{n} agents, no fault injected: 0 `failure` rows in events.csv", text, "", ok))
+    text, ok = at(r200, "rss_mib_max", 40, "MiB", lambda v: f"peak {ms(v)} MiB, mean {ms(r200['rss_mib_mean'])} MiB")
+    rows.append(("RSS per node <= 40 MiB (200 agents; peak of any node)", text, "", ok))
+    text, ok = at(r100, "commit_p50_ms", 5, "ms")
     rows.append(("commit p50 <= 5 ms at 100 agents", text, "", ok))
-    for n, r in ((100, r100), (200, r200)):
-        false_rows = None if r is None else r.get("failure_rows")
-        rows.append((f"{n} agents, no fault injected: 0 `failure` rows in events.csv",
-                     "not measured" if r is None else "not recorded" if false_rows is None else f"{false_rows}",
-                     "", None if false_rows is None else false_rows == 0))
-    text, ok = at_100("startup_to_first_frame_s", 10, "s")
+    text, ok = at(r100, "startup_to_first_frame_s", 10, "s")
     rows.append(("`up --agents 100` reaches its first committed frame within 10 s", text, "", ok))
-    text, ok = at_100("rss_mib_max", 40, "MiB", lambda v: f"peak {ms(v)} MiB, mean {ms(r100['rss_mib_mean'])} MiB")
-    rows.append(("RSS per node <= 40 MiB (100 agents; peak of any node)", text, "", ok))
+    ok, text = hold(r300, 9.0)
+    if r300 is not None:
+        text += f"; CPU per learner per frame {ms(r300.get('learner_cpu_ms_per_frame'), 2)} ms"
+    rows.append(("stretch: 300 agents at >= 9 frames/s (one election)", text, "", ok))
     fo = (restart or {}).get("failover", {})
     pf = (peer or {}).get("failover", {})
     for sig, bound in (("KILL", 60), ("STOP", 200)):
@@ -189,7 +193,7 @@ def targets(restart, peer, commit, scale) -> list[str]:
                  f"PySyncObj batched {ms(theirs_t, 0)} entries/s (x2 = {ms(2 * theirs_t, 0)})" if theirs_t else
                  "PySyncObj not measured",
                  None if not (ours_t and theirs_t) else ours_t >= 2 * theirs_t))
-    out = ["## Targets (issue 8, DESIGN.md)", "", "| target | ours, this run | peer, this run | verdict |",
+    out = ["## Targets (issues 8 and 22, DESIGN.md)", "", "| target | ours, this run | peer, this run | verdict |",
            "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {verdict(ok)} |" for a, b, c, ok in rows]
     met, missed = sum(ok is True for *_, ok in rows), sum(ok is False for *_, ok in rows)
@@ -277,6 +281,9 @@ def scale_section(scale, results: Path, meta: dict) -> list[str]:
                 "(summary.json); start-up: from the Popen of `up` to node 0's first committed frame / the first "
                 "`leader` row (summary.json's startup_s counts from the supervisor's `up` row instead, so it "
                 "leaves out the CLI's own start); CPU: % of one core over each node's life; RSS: VmRSS mean of "
-                "samples / VmHWM peak; failure rows: `failure` rows in the run's merged events.csv, every one "
+                "samples / VmHWM peak (a node forked by the zygote shares most of its pages with it, and RSS "
+                "counts them all); CPU ms per frame: while framing, the busiest voter's (the leader's) and the "
+                "median learner's; handshakes / refused: connections made and refused, summed over the nodes' "
+                "last status; failure rows: `failure` rows in the run's merged events.csv, every one "
                 "false since no fault is injected.", ""]
     return out

@@ -23,12 +23,17 @@ and while it runs this script samples, without talking to any node:
               (nodes/<id>/pid) every 0.5 s: CPU % of one core over each
               node's life, VmRSS per sample (mean) and VmHWM (peak).
 
+  by role     from the same samples, between the first frame seen and the
+              last before the end: CPU ms per frame of the busiest voter
+              (the leader) and the median learner's.
+
 The rest comes from what the run directory records once `up` has finished
 (summary.json, written by cluster/record/summary.py): elections, candidate
 events, commit latency p50/p99 (propose -> applied at the leader), frames
 reached, its startup_s (from the supervisor's `up` row, not from the Popen),
 and the `failure` rows of the merged events.csv -- with no fault injected,
-every one of them is false (issue 22).
+every one of them is false (issue 22) -- and, from each node's last
+status.json, its connections: handshakes (connections made) and refused.
 Once summary.json is there `up` is stopped before it draws the run's figures
 (they take longer than the run at 3 agents), unless --figures.
 
@@ -92,6 +97,7 @@ def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeou
     procs: dict[int, ProcSample] = {}
     pids: dict[int, int] = {}
     sup = ProcSample()
+    window: list[tuple[int, dict[int, float]]] = []  # (frame, CPU seconds of each node) while framing
     outcome = "finished"
     began_wall = time.time()
     with open(log_path, "wb") as log:
@@ -114,6 +120,8 @@ def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeou
                         procs[pid] = ProcSample()
                     sample_proc(pid, procs[pid])
                 sample_proc(up.pid, sup)
+                if watch.seen and (watch.last_frame or 0) < frames:  # the framing window: CPU per frame by role
+                    window.append((watch.last_frame, {n: procs[pid].cpu_s for n, pid in pids.items()}))
             if reached_at is None and (watch.last_frame or 0) >= frames:
                 reached_at = now
             last_progress = watch.seen[-1][0] if watch.seen else began
@@ -138,8 +146,34 @@ def run_size(agents: int, frames: int, voters: int | None, workdir: Path, timeou
         stop_pids(list(pids.values()), procs=[up], marker=str(run_dir))
     wall = time.monotonic() - began
     watch.poll(time.monotonic())
-    return describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began, began_wall, wall, cmd,
-                    up.returncode)
+    row = describe(agents, voters, frames, outcome, run_dir, watch, procs, sup, began, began_wall, wall, cmd,
+                   up.returncode)
+    return row | cpu_per_frame(window, voters if voters is not None else agents) | connections(run_dir)
+
+
+def cpu_per_frame(window: list[tuple[int, dict[int, float]]], voters: int) -> dict:
+    """CPU ms per frame while framing (first sample with a frame to the last
+    before the end), of the busiest voter (the leader) and the learners'
+    median: at scale, the learners' figure decides how many agents these
+    cores hold."""
+    if len(window) < 2 or window[-1][0] <= window[0][0]:
+        return {"leader_cpu_ms_per_frame": None, "learner_cpu_ms_per_frame": None}
+    (f0, c0), (f1, c1) = window[0], window[-1]
+    per = {n: 1000 * (c1[n] - c0[n]) / (f1 - f0) for n in c1 if n in c0}
+    learners = sorted(v for n, v in per.items() if n >= voters)
+    return {"leader_cpu_ms_per_frame": max((v for n, v in per.items() if n < voters), default=None),
+            "learner_cpu_ms_per_frame": learners[len(learners) // 2] if learners else None}
+
+
+def connections(run_dir: Path) -> dict:
+    """Connections over the run, summed over every node's last status
+    (status.json): dialled, made (each a handshake) and refused."""
+    total = {"dials": 0, "connects": 0, "refused": 0}
+    for path in (run_dir / "nodes").glob("*/status.json"):
+        counts = (read_json(path) or {}).get("connections") or {}
+        for key in total:
+            total[key] += counts.get(key, 0)
+    return {"connections": total}
 
 
 def signal_up(up: subprocess.Popen) -> None:
@@ -210,7 +244,8 @@ def fmt(value, spec: str = ".1f", none: str = "–") -> str:
 def table(rows: list[dict]) -> str:
     head = ("| agents | voters | frames | frames/s | interval p50 / p99 ms | commit p50 / p99 ms | elections "
             "| candidate events | start-up s (frame 0 / leader) | CPU % per node mean / max "
-            "| RSS MiB per node mean / peak | failure rows | outcome |")
+            "| RSS MiB per node mean / peak | CPU ms per frame leader / learner | handshakes / refused "
+            "| failure rows | outcome |")
     out = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         out.append(f"| {r['agents']} | {r['voters']}{'' if r['voters_setting'] else ' (all)'} "
@@ -220,7 +255,10 @@ def table(rows: list[dict]) -> str:
                    f"| {fmt(r['elections'], 'd')} | {fmt(r['candidate_events'], 'd')} "
                    f"| {fmt(r['startup_to_first_frame_s'])} / {fmt(r['startup_to_leader_s'])} "
                    f"| {fmt(r['cpu_pct_mean'])} / {fmt(r['cpu_pct_max'])} "
-                   f"| {fmt(r['rss_mib_mean'])} / {fmt(r['rss_mib_max'])} | {fmt(r.get('failure_rows'), 'd')} "
+                   f"| {fmt(r['rss_mib_mean'])} / {fmt(r['rss_mib_max'])} "
+                   f"| {fmt(r.get('leader_cpu_ms_per_frame'))} / {fmt(r.get('learner_cpu_ms_per_frame'), '.2f')} "
+                   f"| {fmt(r.get('connections', {}).get('connects'), 'd')} / "
+                   f"{fmt(r.get('connections', {}).get('refused'), 'd')} | {fmt(r.get('failure_rows'), 'd')} "
                    f"| {r['outcome']} |")
     return "\n".join(out) + "\n"
 

@@ -178,6 +178,8 @@ def main() -> int:
         if steady and frames_between > 0 else None,
         "cpu_ms_per_frame_leader_max": (1000 * max(steady.values()) / frames_between)
         if steady and frames_between > 0 else None,
+        # The figure that decides how many agents these cores hold: CPU per frame by role.
+        "cpu_ms_per_frame_by_role": _by_role(steady, frames_between, args.voters, _leader(run)),
         "cpu_s_nodes_total": round(sum(cpu.values()), 2),
         "cpu_s_supervisor": round(sup_cpu, 2),  # start-up and the report (merging every node's files) included
         "cpu_ms_per_frame_supervisor": (1000 * (sup_last - sup_at_first) / frames_between)
@@ -229,9 +231,22 @@ def _leader(run: Path) -> int | None:
     return leader
 
 
-def _median(values: list[float]):
+def _by_role(steady: dict[int, float], frames: int, voters: int | None, leader: int | None) -> dict | None:
+    """CPU ms per frame of the leader, and the median (and max) of the other voters and of the learners."""
+    if not steady or frames <= 0:
+        return None
+    per = {n: 1000 * s / frames for n, s in steady.items()}
+    voting = [n for n in per if voters is None or n < voters]
+    followers = [per[n] for n in voting if n != leader]
+    learners = [per[n] for n in per if n not in voting]
+    role = lambda xs: {"median": _median(xs, 3), "max": round(max(xs), 3), "n": len(xs)} if xs else None  # noqa: E731
+    return {"leader": round(per[leader], 3) if leader in per else None,
+            "followers": role(followers), "learners": role(learners)}
+
+
+def _median(values: list[float], digits: int = 1):
     values = sorted(values)
-    return round(values[len(values) // 2], 1) if values else None
+    return round(values[len(values) // 2], digits) if values else None
 
 
 if __name__ == "__main__":

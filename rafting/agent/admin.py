@@ -69,7 +69,8 @@ class AdminHandlers:
         return result
 
     def op_status(self, request: Request) -> Request:
-        status = self._telemetry.status(followers=bool(request.get("followers"))) | {"blocked": sorted(self._net.blocked)}
+        status = self._telemetry.status(followers=bool(request.get("followers"))) | {
+            "blocked": sorted(self._net.blocked), "connections": self._net.connection_counts()}
         model = self._net.link_model
         if model is not None:
             status["links"] = model.status()

@@ -117,6 +117,8 @@ class AgentNode:
                              on_admin=self._on_admin, on_peer_down=self._on_peer_down, links=self.radio.model)
         self.net.set_shed_first(self.raft.config.learners)  # past the node-wide send budget (rafting/net/budget.py)
         self.telemetry.peer_gone = self.net.closed_by_peer  # the failure table's evidence (rafting/agent/silence.py)
+        self.telemetry.on_lead = self._reach_peers
+        self._reaching = (self.raft.role, self.raft.leader_id)  # what the transport's peers were chosen for
         self.wire = WireTransport(self.net, on_first_ack=self.telemetry.first_append)
         self.driver = ReadyDriver(self.raft, storage, self.wire, self.machine, compact=True, events=self.telemetry)
         self.inputs = InputForwarder(node_id, s, token, self.raft, self.machine, self.peers)
@@ -268,9 +270,18 @@ class AgentNode:
         if changes.config:
             if self._counts_time():
                 self._tick_wake.set()  # promoted (say): a learner's ticker sleeps long, wake it
-            self.net.set_peers(self.peers.wanted())
+            self._reach_peers()
             self.net.set_shed_first(self.raft.config.learners)
             self._set_priority()
+        elif (self.raft.role, self.raft.leader_id) != self._reaching:
+            self._reach_peers()
+
+    def _reach_peers(self) -> None:
+        """Keep a connection to whom this node sends to now (Peers.wanted):
+        asked again when the configuration, this node's role or its leader
+        changes."""
+        self._reaching = (self.raft.role, self.raft.leader_id)
+        self.net.set_peers(self.peers.wanted())
 
     def _set_priority(self) -> None:
         """Voters first: a learner runs LEARNER_NICE steps nicer, so when a

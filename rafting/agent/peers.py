@@ -15,7 +15,7 @@ from collections.abc import Callable
 from rafting.addresses import Address, AddressBook
 from rafting.cluster_file import parse_address
 from rafting.net import Transport as NetTransport
-from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, Message, RaftNode
+from rafting.raft import AppendEntries, AppendEntriesResponse, ClusterConfig, Message, RaftNode, Role
 from rafting.raft_wire import encode
 
 
@@ -46,13 +46,24 @@ class Peers:
         return f"{host}:{port}"
 
     def wanted(self) -> dict[int, Address]:
-        """Whom to keep a connection to.  A voter may lead, so it reaches
-        every member; a learner only ever answers the leader and never asks
-        for votes, so it reaches the voters alone: N*V connections, not N*N."""
+        """Whom to keep a connection to: whom this node sends to in its
+        role.  The leader reaches every member; a learner only the leader
+        (it answers it, and never asks for votes); any other node the
+        voters (a candidate asks them for votes).  So a swarm of N agents
+        and V voters opens about 2N + V*V connections, not 2N*V: the
+        followers' links to a hundred learners, which they never used, and
+        the learners' to the followers were most of the start-up's
+        handshakes.  A new leader dials its learners as it takes over (the
+        node asks again on every change of role or leader: rafting/agent/
+        node.py `_reach_peers`), before its first AppendEntries to them
+        leaves; a learner dials the new leader when it first hears from
+        it (node.py `_on_message`)."""
         raft = self._raft
         config = raft.config
-        if raft.is_voter or not config.voters:
+        if raft.role is Role.LEADER or not config.voters:
             members = set(config.members) | set(self._founders)
+        elif self.id in config.learners:
+            members = set()  # ... and the leader, below
         else:
             members = set(config.voters)
         if raft.leader_id is not None:

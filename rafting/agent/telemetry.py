@@ -72,6 +72,7 @@ class Telemetry:
         self.events = EventLog(data_dir / "events.csv")
         self.stop_reason = ""  # why a failure stops the node ("disk full: ..."), once one does
         self.on_record_error: Callable[[RecordError], None] = lambda exc: None  # the node stops (node.py)
+        self.on_lead: Callable[[], None] = lambda: None  # a leadership begins: whom it reaches changes (node.py)
         self._started = started  # time.monotonic() when the process began
         self._silence = SilenceWatch(settings.raft.election_min_ms / 1000, settings.raft.election_max_ms / 1000)
         self.silent = self._silence.silent  # the peers named failed and not heard since
@@ -139,6 +140,7 @@ class Telemetry:
         if term != self._led:
             self._led = term
             self.event("leader", term=term)
+            self.on_lead()  # the node reaches its learners before these messages leave
 
     def observed(self, observations: list[Observation]) -> None:
         """What the core saw (rafting/raft/observations.py), as rows (raft_rows.py)."""

@@ -57,19 +57,24 @@ class PeerStats:
     connected: bool = False
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Dialer:
     """What a link needs to open an authenticated peer connection: who we
-    are, the cluster and its token, and the network settings."""
+    are, the cluster and its token, and the network settings; it counts
+    the node's attempts (a TCP connect, then a handshake) and successes."""
 
     node_id: int
     cluster_id: str
     token: bytes
     config: NetSettings
+    dials: int = 0
+    connects: int = 0
 
     async def dial(self, peer_id: int, addr: Address) -> Connection:
+        self.dials += 1
         conn, _ = await dial(addr, cluster_id=self.cluster_id, token=self.token, role=ROLE_PEER,
                              node_id=self.node_id, expect_node=peer_id, config=self.config)
+        self.connects += 1
         return conn
 
 

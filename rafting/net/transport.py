@@ -79,8 +79,7 @@ class Transport:
                  on_admin: AdminHandler | None = None,
                  on_peer_down: PeerDownHandler | None = None,
                  *, config: NetSettings = NetSettings(), links: LinkModel | None = None):
-        if isinstance(token, str):
-            token = token.encode()
+        token = token.encode() if isinstance(token, str) else token
         if not token:
             raise ValueError("the cluster token must not be empty")
         self.node_id = node_id
@@ -102,8 +101,7 @@ class Transport:
         self._started = False
         self._closed = False
         self.address: Address | None = None  # the bound address, once started
-        self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0,
-                         "unknown_peer": 0}
+        self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0, "unknown_peer": 0}
         self._dialer = Dialer(node_id, cluster_id, self.token, config)
         self.set_peers(peers)
 
@@ -252,10 +250,7 @@ class Transport:
 
     def heal(self, peer_ids: Iterable[int] | None = None) -> None:
         """End the block of `peer_ids`, or of every peer."""
-        if peer_ids is None:
-            self._blocked.clear()
-        else:
-            self._blocked.difference_update(peer_ids)
+        self._blocked.difference_update(set(self._blocked) if peer_ids is None else peer_ids)  # in place, as above
 
     @property
     def blocked(self) -> frozenset[int]:
@@ -289,6 +284,11 @@ class Transport:
         if self.link_model is not None:
             out["links"] = self.link_model.status()
         return out
+
+    def connection_counts(self) -> dict[str, int]:
+        """Since start: connections dialled (attempts) and made, accepted and refused; links kept now."""
+        return {"links": len(self._links), "dials": self._dialer.dials, "connects": self._dialer.connects,
+                "accepted": self._listener.counters["accepted"], "refused": self.counters["refused"]}
 
     # ------------------------------------------------------------ internals
 
