@@ -129,16 +129,21 @@ class SilenceWatch:
         if not self._watching:
             return []
         out = []
+        last_heard, silent, since = self._last_heard, self.silent, self._watch_from
+        shortest = self.voter_limit  # no bound is shorter (_bound): a peer heard since is not looked at further
         for peer in peers:
-            heard = self._last_heard.get(peer)
-            if peer in self.silent:
+            heard = last_heard.get(peer)
+            if peer in silent:
                 if heard is not None and heard >= self._silent_at[peer]:
-                    self.silent.discard(peer)
+                    silent.discard(peer)
                     del self._silent_at[peer]
                     out.append(Verdict("recovery", peer, "heard from again"))
                 continue
+            silence = now - max(heard or 0.0, since)
+            if silence <= shortest:
+                continue  # the leader judges every tick: at 200 agents this loop was 8% of its time
             limit, detail = self._bound(heard, peer in learners, gone(peer))
-            if now - max(heard or 0.0, self._watch_from) > limit:
+            if silence > limit:
                 self.silent.add(peer)
                 self._silent_at[peer] = now
                 out.append(Verdict("failure", peer, detail if peer not in learners else f"{detail} (a learner)"))
