@@ -46,24 +46,23 @@ class Peers:
         return f"{host}:{port}"
 
     def wanted(self) -> dict[int, Address]:
-        """Whom to keep a connection to: whom this node sends to in its
-        role.  The leader reaches every member; a learner only the leader
-        (it answers it, and never asks for votes); any other node the
-        voters (a candidate asks them for votes).  So a swarm of N agents
-        and V voters opens about 2N + V*V connections, not 2N*V: the
-        followers' links to a hundred learners, which they never used, and
-        the learners' to the followers were most of the start-up's
-        handshakes.  A new leader dials its learners as it takes over (the
-        node asks again on every change of role or leader: rafting/agent/
-        node.py `_reach_peers`), before its first AppendEntries to them
-        leaves; a learner dials the new leader when it first hears from
-        it (node.py `_on_message`)."""
+        """Whom to keep a connection to: whom this node may send to in its
+        role.  The leader reaches every member; any other node the voters
+        (a candidate asks them for votes; a follower or a learner answers
+        the leader, and has its connection ready for the next one).  So a
+        swarm of N agents and V voters opens about N*V + N connections, not
+        2*N*V: the followers' links to a hundred learners, which they never
+        used, were 40% of the start-up's handshakes.  A new leader dials
+        its learners as it takes over (the node asks again on every change
+        of role or leader: rafting/agent/node.py `_reach_peers`), before
+        its first AppendEntries to them leave, paced (NetSettings
+        dials_in_flight).  (A learner that reached its leader alone, on
+        the leader's first word, made every leader's first second a storm
+        of its learners' handshakes: 6 elections at 300 agents.)"""
         raft = self._raft
         config = raft.config
         if raft.role is Role.LEADER or not config.voters:
             members = set(config.members) | set(self._founders)
-        elif self.id in config.learners:
-            members = set()  # ... and the leader, below
         else:
             members = set(config.voters)
         if raft.leader_id is not None:

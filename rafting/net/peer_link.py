@@ -27,9 +27,10 @@ within about `backoff_max`.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from rafting.aio import wait_set
@@ -60,8 +61,13 @@ class PeerStats:
 @dataclass(slots=True)
 class Dialer:
     """What a link needs to open an authenticated peer connection: who we
-    are, the cluster and its token, and the network settings; it counts
-    the node's attempts (a TCP connect, then a handshake) and successes."""
+    are, the cluster and its token, and the network settings.  It paces
+    the attempts (a TCP connect, then a handshake) to the node's learners
+    (the transport's `set_shed_first`) to `dials_in_flight` at once, and
+    counts every attempt and success.  A new leader of 300 agents that
+    dialled all its learners together, or whose redial of a voter waited
+    behind them, lost its lead: 3-6 elections a run; paced, and with the
+    voters' links never waiting, one (BENCHMARKS.md)."""
 
     node_id: int
     cluster_id: str
@@ -69,13 +75,19 @@ class Dialer:
     config: NetSettings
     dials: int = 0
     connects: int = 0
+    _slots: asyncio.Semaphore = field(init=False)
 
-    async def dial(self, peer_id: int, addr: Address) -> Connection:
-        self.dials += 1
-        conn, _ = await dial(addr, cluster_id=self.cluster_id, token=self.token, role=ROLE_PEER,
-                             node_id=self.node_id, expect_node=peer_id, config=self.config)
-        self.connects += 1
-        return conn
+    def __post_init__(self) -> None:
+        self._slots = asyncio.Semaphore(self.config.dials_in_flight)
+
+    async def dial(self, peer_id: int, addr: Address, paced: bool = True) -> Connection:
+        """`paced=False`: a voter's link, which never waits behind the learners'."""
+        async with self._slots if paced else contextlib.nullcontext():
+            self.dials += 1
+            conn, _ = await dial(addr, cluster_id=self.cluster_id, token=self.token, role=ROLE_PEER,
+                                 node_id=self.node_id, expect_node=peer_id, config=self.config)
+            self.connects += 1
+            return conn
 
 
 class PeerLink:
@@ -167,7 +179,7 @@ class PeerLink:
         backoff = cfg.backoff_min
         while True:
             try:
-                conn = await self.dialer.dial(self.peer_id, self.addr)
+                conn = await self.dialer.dial(self.peer_id, self.addr, paced=self.peer_id in self.budget.shed_first)
             except HandshakeError as e:
                 # Misconfiguration, not a restart: say so once, retry slowly.
                 level = logging.WARNING if e.reason != self._refusal else logging.DEBUG

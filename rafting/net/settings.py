@@ -62,6 +62,10 @@ class NetSettings:
     """First reconnect delay after a lost connection (doubling from here)."""
     backoff_max: float = field(default=0.100, metadata=S)
     """Longest reconnect delay: a restarted peer is reached within about this."""
+    dials_in_flight: int = 16
+    """Outgoing connection attempts (connect and handshake) to learners under
+    way at once; more wait their turn (a new leader dials all its learners
+    as it takes over).  A voter's link never waits."""
     refused_backoff: float = field(default=1.0, metadata=S)
     """Retry delay after a peer refused our handshake (misconfigured, not restarting)."""
     read_chunk: int = field(default=256 * 1024, metadata=BYTES)
@@ -98,5 +102,7 @@ class NetSettings:
         if self.max_unauthenticated < 1 or self.max_unauthenticated_per_host < 1 or self.shed_batch < 1:
             raise ValueError(f"max_unauthenticated, max_unauthenticated_per_host and shed_batch must be >= 1, got "
                              f"{self.max_unauthenticated}, {self.max_unauthenticated_per_host}, {self.shed_batch}")
+        if self.dials_in_flight < 1:
+            raise ValueError(f"dials_in_flight must be >= 1, got {self.dials_in_flight}")
         if self.fd_reserve < 0:
             raise ValueError(f"fd_reserve must be >= 0, got {self.fd_reserve}")

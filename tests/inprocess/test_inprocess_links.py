@@ -1,7 +1,7 @@
 """Whom each node keeps a connection to (rafting/agent/peers.py `wanted`):
-the leader every member, a follower the voters, a learner the leader alone
--- and after a failover the new leader reaches every learner and each
-learner the new leader, so the learners go on applying frames.  Real nodes
+the leader every member, any other node the voters -- and after a failover
+the new leader reaches every learner, so the learners go on applying
+frames.  Real nodes
 on one event loop over loopback TCP (cluster/testbed/inprocess.py)."""
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ def links(c, node: int) -> int:
     return c.status(node)["connections"]["links"]
 
 
-def test_the_leader_reaches_everyone_a_follower_the_voters_a_learner_its_leader_and_so_again_after_a_failover(
-        cluster):
+def test_the_leader_reaches_everyone_the_others_the_voters_and_so_again_after_a_failover(cluster):
     c = cluster(AGENTS, cluster={"voters": VOTERS}, formation=FAST)
     c.start()
     leader = c.wait_leader()
@@ -26,7 +25,7 @@ def test_the_leader_reaches_everyone_a_follower_the_voters_a_learner_its_leader_
         st = c.statuses(voters + list(learners))
         return (all(s["leader"] == leader for s in st.values()) and links(c, leader) == AGENTS - 1
                 and all(links(c, n) == VOTERS - 1 for n in voters if n != leader)
-                and all(links(c, n) == 1 for n in learners))
+                and all(links(c, n) == VOTERS for n in learners))
 
     c.wait_until(lambda: settled(leader, list(range(VOTERS))), "links by role", timeout=20)
     counts = c.status(leader)["connections"]
