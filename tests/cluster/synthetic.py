@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from cluster.record.check import check, passed
 from cluster.rundir import RunDir
 from rafting.formation.models import model
 from rafting.formation import FormationSettings, Swarm, init_command
@@ -138,3 +139,15 @@ def supervisor_of(path: Path, live: bool = False):
     run, _, _ = build_run(path, agents=3, frames=5)
     (run.path / "token").write_text("t\n")
     return Supervisor(run, run.settings(), live=live)
+
+
+def printed(run, **kwargs):
+    """check's verdicts as `rafting-cluster check` prints them: passed?, one line each."""
+    verdicts = check(run, **kwargs)
+    return passed(verdicts), [v.line for v in verdicts]
+
+
+def line(lines, words):
+    """The one printed line that holds `words`."""
+    (found,) = [x for x in lines if words in x]
+    return found

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from cluster.record import report
-from cluster.record.check import check, format_verdict, passed
+from cluster.record.check import check, format_verdict
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
 from tests.cluster.synthetic import (
-    build_run, failover_events, write_applied, write_csv, write_events, write_positions,
+    build_run, failover_events, line, printed, write_applied, write_csv, write_events, write_positions,
 )
 
 
@@ -22,16 +22,6 @@ def run(tmp_path):
 def rows_of(path, fields=POSITION_FIELDS):
     return [[r[f] for f in fields] for r in read_rows(path)]
 
-
-def printed(run, **kwargs):
-    """check's verdicts as `rafting-cluster check` prints them: passed?, one line each."""
-    verdicts = check(run, **kwargs)
-    return passed(verdicts), [v.line for v in verdicts]
-
-
-def line(lines, words):
-    (found,) = [x for x in lines if words in x]
-    return found
 
 
 def test_a_clean_run_passes_every_check(run):

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from cluster.record.check import check, passed
 from rafting.records import APPLIED_FIELDS, POSITION_FIELDS, read_rows
-from tests.cluster.synthetic import build_run, write_applied, write_events, write_positions
+from tests.cluster.synthetic import build_run, line, printed, write_applied, write_events, write_positions
 
 END = 9.0  # s: every node stops then, the supervisor's `down`
 CONFIG = "voters [0, 1, 2] learners []"
@@ -36,16 +35,6 @@ def run(tmp_path):
 def rows(run, node, name, fields):
     return [[r[f] for f in fields] for r in read_rows(run.node_dir(node) / name)]
 
-
-def printed(run, **kwargs):
-    """check's verdicts as `rafting-cluster check` prints them: passed?, one line each."""
-    verdicts = check(run, **kwargs)
-    return passed(verdicts), [v.line for v in verdicts]
-
-
-def line(lines, words):
-    (found,) = [x for x in lines if words in x]
-    return found
 
 
 def test_a_clean_run_with_every_node_running_at_the_end_passes(run):

@@ -7,22 +7,12 @@ from __future__ import annotations
 import pytest
 
 from cluster.actions import Action, ActionError
-from cluster.record.check import check, passed
 from cluster.record.shape_check import shape_that_ran
 from rafting.formation import FormationSettings
 from rafting.records import POSITION_FIELDS, read_rows
 from rafting.settings import ClusterSettings, Settings
-from tests.cluster.synthetic import build_run, event, write_events, write_positions
+from tests.cluster.synthetic import build_run, event, line, printed, write_events, write_positions
 
-
-def printed(run, **kwargs):
-    verdicts = check(run, **kwargs)
-    return passed(verdicts), [v.line for v in verdicts]
-
-
-def line(lines, words):
-    (found,) = [x for x in lines if words in x]
-    return found
 
 
 def test_a_converged_grid_passes_as_a_three_by_three_grid(tmp_path):

@@ -16,6 +16,7 @@ from cluster.rundir import alive
 from rafting.records import read_rows
 from cluster.testbed.processes import cli, wait_for
 from rafting.settings import Settings
+from tests.detached import Detached, read_pid
 
 HOST = "127.0.0.1"
 def statuses(run: Path) -> list[dict]:
@@ -27,45 +28,13 @@ def leader_of(run: Path) -> dict | None:
     return max(leaders, key=lambda s: s["term"]) if leaders else None
 
 
-class Up:
+class Up(Detached):
     """`rafting-cluster up --detach` in a temporary run directory, always
     brought down again -- and every pid it started checked gone."""
-
-    def __init__(self, tmp_path: Path, agents: int, *extra) -> None:
-        self.run = tmp_path / "run"
-        self.base = free_base_port(HOST, agents + 4)
-        self.args = ["up", "--agents", agents, "--base-port", self.base, "--run-dir", self.run, "--detach", *extra]
-
-    def __enter__(self) -> "Up":
-        try:
-            cli(*self.args)
-        except BaseException:  # `up` failed (no leader in time, say): its processes still go
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        pids = self.pids()
-        sup = _read_pid(self.run / "supervisor.pid")
-        cli("down", "--run-dir", self.run, check=False)
-        for pid in pids + [p for p in [sup] if p]:
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
-        assert not [p for p in pids if alive(p)], "a node outlived `down`"
-
-    def pids(self) -> list[int]:
-        return [p for p in (_read_pid(d / "pid") for d in (self.run / "nodes").glob("*")) if p]
 
     def frames_of(self, node_id: int) -> list[int]:
         rows = read_rows(self.run / "nodes" / str(node_id) / "positions.csv")
         return sorted({int(r["frame"]) for r in rows})
-
-
-def _read_pid(path: Path) -> int | None:
-    try:
-        return int(path.read_text())
-    except (OSError, ValueError):
-        return None
 
 
 def _contiguous(frames: list[int]) -> bool:
@@ -93,7 +62,7 @@ def test_up_converges_to_a_pentagon_and_writes_the_run_directory(tmp_path):
     last = [r for r in read_rows(run / "positions.csv") if r["frame"] == "60"]
     assert len(last) == 5 and max(float(r["error"]) for r in last) < 0.02
     assert cli("check", run).returncode == 0
-    assert not [p for p in (_read_pid(run / "nodes" / str(n) / "pid") for n in range(5)) if alive(p)]
+    assert not [p for p in (read_pid(run / "nodes" / str(n) / "pid") for n in range(5)) if alive(p)]
 
 
 @pytest.mark.timeout(120)
@@ -177,7 +146,7 @@ def test_sigkill_of_the_supervisor_leaves_no_node_behind(tmp_path):
     with Up(tmp_path, 3) as up:
         wait_for(lambda: leader_of(up.run), "a leader")
         pids = up.pids()
-        os.kill(_read_pid(up.run / "supervisor.pid"), signal.SIGKILL)
+        os.kill(read_pid(up.run / "supervisor.pid"), signal.SIGKILL)
         wait_for(lambda: not [p for p in pids if alive(p)], "the nodes to notice and exit", timeout=5)
 
 

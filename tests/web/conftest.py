@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -17,8 +16,7 @@ from pathlib import Path
 import pytest
 
 from cluster.ports import free_base_port
-from cluster.rundir import alive
-from cluster.testbed.processes import cli
+from tests.detached import Detached
 
 HOST = "127.0.0.1"
 CHROMIUM = os.environ.get("RAFTING_CHROMIUM", "/usr/bin/chromium")
@@ -37,38 +35,19 @@ def browser_missing() -> str | None:
     return None
 
 
-class WebRun:
+class WebRun(Detached):
     """`rafting-cluster up --detach --web PORT` in a run directory of its own."""
 
     def __init__(self, path: Path, agents: int = 5) -> None:
-        self.run = path / "run"
-        self.base = free_base_port(HOST, agents + 4)
+        super().__init__(path, agents)
         self.port = free_base_port(HOST, 1)
-        self.agents = agents
-        self.printed = ""
+        self.extra = ["--web", self.port, "--heartbeat-ms", 40]
 
     def start(self) -> "WebRun":
-        try:
-            self.printed = cli("up", "--agents", self.agents, "--base-port", self.base, "--run-dir", self.run,
-                               "--detach", "--web", self.port, "--heartbeat-ms", 40).stdout
-        except BaseException:
-            self.stop()
-            raise
+        super().start()
         self.url = (self.run / "web.url").read_text().strip()
         self.token = self.url.split("token=", 1)[1]
         return self
-
-    def stop(self) -> None:
-        pids = self.pids()
-        sup = _read_pid(self.run / "supervisor.pid")
-        cli("down", "--run-dir", self.run, check=False)
-        for pid in pids + [p for p in [sup] if p]:
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
-        assert not [p for p in pids if alive(p)], "a node outlived `down`"
-
-    def pids(self) -> list[int]:
-        return [p for p in (_read_pid(d / "pid") for d in (self.run / "nodes").glob("*")) if p]
 
     def api(self, path: str, body: dict | None = None, token: str | None = "", timeout: float = 60.0):
         """(HTTP status, JSON answer) of GET path, or of POST path with `body`;
@@ -87,13 +66,6 @@ def api(base: str, path: str, body: dict | None, token: str | None, timeout: flo
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as exc:
         return exc.code, json.loads(exc.read() or b"{}")
-
-
-def _read_pid(path: Path) -> int | None:
-    try:
-        return int(path.read_text())
-    except (OSError, ValueError):
-        return None
 
 
 @pytest.fixture(scope="module")
