@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 from bench_render import PROPOSERS, SCRIPTS, render
-from benchlib import ROOT, command_line, interruptible, machine, pid_alive
+from benchlib import ROOT, command_line, exit_with, interruptible, machine, pid_alive
 
 MODES = {
     #            failover trials, our sequential count, peer unbatched / batched count, throughput s,
@@ -160,7 +160,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(main)

@@ -51,7 +51,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import ROOT, command_line, interruptible, machine, stop_pids, write_json
+from benchlib import ROOT, command_line, exit_with, interruptible, machine, stop_pids, write_json
 from cluster.ports import free_base_port
 from cluster.record.failures import judge
 from cluster.record.run import Run
@@ -218,7 +218,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(main)

@@ -42,7 +42,8 @@ from pathlib import Path
 
 from cluster.ports import free_base_port
 from benchlib import (
-    command_line, interruptible, machine, package_versions, percentile, spread, spread_line, stop_pids, write_json,
+    command_line, exit_with, interruptible, machine, package_versions, percentile, spread, spread_line, stop_pids,
+    write_json,
 )
 
 HOST = "127.0.0.1"
@@ -298,7 +299,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(main)

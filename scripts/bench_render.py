@@ -151,9 +151,9 @@ def targets(restart, peer, commit, scale) -> list[str]:
             return f"none: {r['outcome']}", False
         return (text(value) if text else f"{ms(value, 2)} {unit}"), value <= bound
 
-    for label, r, fps in (("200 agents (5 voters) hold >= 9.5 frames/s over 300 frames, exactly one election", r200, 9.5),
-                          ("100 agents: the same", r100, 9.5)):
-        ok, text = hold(r, fps)
+    for label, r in (("200 agents (5 voters) hold >= 9.5 frames/s over 300 frames, exactly one election", r200),
+                     ("100 agents: the same", r100)):
+        ok, text = hold(r, 9.5)
         rows.append((label, text, "", ok))
     for n, r in ((200, r200), (100, r100)):
         text, ok = at(r, "failure_rows", 0, "", lambda v: f"{v}")

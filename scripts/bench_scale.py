@@ -60,7 +60,7 @@ from pathlib import Path
 
 from cluster.ports import free_base_port
 from scale_sampling import FrameWatch, ProcSample, node_pids, sample_proc
-from benchlib import command_line, interruptible, machine, percentile, stop_pids, write_json
+from benchlib import command_line, exit_with, interruptible, machine, percentile, stop_pids, write_json
 
 HOST = "127.0.0.1"
 FRAME_POLL_S = 0.005
@@ -359,7 +359,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(main)

@@ -175,6 +175,15 @@ def interruptible() -> None:
     signal.signal(signal.SIGTERM, interrupt)
 
 
+def exit_with(main) -> None:
+    """A script's end: exit with what `main()` returns, 130 after Ctrl-C
+    (its `finally` blocks have stopped what it started)."""
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
 def signal_pid(pid: int, sig: int) -> bool:
     try:
         os.kill(pid, sig)
