@@ -48,8 +48,8 @@ class AdminHandlers:
         self._schedule = schedule  # process the core's Ready at the end of this turn of the loop
         self._stop = stop
         self._flush = flush  # process the core's Ready now; False if that failed (the node then stops)
-        self._partition_epoch = 0  # the newest partition or heal applied, as its sender numbered it
-        self._links_epoch = 0  # the newest links table applied, as its sender numbered it
+        # The newest partition (or heal) and links table applied, as their sender numbered them.
+        self._epochs = {"partition": 0, "links": 0}
 
     def handle(self, request: Request) -> Request | Awaitable[Request]:
         """The answer to `request`, or an awaitable of it for one that waits
@@ -88,19 +88,10 @@ class AdminHandlers:
         if not isinstance(table, dict):
             raise ValueError("links needs the whole [links] table")
         settings = build(LinkSettings, table, "links")
-        if self._newest_links(request) and settings != model.settings:
+        if self._newest(request, "links") and settings != model.settings:
             model.set(settings)
             self._telemetry.event("links", describe_links(settings))
         return {"ok": True, "links": model.settings.to_table()}
-
-    def _newest_links(self, request: Request) -> bool:
-        epoch = request.get("epoch")
-        if epoch is None:
-            return True
-        if int(epoch) < self._links_epoch:
-            return False
-        self._links_epoch = int(epoch)
-        return True
 
     def op_transfer(self, request: Request) -> Request:
         target = request.get("target")
@@ -179,31 +170,32 @@ class AdminHandlers:
         """Drop the traffic of exactly `peers`: a partition replaces the one
         before it (the supervisor sends each node its whole set, cluster/supervisor/reach.py)."""
         peers = sorted({int(p) for p in request.get("peers", [])})
-        if self._newest(request):
+        if self._newest(request, "partition"):
             self._net.set_blocked(peers)
             self._telemetry.event("partition", f"dropping traffic with {peers}")
         return self._blocked()
 
     def op_heal(self, request: Request) -> Request:
-        if self._newest(request):
+        if self._newest(request, "partition"):
             self._net.heal()
             self._telemetry.event("heal")
         return self._blocked()
 
-    def _newest(self, request: Request) -> bool:
-        """A numbered partition or heal older than one applied is not applied:
-        a request that waited out a pause (SIGSTOP) in the socket must not
-        undo the one sent after it on another connection."""
+    def _newest(self, request: Request, kind: str) -> bool:
+        """A numbered partition (or heal) or links table older than one of its
+        kind applied is not applied: a request that waited out a pause
+        (SIGSTOP) in the socket must not undo the one sent after it on
+        another connection."""
         epoch = request.get("epoch")
         if epoch is None:
             return True
-        if int(epoch) < self._partition_epoch:
+        if int(epoch) < self._epochs[kind]:
             return False
-        self._partition_epoch = int(epoch)
+        self._epochs[kind] = int(epoch)
         return True
 
     def _blocked(self) -> Request:
-        return {"ok": True, "blocked": sorted(self._net.blocked), "epoch": self._partition_epoch}
+        return {"ok": True, "blocked": sorted(self._net.blocked), "epoch": self._epochs["partition"]}
 
     def op_forget_lost_tail(self, request: Request) -> Request:
         return self.forget_lost_tail("an admin request: rafting-cluster forget-lost-tail")
