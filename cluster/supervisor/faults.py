@@ -285,10 +285,15 @@ class Faults:
             self._record("simulate recovery", node_id, "SIGCONT")
             return {"done": f"resumed {node_id}", "node": node_id}
         if do == "transfer":
-            if self.leader is None or self.leader == node_id:
-                raise ActionError(f"cannot transfer to {node_id}: leader is {self.leader}")
-            if node.paused:
+            # The target's own state first: a paused target is refused as such
+            # even while pausing it (it led) has left no leader known yet.
+            if node is not None and node.paused:
                 raise ActionError(f"cannot transfer to {node_id}: it is paused (SIGSTOP); resume it first")
+            if self.leader is None:
+                raise ActionError(f"cannot transfer to {node_id}: no leader is known right now "
+                                  f"(an election may be under way); try again")
+            if self.leader == node_id:
+                raise ActionError(f"cannot transfer to {node_id}: it leads already")
             task = self._spawn(self._transfer(self.leader, node_id))
             return {"done": f"transferring leadership to {node_id}", "node": node_id, "_task": task}
         if do == "leave":

@@ -225,3 +225,30 @@ def test_a_leader_whose_process_ended_is_no_longer_the_leader_before_the_next_po
     assert sup.leader is None and sup.last_leader == 0
     with pytest.raises(ActionError, match="no leader"):
         sup.resolve("leader")
+
+
+@pytest.mark.parametrize("leader", [None, 3, 0])
+def test_a_transfer_to_a_paused_node_is_refused_as_paused_whoever_leads(sup, monkeypatch, leader):
+    """CI failed on the README's `transfer 3  # refused, exit 1: node 3 is
+    paused` when node 3 had led: pausing it left no leader known yet, and the
+    refusal said 'leader is None' instead of the reason the user acted on."""
+    from cluster.actions import ActionError
+
+    monkeypatch.setattr(sup, "_record", lambda *args: None)
+    sup.nodes = {n: NodeProc(n, Process(), paused=n == 3) for n in range(5)}
+    sup.leader = leader
+    with pytest.raises(ActionError, match=r"cannot transfer to 3: it is paused \(SIGSTOP\); resume it first"):
+        sup.perform(Action.from_dict({"do": "transfer", "node": 3}, "test"))
+
+
+def test_a_transfer_while_no_leader_is_known_says_so_and_to_try_again(sup, monkeypatch):
+    from cluster.actions import ActionError
+
+    monkeypatch.setattr(sup, "_record", lambda *args: None)
+    sup.nodes = {n: NodeProc(n, Process()) for n in range(5)}
+    sup.leader = None
+    with pytest.raises(ActionError, match="no leader is known right now .*try again"):
+        sup.perform(Action.from_dict({"do": "transfer", "node": 3}, "test"))
+    sup.leader = 3
+    with pytest.raises(ActionError, match="it leads already"):
+        sup.perform(Action.from_dict({"do": "transfer", "node": 3}, "test"))
