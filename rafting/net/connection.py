@@ -31,6 +31,12 @@ log = logging.getLogger(__name__)
 Address = tuple[str, int]
 
 
+def as_address(addr: Address) -> Address:
+    """`addr` as (str host, int port): what a configuration or a socket gave."""
+    host, port = addr
+    return (str(host), int(port))
+
+
 def format_address(addr: object) -> str:
     if isinstance(addr, tuple) and len(addr) >= 2:
         host, port = addr[0], addr[1]

@@ -51,7 +51,7 @@ from typing import Any, Awaitable, Callable, Iterable, Mapping
 from rafting.net.admin import AdminHandler, serve_admin
 from rafting.net.budget import SendBudget
 from rafting.net.settings import NetSettings
-from rafting.net.connection import Address, Connection, format_address, set_nodelay
+from rafting.net.connection import Address, Connection, as_address, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
 from rafting.net.inbound import FramePush
@@ -63,11 +63,6 @@ log = logging.getLogger(__name__)
 
 MessageHandler = Callable[[int, bytes], Awaitable[None] | None]
 PeerDownHandler = Callable[[int], Awaitable[None] | None]
-
-
-def _address(addr: Address) -> Address:
-    host, port = addr
-    return (str(host), int(port))
 
 
 class Transport:
@@ -83,7 +78,7 @@ class Transport:
         if not token:
             raise ValueError("the cluster token must not be empty")
         self.node_id = node_id
-        self.listen = _address(listen)
+        self.listen = as_address(listen)
         self.cluster_id = cluster_id
         self.token = bytes(token)
         self.config = config
@@ -116,7 +111,7 @@ class Transport:
                 f"node {self.node_id} cannot listen on {format_address(self.listen)}: "
                 f"{e.strerror or e}") from e
         self._started = True
-        self.address = _address(bound)
+        self.address = as_address(bound)
         log.info("node %d listening on %s", self.node_id, format_address(self.address))
         for peer_id, addr in self._peers.items():
             self._links[peer_id] = self._link(peer_id, addr)
@@ -203,7 +198,7 @@ class Transport:
     def set_peers(self, peers: Mapping[int, Address]) -> None:
         """Make the peer set exactly `peers` (this node's own id is ignored,
         so a whole configuration can be passed)."""
-        wanted = {pid: _address(a) for pid, a in peers.items() if pid != self.node_id}
+        wanted = {pid: as_address(a) for pid, a in peers.items() if pid != self.node_id}
         for pid in list(self._peers):
             if pid not in wanted:
                 self.remove_peer(pid)
@@ -213,7 +208,7 @@ class Transport:
     def add_peer(self, peer_id: int, addr: Address) -> None:
         if peer_id == self.node_id or self._closed:
             return
-        addr = _address(addr)
+        addr = as_address(addr)
         if self._peers.get(peer_id) == addr:
             return
         if peer_id in self._peers:
@@ -264,13 +259,12 @@ class Transport:
         return link is not None and link.conn is not None
 
     def closed_by_peer(self, peer_id: int) -> bool:
-        """Whether the peer's process is gone, as far as the outgoing
-        connection to it tells: it last ended because its end closed it
-        (EOF or reset, as a SIGKILL or a crash leaves it) and no new one is
-        open -- the last dial was refused, if any -- not because it stalled
-        (TCP_USER_TIMEOUT: a stopped or starved peer) or was cut here.  A
-        refused dial to a peer never reached is no word: it may not have
-        started yet."""
+        """Whether the peer's process is gone, as far as the outgoing connection
+        to it tells: it last ended because its end closed it (EOF or reset, as
+        a SIGKILL or a crash leaves it) and no new one is open -- the last dial
+        was refused, if any -- not because it stalled (TCP_USER_TIMEOUT: a
+        stopped or starved peer) or was cut here.  A refused dial to a peer
+        never reached is no word: it may not have started yet."""
         link = self._links.get(peer_id)
         return link is not None and link.closed_by_peer and link.conn is None and link.stats.connects > 0
 
@@ -377,6 +371,9 @@ class Transport:
         link = self._links.get(sender)
         if link is not None and link.conn is None:
             link.poke()  # it is back: dial it now rather than after the backoff
+        # This frame lives as long as the connection: it must not hold a link
+        # stopped meanwhile (its cancelled task, traceback and last batch).
+        old = link = None
         on_message = self._on_message
         blocked = self._blocked
         counters = self.counters

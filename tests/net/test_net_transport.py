@@ -337,6 +337,30 @@ def test_membership_changes():
     run(go())
 
 
+def test_a_stopped_link_is_freed_while_its_peer_still_sends_to_us():
+    """A link removed while its peer's incoming connection stays up (a leader
+    stepping down stops its links to learners; the learners keep answering
+    on theirs) was kept alive by that connection's handler, with its
+    cancelled task, the task's traceback and the last batch it wrote: a
+    200-agent node held about 2.4 MiB of them after losing its lead."""
+    import gc
+    import weakref
+
+    async def go():
+        a, b = await transport(1), await transport(2)
+        link(a, b)
+        await send_until(a, 2, b._on_message, b"to b")
+        await send_until(b, 1, a._on_message, b"to a")  # b's connection into a: a handler in a
+        stopped = weakref.ref(a._links[2])
+        a.remove_peer(2)
+        await asyncio.sleep(0.05)  # the link's task ends
+        gc.collect()
+        assert stopped() is None, [type(r).__name__ for r in gc.get_referrers(stopped())]
+        await send_until(b, 1, a._on_message, b"still heard")  # its connection into a still serves
+        await close_all(a, b)
+    run(go())
+
+
 def test_connection_to_the_wrong_node_is_refused(caplog):
     async def go():
         c = await transport(3)
