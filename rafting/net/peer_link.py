@@ -229,25 +229,14 @@ class PeerLink:
             self.wakeup.set()
 
         watch.add_done_callback(lost)
-        batch_bytes = self.config.batch_bytes
         q = self.queue
-        pack = HEADER.pack
         try:
             while not watch.done():
                 if not q:
                     self.wakeup.clear()
                     await self.wakeup.wait()
                     continue
-                chunks: list[bytes] = []
-                size = 0
-                while q and size < batch_bytes:
-                    p = q.popleft()
-                    chunks.append(pack(len(p)))
-                    chunks.append(p)
-                    size += len(p)
-                self._forget(size)
-                conn.writer.write(b"".join(chunks))
-                self.stats.sent += len(chunks) // 2
+                self._write_batch(conn)
                 await conn.drain()
         except (OSError, RuntimeError) as e:
             # RuntimeError: uvloop's word for a write to a transport already
@@ -263,6 +252,24 @@ class PeerLink:
             return watch.result()
         except asyncio.CancelledError:
             return "cancelled"
+
+    def _write_batch(self, conn: Connection) -> None:
+        """Write up to `batch_bytes` of the queue in one write.  Not inline in
+        `_pump`: its frame then waits, once the queue is empty, for as long as
+        `enqueue`'s fast path carries every message -- and held its last batch
+        all that time (a 300-agent leader kept its learners' catch-up batches,
+        138 of ~300 KB: 43 MiB)."""
+        q, pack, batch_bytes = self.queue, HEADER.pack, self.config.batch_bytes
+        chunks: list[bytes] = []
+        size = 0
+        while q and size < batch_bytes:
+            p = q.popleft()
+            chunks.append(pack(len(p)))
+            chunks.append(p)
+            size += len(p)
+        self._forget(size)
+        conn.writer.write(b"".join(chunks))
+        self.stats.sent += len(chunks) // 2
 
     async def _watch(self, conn: Connection) -> str:
         """Nothing is ever sent back on an outgoing connection after the

@@ -361,6 +361,29 @@ def test_a_stopped_link_is_freed_while_its_peer_still_sends_to_us():
     run(go())
 
 
+def test_a_link_holds_no_batch_it_has_written_while_the_fast_path_carries_the_rest():
+    """The pump's frame waits for as long as `enqueue`'s fast path carries
+    every message; it kept its last batch alive all that time: a 300-agent
+    leader held its learners' catch-up batches, 43 MiB."""
+    import gc
+    import types
+
+    async def go():
+        a, b = await transport(1), await transport(2)
+        a.add_peer(2, b.address)
+        big = bytes(300_000)
+        for i in range(5):  # before the link has connected: queued, then written by the pump
+            assert a.send(2, big if i == 4 else b"queued %d" % i)  # the last batch's last message
+        await eventually(lambda: len(b._on_message.got) == 5, what="the queued batch")
+        await send_until(a, 2, b._on_message, b"by the fast path")
+        gc.collect()
+        held = [r for r in gc.get_referrers(big) if isinstance(r, (list, types.CoroutineType, types.FrameType))
+                and getattr(r, "__qualname__", getattr(getattr(r, "f_code", None), "co_name", "")) != "go"]
+        assert held == [], held
+        await close_all(a, b)
+    run(go())
+
+
 def test_connection_to_the_wrong_node_is_refused(caplog):
     async def go():
         c = await transport(3)
