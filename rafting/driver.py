@@ -108,9 +108,11 @@ class ReadyDriver:
             self.machine.restore(rd.snapshot)
             if self.events is not None:
                 self.events.restored(rd.snapshot.meta.last_included_index)
-        if not rd.committed:
-            return
-        self.machine.apply(rd.committed)
+        if rd.committed:
+            self.machine.apply(rd.committed)
+        # Asked at every Ready, not only at a commit: a leader's snapshot waits
+        # for its followers to catch up (Snapshots.snapshot_due), which they
+        # do between commits.
         if self.compact and self.raft.snapshot_due():
             index = self.raft.applied_index
             self.raft.compact(index, self.machine.snapshot())

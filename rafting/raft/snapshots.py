@@ -33,12 +33,30 @@ class Snapshots(NodeState):
 
     def snapshot_due(self) -> bool:
         """Whether the settings' policy asks the application for a snapshot
-        (by applied entries since the last one, or by bytes of log held)."""
+        (by applied entries since the last one, or by bytes of log held).
+
+        A leader waits, up to twice those bounds, until every follower heard
+        from within an election timeout holds what it has applied: its log
+        is the one followers catch up from, and compacting it while they are
+        a few entries behind -- as they always are just after a commit --
+        cost each of them an InstallSnapshot (all 195 learners of a
+        200-agent swarm at every compaction)."""
         s = self.settings
-        return self.applied_index > self.log.snapshot_index and (
-            self.applied_index - self.log.snapshot_index >= s.snapshot_entries
-            or self.log.data_bytes >= s.snapshot_log_bytes
-        )
+        held = self.applied_index - self.log.snapshot_index
+        if held <= 0:
+            return False
+        size = self.log.data_bytes
+        if held >= 2 * s.snapshot_entries or size >= 2 * s.snapshot_log_bytes:
+            return True  # a follower that stays behind does not keep the log growing for ever
+        if held < s.snapshot_entries and size < s.snapshot_log_bytes:
+            return False
+        return self.role is not Role.LEADER or not self._followers_behind(self.applied_index)
+
+    def _followers_behind(self, index: int) -> bool:
+        """Whether a follower heard from within an election timeout lacks `index`."""
+        recent = self.now - self.settings.election_ticks_max
+        return any(pr.match < index and pr.heard_at is not None and pr.heard_at >= recent
+                   for pr in self.progress.values())
 
     def _send_snapshot_chunk(self, peer: int, pr: Progress, resend: bool = False) -> None:
         snap = self._snapshot

@@ -158,3 +158,35 @@ def test_the_snapshot_policy_asks_by_entries_and_by_bytes():
         leader.raft.compact(leader.sm.index, leader.sm.snapshot_data(0))
         world.process(leader)
         assert not leader.raft.snapshot_due()
+
+
+def test_a_leader_compacts_only_once_the_followers_it_hears_hold_what_it_applied():
+    """Compacting just after a commit, while every follower was a few entries
+    behind, cost each an InstallSnapshot: all 195 learners of a 200-agent
+    swarm at every compaction.  A leader now waits for the followers heard
+    within an election timeout, and at most until twice the policy's bound."""
+    settings = RaftSettings(heartbeat_ticks=3, election_ticks_min=10, election_ticks_max=20, snapshot_entries=20)
+    world = World(3, settings, [1, 2, 3])
+    run_until(world, lambda: leader_of(world) is not None)
+    leader = leader_of(world)
+    for _ in range(25):
+        leader.raft.propose(b"x" * 20)
+    world.process(leader)
+    applied = lambda: leader.raft.applied_index  # noqa: E731
+    follower = next(n for n in world.nodes.values() if n is not leader)
+    run_until(world, lambda: applied() > 25 and follower.raft.applied_index > 25
+              and all(pr.match >= applied() for pr in leader.raft.progress.values()), propose_every=10**9)
+    assert leader.raft.snapshot_due()  # 25 entries held, every follower holds them
+    assert follower.raft.snapshot_due()  # a follower's log is nobody's source: it never waits
+    behind = next(iter(leader.raft.progress.values()))
+    behind.match, behind.heard_at = applied() - 2, leader.raft.now
+    assert not leader.raft.snapshot_due()  # heard just now, two entries short: wait for it
+    behind.heard_at = leader.raft.now - settings.election_ticks_max - 1
+    assert leader.raft.snapshot_due()  # silent for longer than an election timeout: not waited for
+    behind.heard_at, behind.match = leader.raft.now, 0
+    for _ in range(20):
+        leader.raft.propose(b"x" * 20)
+    world.process(leader)
+    run_until(world, lambda: applied() >= 2 * settings.snapshot_entries, propose_every=10**9)
+    behind.match, behind.heard_at = 0, leader.raft.now
+    assert leader.raft.snapshot_due()  # twice the bound: a follower that stays behind does not keep the log
