@@ -46,8 +46,12 @@ class RaftSettings:
     round trip, so a large snapshot never holds up heartbeats."""
     snapshot_entries: int = 2000
     """Suggest a snapshot once this many entries were applied since the last."""
-    snapshot_log_bytes: int = 32 << 20
-    """... or once the log holds this many bytes of entry data."""
+    snapshot_log_bytes: int = 512 << 10
+    """... or once the log holds this many bytes of entry data.  Every node
+    holds its log in memory: at 200 agents an entry is 3.2 KB, so 2000 of
+    them were 6.4 MiB on every node; 512 KiB is a snapshot every ~16 s there
+    (the swarm's state is a few KB), and at 5 agents `snapshot_entries`
+    still comes first."""
     pre_vote: bool = True
     """Thesis §9.6: ask for votes without changing term first."""
     check_quorum: bool = True
