@@ -373,7 +373,7 @@ class Transport:
             link.poke()  # it is back: dial it now rather than after the backoff
         # This frame lives as long as the connection: it must not hold a link
         # stopped meanwhile (its cancelled task, traceback and last batch).
-        old = link = None
+        del old, link
         on_message = self._on_message
         blocked = self._blocked
         counters = self.counters

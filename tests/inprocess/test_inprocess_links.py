@@ -1,8 +1,8 @@
 """Whom each node keeps a connection to (rafting/agent/peers.py `wanted`):
 the leader every member, any other node the voters -- and after a failover
 the new leader reaches every learner, so the learners go on applying
-frames.  Real nodes
-on one event loop over loopback TCP (cluster/testbed/inprocess.py)."""
+frames.  Real nodes on one event loop over loopback TCP
+(cluster/testbed/inprocess.py)."""
 
 from __future__ import annotations
 
