@@ -137,11 +137,7 @@ class AgentNode:
             message = decode(payload)
         except CodecError as exc:
             raise ProtocolError(f"bad Raft message: {exc}") from None
-        self.telemetry.heard_from(sender)
-        if sender not in self.peers.reachable:
-            # A leader adding us knows us before we know it: answer it anyway.
-            self.peers.reachable.add(sender)
-            self.net.add_peer(sender, self.peers.address_of(sender))
+        self.telemetry.heard_from(sender)  # (a sender we keep no link to is answered on its own: transport.py)
         try:
             self.raft.step(sender, message)
         except Exception:

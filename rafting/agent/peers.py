@@ -26,7 +26,6 @@ class Peers:
         self._founders = dict(book.entries)
         self._raft = raft
         self._config_addresses: tuple[ClusterConfig | None, dict[int, Address]] = (None, {})
-        self.reachable: set[int] = set()  # peers the transport can send to
 
     def address_of(self, node_id: int) -> Address:
         """The address the latest configuration gives, else the founders',
@@ -46,29 +45,34 @@ class Peers:
         return f"{host}:{port}"
 
     def wanted(self) -> dict[int, Address]:
-        """Whom to keep a connection to: whom this node may send to in its
-        role.  The leader reaches every member; any other node the voters
-        (a candidate asks them for votes; a follower or a learner answers
-        the leader, and has its connection ready for the next one).  So a
-        swarm of N agents and V voters opens about N*V + N connections, not
-        2*N*V: the followers' links to a hundred learners, which they never
-        used, were 40% of the start-up's handshakes.  A new leader dials
-        its learners as it takes over (the node asks again on every change
-        of role or leader: rafting/agent/node.py `_reach_peers`), before
-        its first AppendEntries to them leave, paced (NetSettings
-        dials_in_flight).  (A learner that reached its leader alone, on
-        the leader's first word, made every leader's first second a storm
-        of its learners' handshakes: 6 elections at 300 agents.)"""
+        """Whom to keep a connection to: whom this node may be the first to
+        send to in its role.  The leader reaches every member; a voter the
+        voters (a candidate asks them for votes; a follower answers the
+        leader, and has its connection ready for the next one); a learner
+        nobody: it only answers its leader, on the connection the leader
+        opened (rafting/net/transport.py).  So a swarm of N agents and V
+        voters opens about N + V*V connections: the followers' links to
+        the learners, which they never used, were 40% of the start-up's
+        handshakes, and the learners' own links to the voters (5 each at
+        200 agents) most of the rest, and half of a leader's connections.
+        A new leader dials its learners as it takes over (the node asks
+        again on every change of role, leader or configuration:
+        rafting/agent/node.py `_reach_peers`), before its first
+        AppendEntries to them leave, paced (NetSettings dials_in_flight).
+        (A learner that reached its leader alone, on the leader's first
+        word, made every leader's first second a storm of its learners'
+        handshakes: 6 elections at 300 agents.)"""
         raft = self._raft
         config = raft.config
         if raft.role is Role.LEADER or not config.voters:
             members = set(config.members) | set(self._founders)
-        else:
+        elif self.id in config.voters:
             members = set(config.voters)
-        if raft.leader_id is not None:
-            members.add(raft.leader_id)
-        self.reachable = members - {self.id}
-        return {p: self.address_of(p) for p in self.reachable}
+            if raft.leader_id is not None:
+                members.add(raft.leader_id)
+        else:
+            members = set()
+        return {p: self.address_of(p) for p in members - {self.id}}
 
 
 class WireTransport:

@@ -11,6 +11,10 @@ leader).  `FramePush` takes the connection over instead: the transport's
 one read are all stepped in that callback, and the Ready the node schedules
 for them runs in the same turn of the loop.
 
+The connection may be written to meanwhile (a link's own connection, which
+its peer answers on): writing's flow control stays with the stream
+protocol taken over, so the writer's `drain()` works as before.
+
 A handler that returns an awaitable (a test's slow consumer) pauses reading
 until it is done, so frames are still delivered one at a time and in order,
 and a peer that is not read from is held back by TCP, as before.  The
@@ -36,6 +40,9 @@ Deliver = Callable[[bytes], Any]
 class FramePush(asyncio.Protocol):
     def __init__(self, transport: asyncio.Transport, conn: Connection, deliver: Deliver) -> None:
         self._transport = transport
+        # The stream protocol it replaces still serves the connection's writer:
+        # its flow control is what `drain()` waits on (a link writes here too).
+        self._stream = transport.get_protocol()
         self._decoder = conn.decoder
         self._deliver = deliver
         self._backlog: deque[bytes] = deque()
@@ -78,7 +85,14 @@ class FramePush(asyncio.Protocol):
         self._drain()
         return True  # the transport (rafting/net/transport.py) closes it
 
+    def pause_writing(self) -> None:
+        self._stream.pause_writing()
+
+    def resume_writing(self) -> None:
+        self._stream.resume_writing()
+
     def connection_lost(self, exc: Exception | None) -> None:
+        self._stream.connection_lost(exc)  # wakes a writer waiting in drain()
         if exc is not None:
             self._end(exc)
             return

@@ -1,9 +1,9 @@
 """The outgoing side of a node's connection to one peer (see transport.py).
 
-Every node keeps exactly one outgoing connection to each peer, opened by
-itself, kept open, and used only for sending; a `PeerLink` is that
-connection with its queue and the task that connects, writes, watches for
-EOF and reconnects.
+A node keeps one outgoing connection to each peer it may speak to first,
+opened by itself and kept open; a `PeerLink` is that connection with its
+queue and the task that connects, writes, hands up what the peer answers
+on it (a learner answers its leader there: transport.py) and reconnects.
 
 Loss instead of backpressure.  `send()` never blocks: it appends to a
 bounded per-peer queue (bounded in messages and in bytes) that a per-peer
@@ -15,7 +15,7 @@ paused (SIGSTOPped) peer therefore costs at most one queue plus the socket's
 write buffer, never unbounded memory; and all queues together are bounded by
 the node-wide budget (budget.py), which trims the slowest learners first.
 
-Failure detection.  The outgoing connection is also watched for EOF: a
+Failure detection.  The outgoing connection is also read to its EOF: a
 crashed peer's kernel closes its sockets at once, and the link's `on_down`
 callback (the transport's `on_peer_down(peer)`) lets a follower that just
 lost its leader's process pre-vote immediately instead of waiting out an
@@ -36,9 +36,10 @@ from typing import Callable
 from rafting.aio import wait_set
 from rafting.net.budget import SendBudget
 from rafting.net.connection import Address, Connection, dial, format_address
-from rafting.net.errors import FrameError, HandshakeError, NetError
+from rafting.net.errors import FrameError, HandshakeError, NetError, ProtocolError
 from rafting.net.framing import HEADER
 from rafting.net.handshake import ROLE_PEER
+from rafting.net.inbound import Deliver, FramePush
 from rafting.net.settings import NetSettings
 
 log = logging.getLogger(__name__)
@@ -92,24 +93,26 @@ class Dialer:
 
 class PeerLink:
     """The outgoing side towards one peer: its queue and the task that
-    connects, writes, watches for EOF and reconnects.  `on_down(peer_id)`
-    is called each time an established connection is lost."""
+    connects, writes, hands up the peer's answers (`on_frame`) and
+    reconnects.  `on_down(peer_id)` is called each time an established
+    connection is lost."""
 
     def __init__(self, dialer: Dialer, peer_id: int, addr: Address, budget: SendBudget,
-                 on_down: Callable[[int], None]):
+                 on_down: Callable[[int], None], on_frame: Deliver):
         self.dialer = dialer
         self.config = dialer.config
         self.peer_id = peer_id
         self.addr = addr
         self.where = f"node {peer_id} at {format_address(addr)}"
         self.on_down = on_down
+        self.on_frame = on_frame
         self.queue: deque[bytes] = deque()
         self.queued_bytes = 0
         self.budget = budget  # every link's queue counts towards it too
         self.wakeup = asyncio.Event()
         self.stats = PeerStats()
         self.conn: Connection | None = None
-        self.closed_by_peer = False  # the last connection closed by its end, or refused since (_watch)
+        self.closed_by_peer = False  # the last connection closed by its end, or refused since (_why)
         self._refusal: str | None = None
         self._poked = asyncio.Event()
         self.task = asyncio.create_task(self._run(), name=f"rafting.net link {dialer.node_id}->{peer_id}")
@@ -221,10 +224,12 @@ class PeerLink:
                 backoff = cfg.backoff_min
 
     async def _pump(self, conn: Connection) -> str:
-        """Write queued messages until the connection is lost; say why."""
-        watch = asyncio.create_task(self._watch(conn))
+        """Write queued messages, and hand up what the peer answers on this
+        connection, until it is lost; say why."""
+        self.closed_by_peer = False
+        watch = FramePush.take_over(conn, self.on_frame).done
 
-        def lost(_: asyncio.Task) -> None:
+        def lost(_: asyncio.Future) -> None:
             conn.abort()
             self.wakeup.set()
 
@@ -240,18 +245,16 @@ class PeerLink:
                 await conn.drain()
         except (OSError, RuntimeError) as e:
             # RuntimeError: uvloop's word for a write to a transport already
-            # closed (the peer reset the connection before _watch ran); it
+            # closed (the peer reset the connection before it was read); it
             # used to end the link's task, and the peer was never dialled again.
             if not watch.done():
                 self.closed_by_peer = isinstance(e, (ConnectionResetError, BrokenPipeError))
                 return f"write failed: {e or type(e).__name__}"
         finally:
             watch.remove_done_callback(lost)
-            watch.cancel()
-        try:
-            return watch.result()
-        except asyncio.CancelledError:
-            return "cancelled"
+            if not watch.done():
+                watch.cancel()
+        return self._why(watch)
 
     def _write_batch(self, conn: Connection) -> None:
         """Write up to `batch_bytes` of the queue in one write.  Not inline in
@@ -271,20 +274,22 @@ class PeerLink:
         conn.writer.write(b"".join(chunks))
         self.stats.sent += len(chunks) // 2
 
-    async def _watch(self, conn: Connection) -> str:
-        """Nothing is ever sent back on an outgoing connection after the
-        handshake, so a read returns only at EOF -- the peer is gone.
-        `closed_by_peer` says whether its end closed it (EOF, reset) rather
-        than it stalling here (Transport.closed_by_peer)."""
-        self.closed_by_peer = False
-        try:
-            frame = await conn.read_frame()
-        except FrameError as e:
-            return f"bad frame from peer: {e}"
-        except OSError as e:
-            self.closed_by_peer = isinstance(e, ConnectionResetError)
-            return f"{e or type(e).__name__}"
-        if frame is None:
+    def _why(self, read: asyncio.Future) -> str:
+        """Why reading the connection ended.  `closed_by_peer` says whether
+        its end closed it (EOF, reset) rather than it stalling here or
+        being cut (Transport.closed_by_peer)."""
+        if read.cancelled():
+            return "cancelled"
+        e = read.exception()
+        if e is None:
             self.closed_by_peer = True
             return "closed by peer"
-        return "peer sent data on a send-only connection"
+        if isinstance(e, FrameError):
+            return f"bad frame from peer: {e}"
+        if isinstance(e, ProtocolError):
+            return f"bad message from peer: {e}"
+        if isinstance(e, OSError):
+            self.closed_by_peer = isinstance(e, ConnectionResetError)
+            return f"{e or type(e).__name__}"
+        log.error("closed connection to %s: unexpected error", self.where, exc_info=e)
+        return f"unexpected error: {e!r}"

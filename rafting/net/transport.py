@@ -1,15 +1,15 @@
 """The TCP transport of one node: authenticated, framed, lossy by design.
 
-Topology.  Every node keeps exactly one *outgoing* connection to each peer,
-opened by itself, kept open, and used only for sending; whatever a peer sends
-us arrives on the peer's own outgoing connection, which is *incoming* here.
-So each pair of nodes shares two TCP connections, one per direction.  That is
-simple and symmetric: no tie-breaking over who dials whom, no connection
-shared by two writers, and a receive path that is just "read frames, hand
-them up".  The peer id of an incoming connection comes from its handshake,
-which is why Raft messages carry no sender field.  Any node that proves the
-cluster token is heard, known peer or not (a joining node, a removed one):
-what to make of its messages is Raft's decision, not the transport's.
+Topology.  A node keeps one *outgoing* connection, opened by itself, to
+each peer it may speak to first (Peers.wanted: a leader to every member, a
+voter to the voters).  A learner speaks only to answer its leader, so it
+opens none: `send` falls back to the connection the peer opened, and that
+side's link reads the answer there (peer_link.py).  Two voters share two
+TCP connections, a leader and a learner one.  The peer id of a connection
+comes from its handshake, which both ends prove; Raft messages carry no
+sender field.  Any node that proves the cluster token is heard, known peer
+or not (a joining node, a removed one): what to make of its messages is
+Raft's decision, not the transport's.
 
 Sending is the business of one link per peer (rafting/net/peer_link.py):
 it never blocks, drops the oldest message when its queue is full, and
@@ -19,12 +19,7 @@ node-wide budget (rafting/net/budget.py): past it, the queues of the peers
 named by `set_shed_first` (a node's Raft learners) lose their oldest
 messages first, the fullest first.
 
-Chaos.  `block(peers)` silently drops all traffic to and from those peers
-while keeping the connections open, as a network partition does (a
-partition closes nothing, so it does not call `on_peer_down`); `heal()`
-ends it.  `set_blocked(peers)` makes the blocked set exactly `peers`: a new
-partition replaces the one before it (cluster/supervisor/reach.py).
-
+Chaos.  `block`, `set_blocked` and `heal`: partition.py.
 Radio.  A `LinkModel` (rafting/net/link_model.py), when given, judges each
 message `send` queues: dropped (out of range, or lost), held back by its
 delay and jitter (`call_later`: messages may overtake each other) and queued
@@ -54,9 +49,11 @@ from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, as_address, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
-from rafting.net.inbound import FramePush
+from rafting.net.framing import HEADER
+from rafting.net.inbound import Deliver, FramePush
 from rafting.net.link_model import LinkModel
 from rafting.net.listener import Admission, Listener
+from rafting.net.partition import Partition
 from rafting.net.peer_link import Dialer, PeerLink
 
 log = logging.getLogger(__name__)
@@ -65,7 +62,7 @@ MessageHandler = Callable[[int, bytes], Awaitable[None] | None]
 PeerDownHandler = Callable[[int], Awaitable[None] | None]
 
 
-class Transport:
+class Transport(Partition):
     """The network endpoint of one node.  See the module docstring."""
 
     def __init__(self, node_id: int, listen: Address, peers: Mapping[int, Address],
@@ -96,7 +93,8 @@ class Transport:
         self._started = False
         self._closed = False
         self.address: Address | None = None  # the bound address, once started
-        self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0, "unknown_peer": 0}
+        self.counters = {"received": 0, "blocked_in": 0, "refused": 0, "closed_bad": 0, "unknown_peer": 0,
+                         "answered": 0, "answers_dropped": 0, "blocked_out": 0}  # answers: sent on a peer's connection
         self._dialer = Dialer(node_id, cluster_id, self.token, config)
         self.set_peers(peers)
 
@@ -141,19 +139,19 @@ class Transport:
     # ------------------------------------------------------------ sending
 
     def send(self, peer_id: int, payload: bytes) -> bool:
-        """Queue `payload` (bytes, not to be mutated afterwards) for
-        `peer_id`; never blocks.  False when dropped at once (unknown peer,
-        blocked, transport not started).  Raises FrameError for a payload
-        larger than the maximum frame size (a bug of the caller)."""
+        """Queue `payload` (bytes, not to be mutated afterwards) for `peer_id`
+        on its link, else on the connection it opened (`_answer`); never
+        blocks.  False when dropped at once (unknown peer, blocked, not
+        started).  FrameError for a payload over the maximum frame size."""
         link = self._links.get(peer_id)
-        if link is None:
+        if link is None and peer_id not in self._incoming:
             self.counters["unknown_peer"] += 1
             return False
         if len(payload) > self.config.max_frame_size:
             raise FrameError(f"payload of {len(payload)} bytes exceeds the maximum frame size "
                              f"{self.config.max_frame_size}")
         if peer_id in self._blocked:
-            link.stats.blocked += 1
+            self._count_blocked(link)
             return False
         model = self.link_model
         if model is not None and model.shaped:
@@ -161,9 +159,9 @@ class Transport:
             if hold is None:
                 return False  # lost on the radio, or out of its range: never sent
             if hold > 0:
-                asyncio.get_running_loop().call_later(hold, self._release, link, payload)
+                asyncio.get_running_loop().call_later(hold, self._release, peer_id, link, payload)
                 return True
-        return self._enqueue(link, payload)
+        return self._enqueue(link, payload) if link is not None else self._answer(peer_id, payload)
 
     def _enqueue(self, link: PeerLink, payload: bytes) -> bool:
         try:
@@ -173,15 +171,39 @@ class Transport:
             log.error("out of memory queueing a message for node %d; dropped it", link.peer_id)
             return False
 
-    def _release(self, link: PeerLink, payload: bytes) -> None:
-        """A message the link model held back is due: queue it, unless its
-        peer was removed, re-added or cut off meanwhile."""
-        if self._closed or self._links.get(link.peer_id) is not link:
-            return
-        if link.peer_id in self._blocked:
+    def _answer(self, peer_id: int, payload: bytes) -> bool:
+        """Write on the connection `peer_id` opened to us, at once: an answer
+        (a learner's to its leader) is small, and one the socket cannot take
+        now (past `batch_bytes` unsent: a stopped leader) is dropped like
+        any lost message."""
+        conn = self._incoming.get(peer_id)
+        transport = conn.writer.transport if conn is not None else None
+        if transport is None or transport.is_closing() or \
+                transport.get_write_buffer_size() + len(payload) > self.config.batch_bytes:
+            self.counters["answers_dropped"] += 1
+            return False
+        transport.write(HEADER.pack(len(payload)) + payload)
+        self.counters["answered"] += 1
+        return True
+
+    def _count_blocked(self, link: PeerLink | None) -> None:
+        if link is not None:
             link.stats.blocked += 1
+        else:
+            self.counters["blocked_out"] += 1
+
+    def _release(self, peer_id: int, link: PeerLink | None, payload: bytes) -> None:
+        """A message the link model held back is due: send it the way it was
+        to go, unless its peer was removed, re-added or cut off meanwhile."""
+        if self._closed or self._links.get(peer_id) is not link:
             return
-        self._enqueue(link, payload)
+        if peer_id in self._blocked:
+            self._count_blocked(link)
+            return
+        if link is not None:
+            self._enqueue(link, payload)
+        else:
+            self._answer(peer_id, payload)
 
     def set_shed_first(self, peer_ids: Iterable[int]) -> None:
         """The peers whose queues lose messages first when the node-wide
@@ -226,31 +248,6 @@ class Transport:
         if link is not None:
             self._keep(link.stop())
 
-    # ------------------------------------------------------------ chaos
-
-    def block(self, peer_ids: Iterable[int]) -> None:
-        """Drop all traffic to and from `peer_ids` until healed."""
-        for pid in peer_ids:
-            self._blocked.add(pid)
-            link = self._links.get(pid)
-            if link is not None:
-                link.discard_queue()  # what was "in flight" is lost in the partition
-
-    def set_blocked(self, peer_ids: Iterable[int]) -> None:
-        """Drop all traffic to and from exactly `peer_ids`: those blocked
-        before and not named are heard again."""
-        wanted = set(peer_ids)
-        self.block(wanted - self._blocked)
-        self._blocked.intersection_update(wanted)  # in place: each receiver holds this set
-
-    def heal(self, peer_ids: Iterable[int] | None = None) -> None:
-        """End the block of `peer_ids`, or of every peer."""
-        self._blocked.difference_update(set(self._blocked) if peer_ids is None else peer_ids)  # in place, as above
-
-    @property
-    def blocked(self) -> frozenset[int]:
-        return frozenset(self._blocked)
-
     # ------------------------------------------------------------ observation
 
     def connected(self, peer_id: int) -> bool:
@@ -291,7 +288,22 @@ class Transport:
         task.add_done_callback(self._background.discard)
 
     def _link(self, peer_id: int, addr: Address) -> PeerLink:
-        return PeerLink(self._dialer, peer_id, addr, self.budget, self._peer_down)
+        return PeerLink(self._dialer, peer_id, addr, self.budget, self._peer_down, self._deliverer(peer_id))
+
+    def _deliverer(self, sender: int) -> Deliver:
+        """What hands `sender`'s frames up, from its connection or our link to it."""
+        on_message = self._on_message
+        blocked = self._blocked
+        counters = self.counters
+
+        def deliver(frame: bytes) -> Awaitable[None] | None:
+            if sender in blocked:
+                counters["blocked_in"] += 1
+                return None
+            counters["received"] += 1
+            return on_message(sender, frame)
+
+        return deliver
 
     def _peer_down(self, peer_id: int) -> None:
         if self._on_peer_down is None or self._closed:
@@ -374,16 +386,7 @@ class Transport:
         # This frame lives as long as the connection: it must not hold a link
         # stopped meanwhile (its cancelled task, traceback and last batch).
         del old, link
-        on_message = self._on_message
-        blocked = self._blocked
-        counters = self.counters
-
-        def deliver(frame: bytes) -> Awaitable[None] | None:
-            if sender in blocked:
-                counters["blocked_in"] += 1
-                return None
-            counters["received"] += 1
-            return on_message(sender, frame)
+        deliver = self._deliverer(sender)
 
         # From here on the socket's read callback hands each frame over
         # (rafting/net/inbound.py): no task wake-up or loop turn per message.

@@ -29,8 +29,11 @@ def test_a_peers_frames_are_handed_over_by_the_read_callback_not_by_a_woken_task
 
 class _Transport:
     def __init__(self):
-        self.protocol = None
+        self.protocol = asyncio.Protocol()  # the stream protocol a take-over replaces
         self.reading = False
+
+    def get_protocol(self):
+        return self.protocol
 
     def set_protocol(self, protocol):
         self.protocol = protocol
