@@ -22,8 +22,9 @@ def test_a_node_behind_a_compacted_log_catches_up_from_a_snapshot(cluster):
     c.start_node(follower)
     target = c.status(leader)["applied"]
     c.wait_until(lambda: c.status(follower)["applied"] >= target, f"the follower to reach {target}", 20)
-    events = c.rows(follower, "events.csv")
-    assert any(e["type"] == "snapshot" and "installed from the leader" in e["detail"] for e in events)
+    # Its row may be written after its status shows the install applied (seen under load).
+    c.wait_until(lambda: any(e["type"] == "snapshot" and "installed from the leader" in e["detail"]
+                             for e in c.rows(follower, "events.csv")), "the follower's row of the install", 10)
     assert c.status(follower)["frame"] > 0
     c.stop()
     # The entries inside the snapshot it never applied one by one; every one it did apply is everyone's.
