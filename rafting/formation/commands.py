@@ -14,6 +14,7 @@ Wire form: a msgpack array [tag, field, ...]; float arrays as float64 bytes.
 
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence, Union
 
@@ -274,9 +275,15 @@ def draw_position(settings: FormationSettings, agent: int) -> np.ndarray:
 
     One generator per (seed, agent), so an agent's start does not depend on
     how many others there are, and a joining agent gets a fresh draw too.
+    It is the standard library's (seeded by a string: the same draws on
+    every platform), not numpy's: numpy.random cost the one node that draws
+    -- the first leader -- 3 MiB of memory to draw two numbers per agent
+    (issue 22: every seed's starts moved with the change).
     """
-    rng = np.random.default_rng([settings.seed, agent])
-    return np.asarray(settings.center, dtype=np.float64) + rng.uniform(-settings.spread, settings.spread, 2)
+    rng = random.Random(f"{settings.seed}/{agent}")
+    spread = settings.spread
+    cx, cy = settings.center
+    return np.array([cx + rng.uniform(-spread, spread), cy + rng.uniform(-spread, spread)], dtype=np.float64)
 
 
 def initial_positions(settings: FormationSettings, agents: Iterable[int]) -> np.ndarray:

@@ -5,7 +5,10 @@ computed from changes (issue 8: a learner's CPU per frame).
 
 The digests below were printed by the code before these caches (main at
 e48454e, every value computed afresh): applied.csv's digest column is
-compared across nodes and runs by `check`, so its values must not move."""
+compared across nodes and runs by `check`, so its values must not move.
+The starts are given as numpy drew them then (`_drawn_at_e48454e`): issue
+22 moved the draw to the standard library's generator, and these digests
+pin the caches, not the draw."""
 
 import dataclasses
 import hashlib
@@ -45,11 +48,17 @@ ROWS_BEFORE = {
 }
 
 
+def _drawn_at_e48454e(settings, agents):
+    """The starts draw_position gave then: numpy's generator per (seed, agent)."""
+    return np.array([np.asarray(settings.center) + np.random.default_rng([settings.seed, a]).uniform(
+        -settings.spread, settings.spread, 2) for a in agents])
+
+
 def _script(settings):
     """Every kind of command, refused ones too; yields the swarm after each."""
     s = Swarm(settings)
     yield s
-    s.apply(init_command(range(6), settings=settings))
+    s.apply(init_command(range(6), positions=_drawn_at_e48454e(settings, range(6)), settings=settings))
     yield s
     for _ in range(3):
         if settings.control == "leader":

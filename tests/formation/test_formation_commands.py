@@ -200,3 +200,30 @@ def test_every_command_encodes_as_a_msgpack_array_with_an_accepted_first_byte():
     swarm = started()
     for data in (swarm.next_step_command(), msgpack.packb(["remove", 1]), msgpack.packb(list(range(70000)))):
         assert data[0] in _ARRAY_FIRST_BYTES
+
+
+def test_drawing_the_starts_leaves_numpy_random_unimported():
+    """The first leader draws every agent's start (and a unicycle's heading):
+    numpy.random cost it 3 MiB of memory for that (issue 22)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import rafting.agent.process; "
+            "from rafting.formation import FormationSettings, init_command; "
+            "init_command(range(200), settings=FormationSettings(dynamics='unicycle')); "
+            "print('numpy.random' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
+
+
+def test_an_agents_start_depends_on_its_seed_and_id_alone_and_lies_within_the_spread():
+    from rafting.formation import FormationSettings, draw_position, initial_positions
+
+    s = FormationSettings(seed=3, spread=2.0, center=(1.0, -1.0))
+    starts = initial_positions(s, range(50))
+    assert np.array_equal(initial_positions(s, [7, 3]), starts[[7, 3]])  # not on who else is there
+    assert np.all(np.abs(starts - np.array([1.0, -1.0])) <= 2.0)
+    assert len({tuple(p) for p in starts}) == 50
+    assert not np.array_equal(draw_position(FormationSettings(seed=4, spread=2.0, center=(1.0, -1.0)), 7),
+                              starts[7])

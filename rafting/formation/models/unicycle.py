@@ -18,6 +18,7 @@ draws them), so that a figure shows them turn.
 from __future__ import annotations
 
 import math
+import random
 from typing import Any
 
 import numpy as np
@@ -28,9 +29,9 @@ COLUMNS: tuple[str, ...] = ("theta",)
 def initial(s: Any, agents: list[int]) -> np.ndarray:
     out = np.empty((len(agents), 1), dtype=np.float64)
     for i, a in enumerate(agents):
-        # A generator of its own, after the position's two draws' generator: the
-        # positions stay those of the other models.
-        out[i, 0] = np.random.default_rng([s.seed, a, 1]).uniform(-math.pi, math.pi)
+        # A generator of its own, beside the position's (commands.py draw_position):
+        # the positions stay those of the other models.
+        out[i, 0] = random.Random(f"{s.seed}/{a}/heading").uniform(-math.pi, math.pi)
     return out
 
 
