@@ -137,7 +137,7 @@ class AgentNode:
             message = decode(payload)
         except CodecError as exc:
             raise ProtocolError(f"bad Raft message: {exc}") from None
-        self.telemetry.heard_from(sender)  # (a sender we keep no link to is answered on its own: transport.py)
+        self.telemetry.heard_from(sender)  # one we keep no link to is answered on its own connection (transport.py)
         try:
             self.raft.step(sender, message)
         except Exception:
