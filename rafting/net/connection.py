@@ -23,7 +23,7 @@ from collections import deque
 
 from rafting.net.settings import NetSettings
 from rafting.net.errors import FrameError
-from rafting.net.framing import FrameDecoder, encode_frame
+from rafting.net.framing import HEADER, FrameDecoder, encode_frame
 from rafting.net.handshake import HANDSHAKE_MAX_FRAME_SIZE, client_handshake
 
 log = logging.getLogger(__name__)
@@ -129,6 +129,17 @@ class Connection:
 
     def write_raw(self, data: bytes) -> None:
         self.writer.write(data)
+
+    def write_now(self, payload: bytes, limit: int) -> bool:
+        """Write one frame at once if the socket takes it with at most
+        `limit` bytes left unsent; False (nothing written) otherwise.  The
+        caller checked the payload's size."""
+        transport = self.writer.transport
+        n = len(payload)
+        if transport.is_closing() or transport.get_write_buffer_size() + n > limit:
+            return False
+        transport.write(HEADER.pack(n) + payload)
+        return True
 
     async def drain(self) -> None:
         await self.writer.drain()

@@ -126,14 +126,11 @@ class PeerLink:
             return False
         q = self.queue
         conn = self.conn
-        if not q and conn is not None:
-            # Fast path: nothing waiting and the socket keeps up -- write now
+        if not q and conn is not None and conn.write_now(payload, cfg.batch_bytes):
+            # Fast path: nothing waiting and the socket keeps up -- written now
             # instead of waking the pump a turn of the loop later.
-            transport = conn.writer.transport
-            if not transport.is_closing() and transport.get_write_buffer_size() + n <= cfg.batch_bytes:
-                conn.writer.write(HEADER.pack(n) + payload)
-                self.stats.sent += 1
-                return True
+            self.stats.sent += 1
+            return True
         while q and (len(q) >= cfg.queue_messages or self.queued_bytes + n > cfg.queue_bytes):
             self._forget(len(q.popleft()))
             self.stats.dropped += 1

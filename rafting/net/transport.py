@@ -49,7 +49,6 @@ from rafting.net.settings import NetSettings
 from rafting.net.connection import Address, Connection, as_address, format_address, set_nodelay
 from rafting.net.errors import BindError, FrameError, HandshakeError, ProtocolError
 from rafting.net.handshake import ROLE_ADMIN, server_handshake
-from rafting.net.framing import HEADER
 from rafting.net.inbound import Deliver, FramePush
 from rafting.net.link_model import LinkModel
 from rafting.net.listener import Admission, Listener
@@ -161,6 +160,9 @@ class Transport(Partition):
             if hold > 0:
                 asyncio.get_running_loop().call_later(hold, self._release, peer_id, link, payload)
                 return True
+        return self._out(peer_id, link, payload)
+
+    def _out(self, peer_id: int, link: PeerLink | None, payload: bytes) -> bool:
         return self._enqueue(link, payload) if link is not None else self._answer(peer_id, payload)
 
     def _enqueue(self, link: PeerLink, payload: bytes) -> bool:
@@ -177,14 +179,9 @@ class Transport(Partition):
         now (past `batch_bytes` unsent: a stopped leader) is dropped like
         any lost message."""
         conn = self._incoming.get(peer_id)
-        transport = conn.writer.transport if conn is not None else None
-        if transport is None or transport.is_closing() or \
-                transport.get_write_buffer_size() + len(payload) > self.config.batch_bytes:
-            self.counters["answers_dropped"] += 1
-            return False
-        transport.write(HEADER.pack(len(payload)) + payload)
-        self.counters["answered"] += 1
-        return True
+        sent = conn is not None and conn.write_now(payload, self.config.batch_bytes)
+        self.counters["answered" if sent else "answers_dropped"] += 1
+        return sent
 
     def _count_blocked(self, link: PeerLink | None) -> None:
         if link is not None:
@@ -200,10 +197,7 @@ class Transport(Partition):
         if peer_id in self._blocked:
             self._count_blocked(link)
             return
-        if link is not None:
-            self._enqueue(link, payload)
-        else:
-            self._answer(peer_id, payload)
+        self._out(peer_id, link, payload)
 
     def set_shed_first(self, peer_ids: Iterable[int]) -> None:
         """The peers whose queues lose messages first when the node-wide

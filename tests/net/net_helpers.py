@@ -57,6 +57,11 @@ async def transport(node_id: int, peers=None, *, token=TOKEN, cluster=CLUSTER, p
     return t
 
 
+async def close_all(*ts: Transport) -> None:
+    for t in ts:
+        await t.close()
+
+
 def link(*ts: Transport) -> None:
     """Make every transport a peer of every other."""
     for a in ts:

@@ -4,7 +4,7 @@ nobody; at 200 agents a leader held two connections per learner)."""
 
 import asyncio
 
-from net_helpers import Inbox, eventually, run, send_until, transport
+from net_helpers import Inbox, close_all, eventually, run, send_until, transport
 
 
 async def _leader_and_learner():
@@ -26,8 +26,7 @@ def test_a_peer_with_no_link_is_answered_on_the_connection_it_opened():
         assert learner.counters["answered"] == 50
         assert learner.connection_counts()["dials"] == 0  # it never dialled
         assert leader.connection_counts()["accepted"] == 0  # nor was anything accepted there
-        await leader.close()
-        await learner.close()
+        await close_all(leader, learner)
     run(go())
 
 
@@ -41,8 +40,7 @@ def test_an_answer_to_a_peer_whose_connection_is_gone_is_dropped_and_a_new_one_s
         leader.add_peer(2, learner.address)  # the leader dials again
         await send_until(leader, 2, learner._on_message, b"append again")
         await send_until(learner, 1, leader._on_message, b"answer")
-        await leader.close()
-        await learner.close()
+        await close_all(leader, learner)
     run(go())
 
 
@@ -58,8 +56,7 @@ def test_a_blocked_peer_is_neither_answered_nor_heard_on_its_own_connection():
         assert len(learner._on_message.got) == heard
         learner.heal()
         await send_until(learner, 1, leader._on_message, b"healed")
-        await leader.close()
-        await learner.close()
+        await close_all(leader, learner)
     run(go())
 
 
@@ -84,6 +81,5 @@ def test_a_link_that_is_answered_still_waits_for_a_slow_socket():
         assert link.queue, "the pump writes no more while the socket is full"
         learner._incoming[1].writer.transport.resume_reading()
         await eventually(lambda: not link.queue, timeout=10, what="the queue drained once read again")
-        await leader.close()
-        await learner.close()
+        await close_all(leader, learner)
     run(go())

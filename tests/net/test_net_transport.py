@@ -13,7 +13,7 @@ from rafting.net.connection import dial
 from rafting.net.framing import encode_frame
 from rafting.net.handshake import Hello, NONCE_SIZE, decode
 
-from net_helpers import CLUSTER, HOST, TOKEN, Inbox, eventually, link, run, send_until, transport
+from net_helpers import CLUSTER, HOST, TOKEN, Inbox, close_all, eventually, link, run, send_until, transport
 
 pytestmark = pytest.mark.timeout(30)
 NET = "rafting.net.transport"
@@ -21,11 +21,6 @@ NET = "rafting.net.transport"
 
 def warnings_of(caplog, logger=NET):
     return [r.getMessage() for r in caplog.records if r.name == logger and r.levelno == logging.WARNING]
-
-
-async def close_all(*ts):
-    for t in ts:
-        await t.close()
 
 
 def test_two_transports_exchange_messages_in_order():
